@@ -1,0 +1,1 @@
+"""The mathematics of the paper (D.A. Bedin), free of ROS: numpy and scipy only."""

@@ -1,0 +1,1 @@
+"""Configuration files, rosbag2 mcap logs and ASTERIX recordings, free of rclpy."""
