@@ -1,0 +1,46 @@
+"""Plot validation: every plot is either accepted or rejected with a counted reason.
+
+The same function guards the live node and the offline tools, so both see the same plots.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from .network import Network
+from .plots import PlotBatch
+
+TWO_PI = 2.0 * np.pi
+
+
+def validate_plots(network: Network, time: np.ndarray, radar_id: np.ndarray, target: np.ndarray,
+                   range_: np.ndarray, azimuth: np.ndarray) -> tuple[PlotBatch, Counter]:
+    """Map radar ids to indices and drop malformed plots.
+
+    time [s], range [m], azimuth [rad] are (N,) floats; radar_id and target (N,) strings.
+    Rejection reasons: ``unknown_radar``, ``non_finite`` (NaN/inf in time, range or azimuth),
+    ``bad_range`` (range <= 0), ``bad_azimuth`` (outside [0, 2π)), ``no_target`` (empty target_id).
+    Returns the accepted plots (input order kept) and a Counter of rejections by reason.
+    """
+    time, range_, azimuth = (np.asarray(a, dtype=float) for a in (time, range_, azimuth))
+    radar = network.indices(radar_id)
+    target = np.asarray(target)
+    checks = {
+        "unknown_radar": radar < 0,
+        "non_finite": ~(np.isfinite(time) & np.isfinite(range_) & np.isfinite(azimuth)),
+        "no_target": np.char.str_len(target.astype(str)) == 0 if target.size else np.zeros(0, bool),
+    }
+    with np.errstate(invalid="ignore"):
+        checks["bad_range"] = ~checks["non_finite"] & ~(range_ > 0)
+        checks["bad_azimuth"] = ~checks["non_finite"] & ~((azimuth >= 0) & (azimuth < TWO_PI))
+    rejected = Counter()
+    bad = np.zeros(time.shape, dtype=bool)
+    for reason, mask in checks.items():  # first failing reason wins, so each plot counts once
+        mask = mask & ~bad
+        if mask.any():
+            rejected[reason] = int(mask.sum())
+        bad |= mask
+    keep = ~bad
+    return PlotBatch(time[keep], radar[keep], target[keep], range_[keep], azimuth[keep]), rejected
