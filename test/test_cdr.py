@@ -1,0 +1,193 @@
+"""CDR codec: round trips and agreement with mcap_ros2's independent decoder and encoder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
+
+from radar_bias_ros.io import cdr
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def decoder(type_name):
+    return generate_dynamic(type_name, cdr.schema_text(type_name))[type_name]
+
+
+def random_columns(rng, n, uniform):
+    def ids(prefix, maxlen):
+        if uniform:
+            return np.full(n, prefix + "x" * int(rng.integers(0, maxlen)))
+        return np.array([prefix + "x" * int(rng.integers(0, maxlen)) for _ in range(n)], dtype=str)
+
+    return dict(stamp_ns=rng.integers(-2**60, 2**60, n), radar_id=ids("R", 6), target_id=ids("", 8),
+                range_m=rng.normal(size=n) * 1e5, azimuth=rng.uniform(0, 2 * np.pi, n),
+                frame_id=ids("", 4))
+
+
+@pytest.mark.parametrize("uniform", [True, False])
+def test_plot_array_matches_mcap_ros2_decoder(uniform):
+    rng = np.random.default_rng(7)
+    dec = decoder(cdr.PLOT_ARRAY)
+    for trial in range(150):
+        n = int(rng.integers(0, 9))
+        c = random_columns(rng, n, uniform)
+        hdr = "h" * (trial % 5)  # odd and even lengths move the first plot's alignment
+        data = cdr.encode_plot_array(c["stamp_ns"], c["radar_id"], c["target_id"], c["range_m"],
+                                     c["azimuth"], frame_id=c["frame_id"], header_stamp_ns=trial,
+                                     header_frame_id=hdr)
+        assert data[:4] == b"\x00\x01\x00\x00" and len(data) % 4 == 0
+        msg = dec(data)
+        assert msg.header.frame_id == hdr and msg.header.stamp.nanosec == trial
+        assert len(msg.plots) == n
+        for i, p in enumerate(msg.plots):
+            assert (p.radar_id, p.target_id, p.header.frame_id) == (c["radar_id"][i], c["target_id"][i], c["frame_id"][i])
+            assert p.header.stamp.sec * 10**9 + p.header.stamp.nanosec == c["stamp_ns"][i]
+            assert (p.range, p.azimuth) == (c["range_m"][i], c["azimuth"][i])
+        cols = cdr.decode_plot_array(data)
+        np.testing.assert_array_equal(cols.stamp_ns, c["stamp_ns"])
+        np.testing.assert_array_equal(cols.radar_id, c["radar_id"])
+        np.testing.assert_array_equal(cols.target_id, c["target_id"])
+        np.testing.assert_array_equal(cols.frame_id, c["frame_id"])
+        np.testing.assert_array_equal(cols.range, c["range_m"])
+        np.testing.assert_array_equal(cols.azimuth, c["azimuth"])
+        assert (cols.header_stamp_ns, cols.header_frame_id) == (trial, hdr)
+        assert cdr.encode_plot_columns(cols) == data
+
+
+def test_decoder_reads_mcap_ros2_encoding():
+    """Bytes written by the independent encoder (mcap_ros2) decode to the same values."""
+    enc = serialize_dynamic(cdr.PLOT_ARRAY, cdr.schema_text(cdr.PLOT_ARRAY))[cdr.PLOT_ARRAY]
+    rng = np.random.default_rng(3)
+    plots = [{"header": {"stamp": {"sec": int(s), "nanosec": int(ns)}, "frame_id": f},
+              "radar_id": r, "target_id": t, "range": float(x), "azimuth": float(a)}
+             for s, ns, f, r, t, x, a in zip(rng.integers(0, 2**31, 7), rng.integers(0, 10**9, 7),
+                                             ["", "a", "bb", "ccc", "", "dddd", "e"],
+                                             ["R1", "R22", "R1", "R333", "R1", "R1", "R4444"],
+                                             ["3C660C", "A", "", "BB", "CCC", "3C660C", "X"],
+                                             rng.normal(size=7), rng.normal(size=7))]
+    data = enc({"header": {"stamp": {"sec": 5, "nanosec": 6}, "frame_id": "map"}, "plots": plots})
+    cols = cdr.decode_plot_array(data)
+    assert list(cols.radar_id) == [p["radar_id"] for p in plots]
+    assert list(cols.target_id) == [p["target_id"] for p in plots]
+    assert list(cols.range) == [p["range"] for p in plots]
+    assert list(cols.stamp_ns) == [p["header"]["stamp"]["sec"] * 10**9 + p["header"]["stamp"]["nanosec"] for p in plots]
+    assert cols.header_frame_id == "map" and cols.header_stamp_ns == 5 * 10**9 + 6
+
+
+def test_single_plot_and_empty_array():
+    data = cdr.encode_plot(1_700_000_000_123_456_789, "TOLMACHEVO_1", "3C660C", 12345.5, 1.25, "map")
+    msg = decoder(cdr.PLOT)(data)
+    assert (msg.radar_id, msg.target_id, msg.range, msg.azimuth) == ("TOLMACHEVO_1", "3C660C", 12345.5, 1.25)
+    cols = cdr.decode_plot(data)
+    assert cols.stamp_ns[0] == 1_700_000_000_123_456_789 and cols.radar_id[0] == "TOLMACHEVO_1"
+    empty = cdr.encode_plot_array([], [], [], [], [], header_stamp_ns=42, header_frame_id="odd")
+    assert len(decoder(cdr.PLOT_ARRAY)(empty).plots) == 0
+    cols = cdr.decode_plot_array(empty)
+    assert len(cols) == 0 and cols.header_stamp_ns == 42 and cols.header_frame_id == "odd"
+
+
+@pytest.mark.parametrize("m", [0, 1, 2, 3])
+def test_bias_estimate_round_trip_and_mcap_ros2(m):
+    rng = np.random.default_rng(m)
+    est = cdr.BiasEstimateMsg(stamp_ns=123_000_000_007, frame_id="map" * (m % 2),
+                              radar_ids=[f"R{'x' * k}" for k in range(m)],
+                              azimuth_bias=rng.normal(size=m) * 1e-3,
+                              covariance=rng.normal(size=(m, m)), observable=rng.random(m) > 0.5,
+                              segment_count=7, plot_count=140, accuracy=2.5e-7)
+    est.azimuth_bias[:1] = np.nan
+    data = cdr.encode_bias_estimate(est)
+    msg = decoder(cdr.BIAS_ESTIMATE)(data)
+    assert msg.radar_ids == est.radar_ids and list(msg.observable) == list(est.observable)
+    np.testing.assert_array_equal(msg.azimuth_bias, est.azimuth_bias)
+    np.testing.assert_array_equal(msg.covariance, est.covariance.reshape(-1))
+    assert (msg.segment_count, msg.plot_count, msg.accuracy) == (7, 140, 2.5e-7)
+    back = cdr.decode_bias_estimate(data)
+    np.testing.assert_array_equal(back.covariance, est.covariance)
+    np.testing.assert_array_equal(back.azimuth_bias, est.azimuth_bias)
+    assert back.radar_ids == est.radar_ids and back.stamp_ns == est.stamp_ns
+    assert cdr.encode_bias_estimate(back) == data
+
+
+def test_malformed_buffers_raise_cdr_error():
+    data = cdr.encode_plot_array(np.arange(5), ["R1"] * 5, ["T"] * 5, np.ones(5), np.ones(5))
+    for cut in (3, 10, 30, len(data) - 12):
+        with pytest.raises(cdr.CdrError):
+            cdr.decode_plot_array(data[:cut])
+    with pytest.raises(cdr.CdrError, match="encapsulation"):
+        cdr.decode_plot_array(b"\x00\x00\x00\x00" + data[4:])
+    bad = bytearray(data)
+    bad[8 + 4:8 + 8] = (10**6).to_bytes(4, "little")  # plot count far beyond the buffer
+    with pytest.raises(cdr.CdrError):
+        cdr.decode_plot_array(bytes(bad))
+
+
+def test_time_conversions_keep_nanoseconds():
+    ns = np.array([1_700_000_000_123_456_789, -1_500_000_000, 0])
+    t = cdr.ns_to_seconds(ns)
+    np.testing.assert_allclose(t, [1_700_000_000.123456789, -1.5, 0.0], rtol=0, atol=3e-7)
+    np.testing.assert_array_equal(np.abs(cdr.seconds_to_ns(t) - ns) < 300, True)
+    with pytest.raises(ValueError):
+        cdr.seconds_to_ns([np.nan])
+
+
+def test_schema_text_layout_and_embedded_copies():
+    text = cdr.schema_text(cdr.PLOT_ARRAY)
+    sep = "\n" + "=" * 80 + "\n"
+    assert text.count(sep) == 3
+    assert [line for line in text.splitlines() if line.startswith("MSG:")] == [
+        "MSG: radar_bias_msgs/RadarPlot", "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
+    for name in ("RadarPlot", "RadarPlotArray", "BiasEstimate"):
+        path = REPO / "msg_defs" / "msg" / f"{name}.msg"
+        if path.exists():
+            assert cdr._MSG_TEXT[f"radar_bias_msgs/msg/{name}"] == path.read_text(encoding="utf-8")
+    assert cdr.type_hash(cdr.PLOT_ARRAY).startswith("RIHS01_") and len(cdr.type_hash(cdr.PLOT_ARRAY)) == 71
+
+
+def _requires_ros():
+    try:
+        from conftest import requires_ros
+    except ImportError:
+        return pytest.mark.skip(reason="no conftest")
+    return requires_ros
+
+
+@_requires_ros()
+def test_agrees_with_rclpy_serialize_message():
+    """Same length as rclpy's serialize_message, rclpy reads ours, we read theirs (padding
+    bytes in rclpy's output are uninitialised, so bytes are not compared)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from radar_bias_msgs.msg import BiasEstimate, RadarPlot, RadarPlotArray
+
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        n = int(rng.integers(0, 6))
+        c = random_columns(rng, n, uniform=trial % 2 == 0)
+        c["stamp_ns"] = rng.integers(0, 2**31, n) * 10**9 + rng.integers(0, 10**9, n)
+        msg = RadarPlotArray()
+        msg.header.frame_id = "h" * (trial % 4)
+        for i in range(n):
+            p = RadarPlot(radar_id=str(c["radar_id"][i]), target_id=str(c["target_id"][i]),
+                          range=float(c["range_m"][i]), azimuth=float(c["azimuth"][i]))
+            p.header.frame_id = str(c["frame_id"][i])
+            p.header.stamp.sec, p.header.stamp.nanosec = divmod(int(c["stamp_ns"][i]), 10**9)
+            msg.plots.append(p)
+        ours = cdr.encode_plot_array(c["stamp_ns"], c["radar_id"], c["target_id"], c["range_m"],
+                                     c["azimuth"], frame_id=c["frame_id"], header_stamp_ns=0,
+                                     header_frame_id=msg.header.frame_id)
+        theirs = serialize_message(msg)
+        assert len(ours) == len(theirs) and deserialize_message(ours, RadarPlotArray) == msg
+        back = cdr.decode_plot_array(theirs)
+        assert list(back.radar_id) == list(c["radar_id"]) and list(back.stamp_ns) == list(c["stamp_ns"])
+    est = BiasEstimate(radar_ids=["R1", "R22", "R333"], azimuth_bias=[1e-3, 2e-3, 3e-3],
+                       covariance=list(np.arange(9.0)), observable=[True, False, True],
+                       segment_count=4, plot_count=80, accuracy=1.5e-6)
+    ours = cdr.encode_bias_estimate(cdr.BiasEstimateMsg(0, "", list(est.radar_ids), np.array(est.azimuth_bias),
+                                                        np.arange(9.0).reshape(3, 3), np.array([True, False, True]),
+                                                        4, 80, 1.5e-6))
+    assert deserialize_message(ours, BiasEstimate) == est
+    back = cdr.decode_bias_estimate(serialize_message(est))
+    assert back.radar_ids == ["R1", "R22", "R333"] and back.plot_count == 80
