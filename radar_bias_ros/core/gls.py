@@ -1,0 +1,402 @@
+"""GLS of one straight segment and its information about the azimuth biases (paper eqs. 1–5).
+
+Plot i of radar k (eq. 1), with x_i = x0 + v0 t_i on a straight leg:
+
+    z_i = x_i + σr_k e1_k w1 + σφ_k r_k e2_k w2 + r_k λ_k e2_k,
+
+so z_i = C_i y + D_k w with y = (x0, y0, vx, vy, λ_1..λ_M), C_i = [I, t_i I | r_k e2_k in column
+4+k] and D_k = [e1_k e2_k]·diag(σr_k, σφ_k r_k). The GLS (eq. 5) is P⁻¹ = Σ C_iᵀ W_i C_i,
+ŷ = P Σ C_iᵀ W_i z_i with W_i = (D_k D_kᵀ)⁻¹ = e1e1ᵀ/σr² + e2e2ᵀ/(σφ r)².
+
+Computed in whitened form: each plot gives two rows, its range row (e1ᵀ z/σr) and its
+azimuth row (e2ᵀ z/(σφ r)); r, e1, e2 are taken at the plot's own (de-rotated) position,
+where e2ᵀ(z − site) = 0 exactly, so the azimuth row is e2·site/(σφ ρ) and the λ_k entry is 1/σφ_k.
+
+Segments share λ but not (x0, v0): `NormalEquations.eliminate` removes the motion block by
+the Schur complement and returns `SegmentInformation` about the absolute λ, which adds over
+segments exactly (information form).
+
+A segment seen by a single radar carries no information about its λ: turning a straight
+uniform track about the only site gives another straight uniform track. Such segments (and
+radars without plots) keep λ at the reference, report it as not observable and add zero
+information. State time origin: t0 [s]; positions [m], velocities [m/s], biases [rad].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import unit_vectors
+from .network import Network
+from .plots import PlotBatch
+
+MOTION = 4  # x0, y0, vx, vy
+EIG_RTOL = 1e-10  # null space of a diagonally scaled information: eigenvalue <= EIG_RTOL · largest
+NULL_TOL = 1e-6  # e_k is in range(I) when its component in that null space is below this
+SEGMENT_RTOL = 1e-10  # eigenvalues of a segment's scaled λ information below this are rounding noise
+
+
+# --------------------------------------------------------------------------------------------
+# Linear algebra shared with information.py
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class EstimableSolution:
+    """Minimum-norm GLS solution of Λ y = b with estimability.
+
+    solution (n,) and covariance (n, n): NaN for the non-estimable components (rows/columns);
+    estimable (n,) bool: e_k ∈ range(Λ); rank: numerical rank; quadratic: bᵀ Λ⁺ b.
+    """
+
+    solution: np.ndarray
+    covariance: np.ndarray
+    estimable: np.ndarray
+    rank: int
+    quadratic: float
+
+
+def _scaled_eigh(information: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Eigen-decomposition of Λ after Jacobi scaling s Λ s, s = diag(Λ)^-½, on the rows with Λ_kk > 0.
+
+    Returns (idx, s, w, Q): the indices kept, their scales, eigenvalues (ascending), eigenvectors.
+    The scaling makes the relative tolerances independent of the units of the unknowns.
+    """
+    a = 0.5 * (information + information.T)
+    idx = np.flatnonzero(np.diag(a) > 0)
+    s = 1.0 / np.sqrt(np.diag(a)[idx])
+    w, q = np.linalg.eigh(a[np.ix_(idx, idx)] * s[:, None] * s[None, :])
+    return idx, s, w, q
+
+
+def estimable_solve(information: np.ndarray, vector: np.ndarray, rtol: float = EIG_RTOL,
+                    null_tol: float = NULL_TOL) -> EstimableSolution:
+    """Solve the normal equations Λ y = b (n×n, n) where Λ may be singular.
+
+    y_k is estimable iff e_k ∈ range(Λ): the component of e_k in the numerical null space of the
+    scaled Λ (eigenvalues <= rtol · largest) is below null_tol. For estimable components the
+    pseudo-inverse gives the BLUE and its covariance (Λ⁺)_kl; the others are NaN.
+    """
+    n = information.shape[0]
+    sol, cov = np.full(n, np.nan), np.full((n, n), np.nan)
+    est = np.zeros(n, dtype=bool)
+    idx, s, w, q = _scaled_eigh(np.asarray(information, dtype=float))
+    if idx.size == 0:
+        return EstimableSolution(sol, cov, est, 0, 0.0)
+    keep = w > rtol * max(w[-1], 0.0)
+    qk = q[:, keep]
+    pinv = ((qk / w[keep]) @ qk.T) * s[:, None] * s[None, :]
+    x = pinv @ vector[idx]
+    ok = np.sqrt(np.sum(q[:, ~keep] ** 2, axis=1)) < null_tol
+    sub = idx[ok]
+    sol[sub] = x[ok]
+    cov[np.ix_(sub, sub)] = pinv[np.ix_(ok, ok)]
+    est[sub] = True
+    return EstimableSolution(sol, cov, est, int(keep.sum()), float(vector[idx] @ x))
+
+
+def _scaled_pinv(a: np.ndarray, rtol: float = EIG_RTOL) -> np.ndarray:
+    """Pseudo-inverse of a PSD matrix (n×n) through the Jacobi-scaled eigen-decomposition."""
+    out = np.zeros_like(a)
+    idx, s, w, q = _scaled_eigh(a)
+    if idx.size:
+        keep = w > rtol * max(w[-1], 0.0)
+        qk = q[:, keep]
+        out[np.ix_(idx, idx)] = ((qk / w[keep]) @ qk.T) * s[:, None] * s[None, :]
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Normal equations of plots
+# --------------------------------------------------------------------------------------------
+
+def _reference(network: Network, reference_bias) -> np.ndarray:
+    m = len(network)
+    if reference_bias is None:
+        return np.zeros(m)
+    ref = np.asarray(reference_bias, dtype=float)
+    if ref.shape != (m,) or not np.all(np.isfinite(ref)):
+        raise ValueError(f"reference_bias must be {m} finite values [rad], got shape {ref.shape}")
+    return ref
+
+
+def _check_plots(m: int, time, radar, rng, azimuth) -> None:
+    if not (np.shape(time) == np.shape(radar) == np.shape(rng) == np.shape(azimuth)):
+        raise ValueError("plot arrays (time, radar, range, azimuth) differ in shape")
+    if np.size(radar) and (np.min(radar) < 0 or np.max(radar) >= m):
+        raise ValueError(f"plot radar index outside 0..{m - 1}")
+    bad = ~(np.isfinite(time) & np.isfinite(rng) & np.isfinite(azimuth))
+    if bad.any():
+        raise ValueError(f"{int(bad.sum())} plots with NaN/inf time, range or azimuth")
+    if np.any(rng <= 0):
+        raise ValueError(f"{int(np.sum(rng <= 0))} plots with range <= 0 (azimuth undefined)")
+
+
+def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray, range: np.ndarray,
+                           azimuth: np.ndarray, t0: float = 0.0, reference_bias=None
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Σ C_iᵀ W_i C_i, Σ C_iᵀ W_i z_i and Σ z_iᵀ W_i z_i (eq. 5) for batches of plot sets.
+
+    time [s], radar (int index), range [m], azimuth [rad]: (..., N), one plot set per leading
+    index (e.g. Monte Carlo runs). Plots are de-rotated by reference_bias (M,) first, so the λ
+    unknowns are δλ = λ − λ_ref. Returns information (..., 4+M, 4+M), vector (..., 4+M),
+    weighted_sq (...).
+    """
+    m = len(network)
+    time, rng, az = (np.asarray(a, dtype=float) for a in (time, range, azimuth))
+    radar = np.asarray(radar, dtype=np.int64)
+    _check_plots(m, time, radar, rng, az)
+    e1, e2 = unit_vectors(az - _reference(network, reference_bias)[radar])
+    site = network.sites[radar]
+    wr = 1.0 / network.sigma_range[radar]
+    sf = network.sigma_azimuth[radar]
+    wa = 1.0 / (sf * rng)
+    t = time - t0
+    h = np.zeros(time.shape + (2, MOTION + m))
+    h[..., 0, 0:2] = e1 * wr[..., None]
+    h[..., 0, 2:4] = e1 * (t * wr)[..., None]
+    h[..., 1, 0:2] = e2 * wa[..., None]
+    h[..., 1, 2:4] = e2 * (t * wa)[..., None]
+    h[..., 1, MOTION:] = (radar[..., None] == np.arange(m)) / sf[..., None]
+    y = np.stack(((np.sum(e1 * site, axis=-1) + rng) * wr, np.sum(e2 * site, axis=-1) * wa), axis=-1)
+    lead = time.shape[:-1]
+    h = h.reshape(lead + (-1, MOTION + m))
+    y = y.reshape(lead + (-1,))
+    ht = np.swapaxes(h, -1, -2)
+    return ht @ h, (ht @ y[..., None])[..., 0], np.sum(y * y, axis=-1)
+
+
+def normal_equations(network: Network, plots: PlotBatch, t0: float,
+                     reference_bias: np.ndarray | None = None) -> "NormalEquations":
+    """Normal equations (eq. 5) of one straight segment's plots, state time origin t0 [s].
+
+    reference_bias (M,) [rad]: plots are de-rotated by λ_ref of their radar first (iteration for
+    large λ); the λ unknowns are then δλ, and eliminate()/solve() report the absolute λ.
+    Bad plots (NaN, range <= 0, unknown radar index) raise ValueError.
+    """
+    m = len(network)
+    ref = _reference(network, reference_bias)
+    info, vec, wsq = normal_equations_batch(network, plots.time, plots.radar, plots.range,
+                                            plots.azimuth, t0, ref)
+    n = len(plots)
+    return NormalEquations(info, vec, float(wsq), np.bincount(np.asarray(plots.radar, np.int64), minlength=m),
+                           float(np.min(plots.time)) if n else np.inf,
+                           float(np.max(plots.time)) if n else -np.inf, float(t0), ref)
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class SegmentSolution:
+    """GLS of one segment (eq. 5).
+
+    state (4+M,): x0, y0 [m] at t0, vx, vy [m/s], absolute λ_1..λ_M [rad]; covariance (4+M, 4+M)
+    full P; azimuth_bias (M,) = state[4:]; bias_covariance (M, M) = P_λλ; observable (M,) bool.
+    Non-estimable entries (radars without plots, a radar seen alone) are NaN.
+    """
+
+    state: np.ndarray
+    covariance: np.ndarray
+    azimuth_bias: np.ndarray
+    bias_covariance: np.ndarray
+    chi2: float
+    dof: int
+    observable: np.ndarray
+
+
+def _float_list(a, name: str, shape: tuple) -> np.ndarray:
+    try:
+        arr = np.array(a, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"segment {name} is not numeric") from None
+    if arr.shape != shape:
+        raise ValueError(f"segment {name} has shape {arr.shape}, expected {shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"segment {name} holds NaN/inf")
+    return arr
+
+
+@dataclass
+class SegmentInformation:
+    """Information about the absolute λ from one segment after eliminating its motion.
+
+    information (M, M) [rad⁻²] = Λ_λλ − Λ_λm Λ_mm⁻¹ Λ_mλ (Schur complement); vector (M,) [rad⁻¹]
+    with information·λ̂_segment = vector; plot_count (M,) plots per radar; t_start, t_end [s];
+    chi2, dof of the segment's own GLS fit. Segments add: Σ information, Σ vector.
+    """
+
+    information: np.ndarray
+    vector: np.ndarray
+    plot_count: np.ndarray
+    t_start: float
+    t_end: float
+    chi2: float
+    dof: int
+
+    @property
+    def radar_count(self) -> int:
+        return int(self.vector.shape[0])
+
+    def to_dict(self) -> dict:
+        """JSON-safe dict of plain lists; floats round-trip exactly through json."""
+        return {"information": self.information.tolist(), "vector": self.vector.tolist(),
+                "plot_count": [int(c) for c in self.plot_count], "t_start": float(self.t_start),
+                "t_end": float(self.t_end), "chi2": float(self.chi2), "dof": int(self.dof)}
+
+    @classmethod
+    def from_dict(cls, d: dict, radar_count: int | None = None) -> "SegmentInformation":
+        """Inverse of to_dict; ValueError naming the problem on missing keys, bad shapes or NaN."""
+        if not isinstance(d, dict):
+            raise ValueError("segment is not a mapping")
+        missing = {"information", "vector", "plot_count", "t_start", "t_end", "chi2", "dof"} - set(d)
+        if missing:
+            raise ValueError(f"segment lacks {sorted(missing)}")
+        vector = np.array(d["vector"], dtype=float) if isinstance(d["vector"], list) else None
+        if vector is None or vector.ndim != 1:
+            raise ValueError("segment vector is not a list of numbers")
+        m = vector.shape[0] if radar_count is None else radar_count
+        info = _float_list(d["information"], "information", (m, m))
+        vector = _float_list(d["vector"], "vector", (m,))
+        counts = _float_list(d["plot_count"], "plot_count", (m,))
+        if np.any(counts < 0) or np.any(counts != np.round(counts)):
+            raise ValueError("segment plot_count must be non-negative integers")
+        if not np.allclose(info, info.T, rtol=1e-12, atol=0.0):
+            raise ValueError("segment information is not symmetric")
+        t = _float_list([d["t_start"], d["t_end"], d["chi2"], d["dof"]], "times/chi2/dof", (4,))
+        if t[0] > t[1]:
+            raise ValueError("segment t_start is after t_end")
+        return cls(info, vector, counts.astype(np.int64), float(t[0]), float(t[1]), float(t[2]), int(t[3]))
+
+
+# --------------------------------------------------------------------------------------------
+# Normal equations
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class NormalEquations:
+    """Accumulated normal equations of one segment (eq. 5); `a + b` adds batches of its plots.
+
+    information (4+M, 4+M) = Σ CᵀWC; vector (4+M,) = Σ CᵀWz; weighted_sq = Σ zᵀWz; plot_count (M,);
+    t_min, t_max [s] of the plots; t0 [s] state time origin; reference_bias (M,) [rad] the plots
+    were de-rotated by (unknowns δλ = λ − λ_ref). Only equations with equal t0 and reference add.
+    """
+
+    information: np.ndarray
+    vector: np.ndarray
+    weighted_sq: float
+    plot_count: np.ndarray
+    t_min: float
+    t_max: float
+    t0: float = 0.0
+    reference_bias: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        m = len(self.plot_count)
+        self.information = np.asarray(self.information, dtype=float)
+        self.vector = np.asarray(self.vector, dtype=float)
+        self.plot_count = np.asarray(self.plot_count, dtype=np.int64)
+        if self.reference_bias is None:
+            self.reference_bias = np.zeros(m)
+        self.reference_bias = np.asarray(self.reference_bias, dtype=float)
+        if self.information.shape != (MOTION + m, MOTION + m) or self.vector.shape != (MOTION + m,) \
+                or self.reference_bias.shape != (m,):
+            raise ValueError("normal equations: shapes of information/vector/reference_bias disagree")
+
+    @property
+    def radar_count(self) -> int:
+        return int(self.plot_count.shape[0])
+
+    @classmethod
+    def zeros(cls, radar_count: int, t0: float = 0.0, reference_bias=None) -> "NormalEquations":
+        """Empty equations to accumulate into."""
+        n = MOTION + radar_count
+        return cls(np.zeros((n, n)), np.zeros(n), 0.0, np.zeros(radar_count, np.int64), np.inf, -np.inf,
+                   float(t0), reference_bias)
+
+    def __add__(self, other: "NormalEquations") -> "NormalEquations":
+        if not isinstance(other, NormalEquations):
+            return NotImplemented
+        if other.radar_count != self.radar_count or other.t0 != self.t0 \
+                or not np.array_equal(other.reference_bias, self.reference_bias):
+            raise ValueError("normal equations differ in radar count, t0 or reference_bias: they do not add")
+        return NormalEquations(self.information + other.information, self.vector + other.vector,
+                               self.weighted_sq + other.weighted_sq, self.plot_count + other.plot_count,
+                               min(self.t_min, other.t_min), max(self.t_max, other.t_max), self.t0,
+                               self.reference_bias)
+
+    def __radd__(self, other):
+        return self if isinstance(other, int) and other == 0 else NotImplemented  # sum([...])
+
+    def free_radars(self) -> np.ndarray:
+        """Radars whose λ this segment can inform: those with plots, when at least two have."""
+        seen = np.flatnonzero(self.plot_count > 0)
+        return seen if seen.size >= 2 else seen[:0]
+
+    def _free(self) -> np.ndarray:
+        return np.concatenate((np.arange(MOTION), MOTION + self.free_radars()))
+
+    def _solve_free(self) -> tuple[np.ndarray, EstimableSolution]:
+        f = self._free()
+        return f, estimable_solve(self.information[np.ix_(f, f)], self.vector[f])
+
+    def chi2(self) -> float:
+        """Residual χ² = zᵀWz − bᵀΛ⁻¹b at the GLS solution (clipped at 0 against rounding)."""
+        return max(self.weighted_sq - self._solve_free()[1].quadratic, 0.0)
+
+    def dof(self) -> int:
+        """2N − rank: 2N − 4 − (#radars seen) in general position (a lone radar's λ is not counted)."""
+        return int(2 * self.plot_count.sum() - self._solve_free()[1].rank)
+
+    def solve(self) -> SegmentSolution:
+        """The segment's GLS (eq. 5): state with absolute λ, full P, P_λλ; NaN where not estimable."""
+        f, est = self._solve_free()
+        n = MOTION + self.radar_count
+        state, cov = np.full(n, np.nan), np.full((n, n), np.nan)
+        state[f] = est.solution
+        cov[np.ix_(f, f)] = est.covariance
+        state[MOTION:] += self.reference_bias
+        observable = np.isfinite(state[MOTION:])
+        return SegmentSolution(state, cov, state[MOTION:].copy(), cov[MOTION:, MOTION:].copy(),
+                               max(self.weighted_sq - est.quadratic, 0.0),
+                               int(2 * self.plot_count.sum() - est.rank), observable)
+
+    def eliminate(self, reference_bias=None) -> SegmentInformation:
+        """Information about the absolute λ (Schur complement of the motion block, eq. 5).
+
+        information = Λ_λλ − Λ_λm Λ_mm⁺ Λ_mλ; vector = b_λ − Λ_λm Λ_mm⁺ b_m + information·λ_ref,
+        so segments linearised about different references add. Eigen-directions of the
+        diagonally scaled information below SEGMENT_RTOL (rounding noise; the scaled
+        eigenvalues lie in [0, 1]) are removed, and the vector projected accordingly.
+        reference_bias, if given, must be the one the equations were built with.
+        """
+        if reference_bias is not None and not np.array_equal(np.asarray(reference_bias, float),
+                                                             self.reference_bias):
+            raise ValueError("eliminate: reference_bias differs from the one the plots were de-rotated by")
+        m = self.radar_count
+        info, vec = np.zeros((m, m)), np.zeros(m)
+        free = self.free_radars()
+        if free.size:
+            mo, la = np.arange(MOTION), MOTION + free
+            lam = self.information
+            k = lam[np.ix_(la, mo)] @ _scaled_pinv(lam[np.ix_(mo, mo)])
+            schur = lam[np.ix_(la, la)] - k @ lam[np.ix_(mo, la)]
+            v = self.vector[la] - k @ self.vector[mo]
+            sq = np.sqrt(np.diag(lam[np.ix_(la, la)]))
+            w, q = np.linalg.eigh(0.5 * (schur + schur.T) / sq[:, None] / sq[None, :])
+            qk = q[:, w > SEGMENT_RTOL]
+            wk = w[w > SEGMENT_RTOL]
+            block = ((qk * wk) @ qk.T) * sq[:, None] * sq[None, :]
+            info[np.ix_(free, free)] = 0.5 * (block + block.T)  # exactly symmetric: states re-load it
+            vec[free] = sq * (qk @ (qk.T @ (v / sq)))
+        vec = vec + info @ self.reference_bias
+        return SegmentInformation(info, vec, self.plot_count.copy(), self.t_min, self.t_max,
+                                  self.chi2(), self.dof())
+
+
+def segment_information(network: Network, plots: PlotBatch, reference_bias=None) -> SegmentInformation:
+    """One-shot normal_equations(...).eliminate() with t0 = mean plot time."""
+    t0 = float(np.mean(plots.time)) if len(plots) else 0.0
+    return normal_equations(network, plots, t0, reference_bias).eliminate()

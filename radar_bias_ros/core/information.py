@@ -1,0 +1,244 @@
+"""The bias estimate from summed segment information, and the sliding window that holds it.
+
+Segments share λ but not their motion, so after eliminating each segment's motion
+(gls.NormalEquations.eliminate) the joint GLS of all segments is exactly
+
+    I = Σ_s I_s,   v = Σ_s v_s,   λ̂ = I⁺ v,   P_λλ = I⁺   (on the estimable radars).
+
+λ_k is observable iff e_k ∈ range(I) (gls.estimable_solve: null space of the diagonally
+scaled I with a relative tolerance). Units: I [rad⁻²], v [rad⁻¹], λ [rad], P [rad²].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .gls import SegmentInformation, estimable_solve
+
+STATE_FORMAT = "radar_bias_ros.InformationWindow"
+STATE_VERSION = 1
+
+
+@dataclass
+class BiasSolution:
+    """The bias estimate.
+
+    radar_ids (M); azimuth_bias (M,) λ̂ [rad], NaN where not observable; covariance (M, M) P_λλ
+    [rad²], NaN rows/columns where not observable; observable (M,) bool; accuracy J = trace of
+    P_λλ over the observable radars [rad²] (inf if none is); segment_count; plot_count.
+    """
+
+    radar_ids: list
+    azimuth_bias: np.ndarray
+    covariance: np.ndarray
+    observable: np.ndarray
+    accuracy: float
+    segment_count: int
+    plot_count: int
+
+    def to_json_dict(self) -> dict:
+        """The `estimate --json` object of interfaces.md, null where not observable."""
+        def num(v):
+            return float(v) if np.isfinite(v) else None
+        return {"radar_ids": list(self.radar_ids),
+                "azimuth_bias": [num(v) for v in self.azimuth_bias],
+                "covariance": [[num(v) for v in row] for row in self.covariance],
+                "observable": [bool(o) for o in self.observable],
+                "segment_count": int(self.segment_count), "plot_count": int(self.plot_count),
+                "accuracy": num(self.accuracy)}
+
+
+def solve_information(information, vector, radar_ids, segment_count: int = 0,
+                      plot_count: int = 0) -> BiasSolution:
+    """λ̂ = I⁺ v and P_λλ = I⁺ on the observable radars (e_k ∈ range(I)); NaN elsewhere.
+
+    information (M, M) [rad⁻²] symmetric PSD, vector (M,) [rad⁻¹]; ValueError on bad shapes or NaN.
+    """
+    ids = list(radar_ids)
+    m = len(ids)
+    info = np.asarray(information, dtype=float)
+    vec = np.asarray(vector, dtype=float)
+    if info.shape != (m, m) or vec.shape != (m,):
+        raise ValueError(f"information must be {m}×{m} and vector {m} long for radars {ids}")
+    if not (np.all(np.isfinite(info)) and np.all(np.isfinite(vec))):
+        raise ValueError("information or vector holds NaN/inf")
+    est = estimable_solve(info, vec)
+    obs = est.estimable
+    acc = float(np.trace(est.covariance[np.ix_(obs, obs)])) if obs.any() else math.inf
+    return BiasSolution(ids, est.solution, est.covariance, obs, acc, int(segment_count), int(plot_count))
+
+
+def _two_sum(total: np.ndarray, comp: np.ndarray, x: np.ndarray) -> None:
+    """total + comp += x in place, double-double style: Knuth's TwoSum keeps the exact rounding
+    error of total + x in comp, so adding then subtracting a segment restores the totals."""
+    s = total + x
+    bb = s - total
+    comp += (total - (s - bb)) + (x - bb)
+    total[...] = s
+
+
+class InformationWindow:
+    """Segments whose t_end lies within `length` seconds of now, and their summed information.
+
+    Totals are kept incrementally (add/subtract with exact error terms, TwoSum); an exact re-sum (math.fsum) runs
+    every `resum_every` removals and whenever a radar loses its last informative segment, so
+    its rows return to exact zeros.
+    """
+
+    def __init__(self, radar_ids, length: float, resum_every: int = 256) -> None:
+        self.radar_ids = list(radar_ids)
+        self.length = self._checked_length(length)
+        self.resum_every = int(resum_every)
+        self._segments: list[SegmentInformation] = []
+        self._reset_totals()
+
+    @staticmethod
+    def _checked_length(length: float) -> float:
+        try:
+            length = float(length)
+        except (TypeError, ValueError):
+            raise ValueError(f"window length must be a number of seconds, got {length!r}") from None
+        if not (length > 0 and math.isfinite(length)):
+            raise ValueError(f"window length must be a positive number of seconds, got {length}")
+        return length
+
+    def _reset_totals(self) -> None:
+        m = len(self.radar_ids)
+        self._info, self._info_c = np.zeros((m, m)), np.zeros((m, m))
+        self._vec, self._vec_c = np.zeros(m), np.zeros(m)
+        self._plots = np.zeros(m, dtype=np.int64)
+        self._informative = np.zeros(m, dtype=np.int64)
+        self._removals = 0
+
+    def _check(self, segment: SegmentInformation) -> None:
+        m = len(self.radar_ids)
+        if segment.information.shape != (m, m) or segment.vector.shape != (m,) or segment.plot_count.shape != (m,):
+            raise ValueError(f"segment is for {segment.vector.shape[0]} radars, the window for {m}")
+        if not (np.all(np.isfinite(segment.information)) and np.all(np.isfinite(segment.vector))):
+            raise ValueError("segment information holds NaN/inf")
+
+    def _accumulate(self, segment: SegmentInformation, sign: float) -> None:
+        _two_sum(self._info, self._info_c, sign * segment.information)
+        _two_sum(self._vec, self._vec_c, sign * segment.vector)
+        self._plots += int(sign) * segment.plot_count
+        self._informative += int(sign) * (np.diag(segment.information) > 0)
+
+    def add(self, segment: SegmentInformation) -> None:
+        """Add one segment's information (ValueError if its radar count differs or it holds NaN)."""
+        self._check(segment)
+        self._segments.append(segment)
+        self._accumulate(segment, 1.0)
+
+    def expire(self, now: float) -> int:
+        """Drop the segments with t_end < now − length; returns how many were dropped."""
+        cutoff = float(now) - self.length
+        old = [s for s in self._segments if s.t_end < cutoff]
+        if not old:
+            return 0
+        self._segments = [s for s in self._segments if s.t_end >= cutoff]
+        had = self._informative > 0
+        for s in old:
+            self._accumulate(s, -1.0)
+        self._removals += len(old)
+        if self._removals >= self.resum_every or np.any(had & (self._informative == 0)) or not self._segments:
+            self.resum()
+        return len(old)
+
+    def set_length(self, length: float) -> None:
+        """Change the window length [s]; takes effect at the next expire()."""
+        self.length = self._checked_length(length)
+
+    def resum(self) -> None:
+        """Recompute the totals exactly (correctly rounded sums over the held segments)."""
+        segs = self._segments
+        self._reset_totals()
+        if not segs:
+            return
+        infos = np.stack([s.information for s in segs]).reshape(len(segs), -1)
+        vecs = np.stack([s.vector for s in segs])
+        m = len(self.radar_ids)
+        self._info[...] = np.array([math.fsum(c) for c in infos.T]).reshape(m, m)
+        self._vec[...] = np.array([math.fsum(c) for c in vecs.T])
+        self._plots[...] = np.sum([s.plot_count for s in segs], axis=0)
+        self._informative[...] = np.sum([np.diag(s.information) > 0 for s in segs], axis=0)
+
+    @property
+    def information(self) -> np.ndarray:
+        """Σ I_s (M, M) [rad⁻²] over the held segments."""
+        return self._info + self._info_c
+
+    @property
+    def vector(self) -> np.ndarray:
+        """Σ v_s (M,) [rad⁻¹] over the held segments."""
+        return self._vec + self._vec_c
+
+    @property
+    def segments(self) -> list[SegmentInformation]:
+        return list(self._segments)
+
+    @property
+    def segment_count(self) -> int:
+        return len(self._segments)
+
+    @property
+    def plot_count(self) -> int:
+        return int(self._plots.sum())
+
+    @property
+    def plot_counts(self) -> np.ndarray:
+        """(M,) plots per radar in the held segments."""
+        return self._plots.copy()
+
+    def solve(self) -> BiasSolution:
+        """The estimate from the current totals (solve_information)."""
+        return solve_information(self.information, self.vector, self.radar_ids, self.segment_count, self.plot_count)
+
+    def to_state(self) -> dict:
+        """JSON-safe state (plain lists; floats round-trip exactly)."""
+        return {"format": STATE_FORMAT, "version": STATE_VERSION, "radar_ids": list(self.radar_ids),
+                "length": self.length, "segments": [s.to_dict() for s in self._segments]}
+
+    @classmethod
+    def from_state(cls, d: dict, radar_ids, length: float | None = None) -> "InformationWindow":
+        """Rebuild a window from to_state() output for the configured radar_ids.
+
+        The state's radars may be a subset of radar_ids in any order (their information is
+        re-indexed; new radars start empty). ValueError with the reason on anything else.
+        """
+        if not isinstance(d, dict) or d.get("format") != STATE_FORMAT:
+            raise ValueError("not an InformationWindow state")
+        if d.get("version") != STATE_VERSION:
+            raise ValueError(f"unsupported state version {d.get('version')!r}")
+        ids = list(radar_ids)
+        old = d.get("radar_ids")
+        if not isinstance(old, list) or len(set(map(str, old))) != len(old):
+            raise ValueError("state radar_ids missing or duplicated")
+        unknown = [r for r in old if r not in ids]
+        if unknown:
+            raise ValueError(f"state holds radars no longer configured: {unknown}")
+        segs = d.get("segments")
+        if not isinstance(segs, list):
+            raise ValueError("state segments missing")
+        window = cls(ids, d.get("length") if length is None else length)
+        where = np.array([ids.index(r) for r in old], dtype=np.int64)
+        for i, sd in enumerate(segs):
+            try:
+                s = SegmentInformation.from_dict(sd, len(old))
+            except ValueError as exc:
+                raise ValueError(f"state segment {i}: {exc}") from None
+            window.add(_reindex(s, where, len(ids)))
+        return window
+
+
+def _reindex(s: SegmentInformation, where: np.ndarray, m: int) -> SegmentInformation:
+    """Place a segment of len(where) radars at indices `where` of an m-radar network."""
+    if len(where) == m and np.array_equal(where, np.arange(m)):
+        return s
+    info, vec, counts = np.zeros((m, m)), np.zeros(m), np.zeros(m, dtype=np.int64)
+    info[np.ix_(where, where)] = s.information
+    vec[where] = s.vector
+    counts[where] = s.plot_count
+    return SegmentInformation(info, vec, counts, s.t_start, s.t_end, s.chi2, s.dof)
