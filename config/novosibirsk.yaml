@@ -59,22 +59,65 @@
 
 # ---------------------------------------------------------------------------------------
 # Node sections. Keys here apply to that node only and override `/**` above.
-# PLACEHOLDERS: the node authors / the lead fill in the real keys, defaults and comments.
 # ---------------------------------------------------------------------------------------
 
-# /**/bias_estimator:
-#   ros__parameters:
-#     # PLACEHOLDER (lead): topics with radar_bias_msgs/msg/RadarPlotArray to subscribe to.
-#     plot_topics: ["radar_plots"]
-#     # PLACEHOLDER (lead): sliding window length [s], straight-segment limits
-#     # (minimum plots, maximum turn rate), publish period [s], ...
+/**/bias_estimator:
+  ros__parameters:
+    # RadarPlotArray topics to subscribe to (reliable, keep_last 1000). Plots carry their
+    # radar_id, so one topic for all radars is fine; list several for per-radar feeds.
+    plot_topics: ["radar_plots"]
+    # Sliding window [s of plot time]: segments that ended longer ago than this behind the
+    # newest plot are removed. Longer = smaller σ but slower to follow a bias that drifts.
+    # Changeable at run time.
+    window_length: 3600.0
+    # Period of bias_estimate publication [s]; it is also published as soon as segments
+    # close (at most every min_publish_interval). Changeable at run time.
+    publish_period: 1.0
+    min_publish_interval: 0.05
+    # JSON file keeping the closed segments across restarts ('' = none). A corrupt file is
+    # reported and renamed *.corrupt-<time>, never trusted.
+    state_file: ""
+    # Straight-segment detection (core/segmenter.py). Defaults suit en-route traffic.
+    segment:
+      epsilon: 0.15           # paper's ε: segment closes when a radar's range changed by this fraction
+      delta: 0.15             # paper's δ: ... or when e1/e2 of a radar turned by this angle [rad]
+      max_gap: 30.0           # ... or after this long without a plot of the aircraft [s]
+      max_duration: 300.0     # longest segment [s]
+      significance: 0.01      # false-alarm probability of the χ² manoeuvre test
+      outlier_gate: 0.0001    # false-alarm probability of the gross-error gate on one plot
+      min_plots_per_radar: 5  # plots a radar needs in a segment to count
+      min_radars: 2           # radars a segment needs (one radar cannot see its own bias)
 
-# /**/accuracy_server:
-#   ros__parameters:
-#     # PLACEHOLDER (lead): default grid for the accuracy map, bounds in plane Π [m] and
-#     # cell size [m], ...
+/**/synthetic_radars:
+  ros__parameters:
+    # True biases λ_k [rad] to simulate, in radar_ids order (0.3°, −0.2°, 0.25°, −0.35°).
+    true_azimuth_bias: [0.005236, -0.003491, 0.004363, -0.006109]
+    n_targets: 40             # aircraft in the air at any time
+    turn_fraction: 0.0        # share of flight time in coordinated turns (0.3 = 30 %)
+    seed: 1                   # master seed: the same seed gives the same plots
+    time_scale: 1.0           # simulated seconds per wall second (the demo runs faster)
+    duration: 0.0             # simulated seconds to publish, 0 = forever
+    start_time: 0.0           # stamp of simulated t = 0 [s, epoch]; 0 = wall clock at start
+    topic: "radar_plots"
+    sectors_per_scan: 8       # RadarPlotArray messages per antenna revolution
+    max_plot_rate: 50000.0    # pacing cap [plots per wall second]: reliable DDS loses unpaced bursts
+    detection_probability: 1.0
+    gross_error_probability: 0.0
 
-# /**/synthetic_radars:
-#   ros__parameters:
-#     # PLACEHOLDER (lead): true biases λ_k [rad] to simulate, traffic (number of aircraft,
-#     # speed [m/s]), random seed, output topic, ...
+/**/accuracy_server:
+  ros__parameters:
+    # Grid of the precomputed accuracy map in plane Π [m]; .nan = the sites' bounding box
+    # widened by grid_margin.
+    x_min: .nan
+    x_max: .nan
+    y_min: .nan
+    y_max: .nan
+    grid_margin: 100000.0        # [m]
+    resolution: 2000.0           # node spacing [m]
+    tolerance: 0.001             # relative J_k error allowed from interpolation; cells that miss it are evaluated exactly
+    max_points_per_request: 100000
+    cache_dir: "~/.cache/radar_bias_ros"   # grids cached by a hash of their inputs; "" = no cache
+    frame_id: "map"              # frame of the published accuracy_map (OccupancyGrid) and accuracy_map/raw (Image)
+    occupancy_percentile: 99.0   # accuracy_map level 100 = this percentile of sqrt(J)
+    follow_parameters: false     # true = recompute in the background when radars.* / grid parameters change
+
