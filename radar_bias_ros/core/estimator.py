@@ -1,0 +1,191 @@
+"""The online estimator: validation -> straight segments -> GLS information -> sliding window.
+
+One class serves the live node (per received RadarPlotArray) and the offline tools (per
+recorded message), so both give the same estimate for the same plots. Everything is driven
+by plot time, never the wall clock: a replay at ×100 ends where the live run ended.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+
+from .information import BiasSolution, InformationWindow
+from .network import Network
+from .plots import PlotBatch
+from .segmenter import ClosedSegment, Segmenter, SegmenterConfig
+from .validation import validate_plots
+
+SEGMENT_KEYS = tuple(f.name for f in fields(SegmenterConfig) if f.name != "reference_bias")
+PLOT_REJECTIONS = ("invalid", "duplicate", "out_of_order", "outlier")  # Segmenter counters of plots
+STATE_FORMAT = "radar_bias_ros.online_estimator"
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """window_length: sliding window [s of plot time]; segmenter: straight-segment detection;
+    derotate: new segments are linearised about the current λ̂ (removes the small-angle bias
+    of eq. 1 for λ of a degree or more, at no cost for small λ); max_time_jump, jump_confirm:
+    one plot with a bogus future stamp must not expire the whole window, so plots far ahead
+    of the newest are rejected ("time_jump") unless a run of them shows the clock moved."""
+
+    window_length: float = 3600.0
+    segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
+    derotate: bool = True
+    max_time_jump: float = 600.0   # plots this far [s] ahead of the newest are held suspect ...
+    jump_confirm: int = 500        # ... until this many in a row confirm the feed really jumped
+
+    def with_updates(self, window_length: float | None = None, segmenter: dict | None = None,
+                     derotate: bool | None = None) -> "EstimatorSettings":
+        seg = replace(self.segmenter, **_typed(segmenter or {}))
+        return replace(self, window_length=self.window_length if window_length is None else float(window_length),
+                       segmenter=seg, derotate=self.derotate if derotate is None else bool(derotate))
+
+    @classmethod
+    def from_parameters(cls, params: dict) -> "EstimatorSettings":
+        """From ROS-style parameters: window_length, derotate, segment: {epsilon, ...} (or segment.epsilon)."""
+        seg = dict(params.get("segment") or {})
+        seg.update({k.split(".", 1)[1]: v for k, v in params.items() if k.startswith("segment.")})
+        unknown = sorted(set(seg) - set(SEGMENT_KEYS))
+        if unknown:
+            raise ValueError(f"unknown segment parameters {unknown} (known: {', '.join(SEGMENT_KEYS)})")
+        return cls().with_updates(params.get("window_length"), seg, params.get("derotate"))
+
+
+def _typed(values: dict) -> dict:
+    """Coerce parameter values to the SegmenterConfig field types (YAML gives 5 for 5.0)."""
+    kinds = {f.name: f.type for f in fields(SegmenterConfig)}
+    return {k: (int(v) if kinds[k] in (int, "int") else float(v)) for k, v in values.items()}
+
+
+class OnlineEstimator:
+    """Feed plots with add()/add_columns(); read solve(). Plot-time driven and deterministic."""
+
+    def __init__(self, network: Network, settings: EstimatorSettings | None = None) -> None:
+        self.network = network
+        self.settings = settings or EstimatorSettings()
+        self.segmenter = Segmenter(network, self.settings.segmenter)
+        self.window = InformationWindow(network.radar_ids, self.settings.window_length)
+        self.reference = np.zeros(len(network))
+        self.rejected: Counter = Counter()
+        self.accepted = 0
+        self.closed: Counter = Counter()  # segments that entered the window, by closing reason
+        self.newest_time: float | None = None
+        self._jump_run = 0  # consecutive plots rejected as time jumps
+        self._solution: BiasSolution | None = None
+
+    # -- input ------------------------------------------------------------------------------
+    def add_columns(self, time, radar_id, target, range_, azimuth) -> list[ClosedSegment]:
+        """Plots as columns (times [s], radar id strings, target strings, range [m], azimuth [rad])."""
+        plots, rejected = validate_plots(self.network, time, radar_id, target, range_, azimuth)
+        self.rejected.update(rejected)
+        return self.add(plots)
+
+    def add(self, plots: PlotBatch) -> list[ClosedSegment]:
+        """Plots already mapped to radar indices; returns the segments that entered the window."""
+        plots = self._guard_time_jumps(plots)
+        self.accepted += len(plots)
+        if len(plots):
+            newest = float(np.max(plots.time))
+            self.newest_time = newest if self.newest_time is None else max(self.newest_time, newest)
+        ref = self.reference if self.settings.derotate else None
+        return self._take(self.segmenter.add(plots, reference_bias=ref))
+
+    def _guard_time_jumps(self, plots: PlotBatch) -> PlotBatch:
+        if self.newest_time is None or not len(plots):
+            return plots
+        ahead = plots.time > self.newest_time + self.settings.max_time_jump
+        if not ahead.any():
+            self._jump_run = 0
+            return plots
+        self._jump_run += int(ahead.sum())
+        if self._jump_run > self.settings.jump_confirm:  # the feed's clock really moved on
+            self._jump_run = 0
+            return plots
+        self.rejected["time_jump"] += int(ahead.sum())
+        return plots[~ahead]
+
+    def flush(self) -> list[ClosedSegment]:
+        """Close every open segment (end of a log)."""
+        return self._take(self.segmenter.flush())
+
+    def _take(self, closed: list[ClosedSegment]) -> list[ClosedSegment]:
+        for c in closed:
+            self.window.add(c.information)
+            self.closed[c.reason] += 1
+        expired = self.expire()
+        if closed or expired:
+            self._solution = None
+            if self.settings.derotate:
+                sol = self.solve()
+                self.reference = np.where(sol.observable, sol.azimuth_bias, self.reference)
+        return closed
+
+    def count_rejected(self, reason: str, n: int = 1) -> None:
+        """Count plots or messages rejected before they reached the estimator (e.g. undecodable)."""
+        self.rejected[reason] += int(n)
+
+    # -- window -----------------------------------------------------------------------------
+    def expire(self) -> int:
+        """Drop segments older than the window behind the newest plot; returns how many."""
+        if self.newest_time is None:
+            return 0
+        n = self.window.expire(self.newest_time)
+        if n:
+            self._solution = None
+        return n
+
+    def set_window_length(self, length: float) -> None:
+        self.window.set_length(length)
+        self.settings = replace(self.settings, window_length=float(length))
+        self.expire()
+
+    # -- output -----------------------------------------------------------------------------
+    def solve(self) -> BiasSolution:
+        if self._solution is None:
+            self._solution = self.window.solve()
+        return self._solution
+
+    @property
+    def segment_count(self) -> int:
+        return self.window.segment_count
+
+    def statistics(self) -> dict:
+        """Counters for diagnostics: plots accepted/rejected by reason, open and closed segments."""
+        seg = self.segmenter.stats
+        rejected = self.rejected + Counter({k: seg[k] for k in PLOT_REJECTIONS if seg.get(k)})
+        return {"accepted": self.accepted - sum(seg.get(k, 0) for k in PLOT_REJECTIONS),
+                "rejected": rejected, "open_segments": self.segmenter.open_count,
+                "segments": Counter({"accepted": seg.get("accepted", 0), "too_short": seg.get("too_short", 0),
+                                     "manoeuvre": seg.get("manoeuvre", 0)})}
+
+    # -- persistence ------------------------------------------------------------------------
+    def snapshot(self) -> dict:
+        """JSON-safe state of the closed segments (open segments are not kept: they restart)."""
+        return {"format": STATE_FORMAT, "radar_ids": self.network.radar_ids, "window": self.window.to_state(),
+                "reference": self.reference.tolist(), "newest_time": self.newest_time,
+                "closed": dict(self.closed)}
+
+    def restore(self, state: dict) -> None:
+        """Resume from snapshot(); ValueError (state untouched) when it does not fit this network."""
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            raise ValueError("not an estimator state")
+        window = InformationWindow.from_state(state.get("window"), self.network.radar_ids,
+                                              self.settings.window_length)
+        old_ids = state.get("radar_ids") or []
+        ref = np.zeros(len(self.network))
+        old_ref = np.asarray(state.get("reference", []), dtype=float)
+        if old_ref.shape != (len(old_ids),) or not np.all(np.isfinite(old_ref)):
+            raise ValueError("state reference bias malformed")
+        for rid, value in zip(old_ids, old_ref):
+            ref[self.network.index(rid)] = value
+        newest = state.get("newest_time")
+        if newest is not None and not math.isfinite(float(newest)):
+            raise ValueError("state newest_time malformed")
+        self.window, self.reference = window, ref
+        self.newest_time = None if newest is None else float(newest)
+        self.closed = Counter({str(k): int(v) for k, v in (state.get("closed") or {}).items()})
+        self._solution = None

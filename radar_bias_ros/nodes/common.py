@@ -1,0 +1,86 @@
+"""What every node shares: QoS profiles, network parameters, diagnostics, main()."""
+
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ..core.network import Network
+from ..io.config import network_from_parameters
+
+# Plots: reliable with a deep queue, so a paced feed loses nothing while the estimator works
+# (measured: bench/bench_estimator_node.py). Sensor-data best effort would drop plots silently.
+PLOT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+# Results: latched, so a late subscriber (RViz, a logger) gets the newest one at once.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+DIAGNOSTICS_QOS = QoSProfile(depth=10)
+
+RADAR_KEYS = ("x", "y", "latitude", "longitude", "altitude", "sigma_range", "sigma_azimuth",
+              "rotation_period", "plots_per_segment", "max_range", "sac", "sic")
+
+
+def describe(text: str, read_only: bool = False, **kwargs) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, read_only=read_only, **kwargs)
+
+
+def declare_network(node: Node) -> Network:
+    """Declare radar_ids, origin.* and radars.<id>.* (interfaces.md) and build the Network.
+
+    Raises ValueError (from the config layer) with a one-line reason when the network is invalid.
+    """
+    ids = node.declare_parameter("radar_ids", [""], describe(
+        "Ordered radar ids; each needs a radars.<id> entry", read_only=True)).value
+    ids = [i for i in ids if i]
+    flat: dict = {"radar_ids": ids}
+    anything = describe("see config/novosibirsk.yaml", read_only=True, dynamic_typing=True)
+    for key in ("origin.latitude", "origin.longitude"):
+        flat[key] = node.declare_parameter(key, None, anything).value
+    for rid in ids:
+        for key in RADAR_KEYS:
+            flat[f"radars.{rid}.{key}"] = node.declare_parameter(f"radars.{rid}.{key}", None, anything).value
+    return network_from_parameters({k: v for k, v in flat.items() if v is not None})
+
+
+def diagnostic(name: str, level: bytes, message: str, values: dict) -> DiagnosticStatus:
+    return DiagnosticStatus(level=level, name=name, message=message, hardware_id="radar_bias_ros",
+                            values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()])
+
+
+def diagnostic_array(node: Node, statuses: list[DiagnosticStatus]) -> DiagnosticArray:
+    msg = DiagnosticArray(status=statuses)
+    msg.header.stamp = node.get_clock().now().to_msg()
+    return msg
+
+
+def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """rclpy.init, build the node, spin; quiet exit on Ctrl-C or external shutdown.
+
+    A node that cannot start (invalid parameters) logs one line and exits with status 2.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

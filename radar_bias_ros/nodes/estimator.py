@@ -1,0 +1,213 @@
+"""bias_estimator: estimates every radar's azimuth bias online from the plots it receives.
+
+Subscribes RadarPlotArray on each of `plot_topics` (raw CDR, decoded vectorised), feeds the
+core's OnlineEstimator (straight segments -> GLS information -> sliding window) and publishes
+`bias_estimate` (latched) on a period and as soon as a segment closes. Health on /diagnostics.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import FloatingPointRange, SetParametersResult
+from rclpy.node import Node
+
+from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
+
+from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
+from ..core.information import BiasSolution
+from ..io import cdr
+from ..io.state import StateFile
+from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, declare_network, describe, diagnostic,
+                     diagnostic_array, spin_node)
+
+POSITIVE = FloatingPointRange(from_value=1e-3, to_value=1e9, step=0.0)
+SEGMENT_HELP = {
+    "epsilon": "Segment closes when a radar's range changed by this fraction (paper's ε)",
+    "delta": "Segment closes when e1/e2 of a radar turned by this angle [rad] (paper's δ)",
+    "max_gap": "Segment closes after a gap in the aircraft's plots longer than this [s]",
+    "max_duration": "Longest segment [s]",
+    "min_plots_per_radar": "Plots a radar needs in a segment to count",
+    "min_radars": "Radars a segment needs to count (>= 2: one radar cannot see its own bias)",
+    "significance": "False-alarm probability of the chi-square manoeuvre test of the straight-line fit",
+    "outlier_gate": "False-alarm probability of the gross-error gate on one plot's chi-square increment",
+    "outlier_lookahead": "Following plots that must fit for a failing plot to count as an outlier",
+    "reorder_window": "Plots wait this long [s] behind the newest so interleaved radar batches sort",
+    "release_step": "Held plots are processed in steps of this many seconds (fixed time grid)",
+}
+
+
+class BiasEstimatorNode(Node):
+    """One node, one estimator; all callbacks run in the default single-threaded executor."""
+
+    def __init__(self) -> None:
+        super().__init__("bias_estimator")
+        self.network = declare_network(self)
+        self.settings = self._declare_settings()
+        self.core = OnlineEstimator(self.network, self.settings)
+        self.state_file = StateFile(self.get_parameter("state_file").value)
+        self._resume()
+        self.publisher = self.create_publisher(BiasEstimate, "bias_estimate", LATCHED_QOS)
+        self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        topics = list(self.get_parameter("plot_topics").value)
+        self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._on_plots, PLOT_QOS, raw=True)
+                               for t in topics]
+        self._dirty = False
+        self._last_publish = 0.0
+        self._last_update = None  # wall time of the last closed segment
+        self._publish_timer = self.create_timer(self.get_parameter("publish_period").value, self._on_timer)
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f"estimating {', '.join(self.network.radar_ids)} from {', '.join(topics)}; "
+            f"window {self.settings.window_length:g} s")
+        self._publish(force=True)
+
+    # -- parameters -------------------------------------------------------------------------
+    def _declare_settings(self) -> EstimatorSettings:
+        d = EstimatorSettings()
+        p = self.declare_parameter
+        p("plot_topics", ["radar_plots"], describe("RadarPlotArray topics to subscribe", read_only=True))
+        p("window_length", d.window_length, describe(
+            "Sliding window [s, plot time]: segments that ended earlier than this before the newest plot "
+            "are removed", floating_point_range=[POSITIVE]))
+        p("publish_period", 1.0, describe("Period of bias_estimate publication [s]",
+                                          floating_point_range=[POSITIVE]))
+        p("min_publish_interval", 0.05, describe(
+            "Closed segments publish at once, but not more often than this [s]"))
+        p("state_file", "", describe("JSON file keeping the window across restarts ('' = none)", read_only=True))
+        p("derotate", d.derotate, describe(
+            "Linearise new segments about the current estimate (needed for biases of a degree or more)",
+            read_only=True))
+        for name in SEGMENT_KEYS:
+            p(f"segment.{name}", getattr(d.segmenter, name),
+              describe(SEGMENT_HELP[name], read_only=True, dynamic_typing=True))
+        return d.with_updates(
+            window_length=self.get_parameter("window_length").value,
+            derotate=self.get_parameter("derotate").value,
+            segmenter={n: self.get_parameter(f"segment.{n}").value for n in SEGMENT_KEYS})
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for prm in params:
+            if prm.name in ("window_length", "publish_period", "min_publish_interval"):
+                value = prm.value
+                if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                    return SetParametersResult(successful=False, reason=f"{prm.name} must be a positive number")
+        for prm in params:
+            if prm.name == "window_length":
+                self.core.set_window_length(float(prm.value))
+                self._dirty = True
+            elif prm.name == "publish_period":
+                self._publish_timer.cancel()
+                self._publish_timer = self.create_timer(float(prm.value), self._on_timer)
+        return SetParametersResult(successful=True)
+
+    # -- data -------------------------------------------------------------------------------
+    def _on_plots(self, raw: bytes) -> None:
+        try:
+            columns = cdr.decode_plot_array(raw)
+        except ValueError as exc:
+            self.core.count_rejected("undecodable_message", 1)
+            self.get_logger().warn(f"undecodable RadarPlotArray: {exc}", throttle_duration_sec=5.0)
+            return
+        closed = self.core.add_columns(columns.time, columns.radar_id, columns.target_id, columns.range,
+                                       columns.azimuth)
+        if closed:
+            self._dirty = True
+            self._last_update = time.monotonic()
+            self._publish()
+
+    def _on_timer(self) -> None:
+        self._publish(force=True)
+
+    def _publish(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_publish < self.get_parameter("min_publish_interval").value:
+            return
+        self._last_publish = now
+        if self.core.expire():
+            self._dirty = True
+        solution = self.core.solve()
+        self.publisher.publish(estimate_message(solution, self.core.newest_time))
+        if self._dirty:
+            self._save()
+            self._dirty = False
+
+    # -- state ------------------------------------------------------------------------------
+    def _resume(self) -> None:
+        try:
+            state = self.state_file.load()
+        except ValueError as exc:
+            moved = self.state_file.set_aside()
+            self.get_logger().error(f"state file not trusted ({exc}); moved to {moved}, starting empty")
+            return
+        if state is None:
+            return
+        try:
+            self.core.restore(state)
+        except ValueError as exc:
+            moved = self.state_file.set_aside()
+            self.get_logger().error(f"state file not trusted ({exc}); moved to {moved}, starting empty")
+            self.core = OnlineEstimator(self.network, self.settings)
+            return
+        self.get_logger().info(f"resumed {self.core.segment_count} segments from {self.state_file.path}")
+
+    def _save(self) -> None:
+        try:
+            self.state_file.save(self.core.snapshot())
+        except OSError as exc:
+            self.get_logger().error(f"cannot write state file: {exc}", throttle_duration_sec=30.0)
+
+    def close(self) -> None:
+        """Keep what was learnt: called on shutdown by spin_node."""
+        if self._dirty:
+            self._save()
+
+    # -- health -----------------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        stats = self.core.statistics()
+        solution = self.core.solve()
+        age = math.inf if self._last_update is None else time.monotonic() - self._last_update
+        rejected = {f"rejected.{k}": v for k, v in sorted(stats["rejected"].items())}
+        plots = diagnostic("bias_estimator: plots", DiagnosticStatus.WARN if rejected else DiagnosticStatus.OK,
+                           f"{stats['accepted']} accepted, {sum(stats['rejected'].values())} rejected",
+                           {"accepted": stats["accepted"], **rejected})
+        segments = diagnostic("bias_estimator: segments", DiagnosticStatus.OK,
+                              f"{stats['open_segments']} open, {solution.segment_count} in window",
+                              {"open": stats["open_segments"], "in_window": solution.segment_count,
+                               **{f"closed.{k}": v for k, v in sorted(stats["segments"].items())}})
+        observable = [rid for rid, ok in zip(solution.radar_ids, solution.observable) if ok]
+        level = DiagnosticStatus.OK if len(observable) == len(solution.radar_ids) else DiagnosticStatus.WARN
+        estimate = diagnostic("bias_estimator: estimate", level,
+                              f"{len(observable)}/{len(solution.radar_ids)} radars observable",
+                              {"observable": ",".join(observable) or "none",
+                               "last_update_age_s": f"{age:.1f}", "accuracy_rad2": solution.accuracy})
+        self.diagnostics.publish(diagnostic_array(self, [plots, segments, estimate]))
+
+
+def estimate_message(solution: BiasSolution, newest_time: float | None) -> BiasEstimate:
+    """BiasEstimate from a BiasSolution (interfaces.md); stamp = newest plot used."""
+    msg = BiasEstimate()
+    if newest_time is not None and math.isfinite(newest_time):
+        sec = math.floor(newest_time)
+        msg.header.stamp.sec = int(sec)
+        msg.header.stamp.nanosec = min(int(round((newest_time - sec) * 1e9)), 999_999_999)
+    msg.radar_ids = list(solution.radar_ids)
+    msg.azimuth_bias = np.asarray(solution.azimuth_bias, dtype=float).tolist()
+    msg.covariance = np.asarray(solution.covariance, dtype=float).ravel().tolist()
+    msg.observable = [bool(b) for b in solution.observable]
+    msg.segment_count = int(solution.segment_count)
+    msg.plot_count = int(solution.plot_count)
+    msg.accuracy = float(solution.accuracy)
+    return msg
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin_node(BiasEstimatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,63 @@
+"""Node processes: an executable of this package started with --ros-args, output kept in a log.
+
+There is no ros2 launch here: the demo and the process-level tests start nodes with this.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import yaml
+
+BIN = Path(sys.executable).parent
+UNBUFFERED = {"RCUTILS_LOGGING_BUFFERED_STREAM": "0", "PYTHONUNBUFFERED": "1"}  # logs reach the file at once
+
+
+class NodeProcess:
+    """A node executable run as a child process; stop() ends it (SIGINT, then SIGKILL)."""
+
+    def __init__(self, executable: str, params_files: list[Path] = (), params: dict | None = None,
+                 remaps: dict | None = None, env: dict | None = None, node_name: str | None = None) -> None:
+        self.log = tempfile.NamedTemporaryFile(prefix=f"{executable}-", suffix=".log", delete=False)
+        args = [str(BIN / executable), "--ros-args"]
+        files = [str(f) for f in params_files]
+        if params:
+            # `-p` is a /** rule and loses to a /**/<node> section of a parameter file; a later
+            # file's section of the same name wins, so overrides go in a file of their own.
+            files.append(self._overrides_file(node_name or executable, params))
+        for f in files:
+            args += ["--params-file", f]
+        for k, v in (remaps or {}).items():
+            args += ["-r", f"{k}:={v}"]
+        self.args = args
+        self.proc = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT,
+                                     env={**os.environ, **UNBUFFERED, **(env or {})}, start_new_session=True)
+
+    def _overrides_file(self, node: str, params: dict) -> str:
+        path = Path(self.log.name).with_suffix(".params.yaml")
+        path.write_text(yaml.safe_dump({f"/**/{node}": {"ros__parameters": params}}))
+        return str(path)
+
+    def output(self) -> str:
+        return Path(self.log.name).read_text(errors="replace")
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        self.stop(signal.SIGKILL)

@@ -1,0 +1,126 @@
+"""synthetic_radars: the configured radars, simulated, publishing RadarPlotArray per scan sector.
+
+Rotating antennas, aircraft on straight legs joined by coordinated turns, exact polar noise,
+configured true biases (core.simulator). Seeded, so a run is reproducible. Simulated time runs
+`time_scale` times faster than the wall clock; plot stamps are simulated time from `start_time`.
+The true biases are published latched on `true_bias` (BiasEstimate, zero covariance).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.node import Node
+
+from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
+
+from ..core.plots import PlotBatch
+from ..core.simulator import Scenario, Simulator, scan_batches
+from ..io import cdr
+from .common import DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, declare_network, describe, diagnostic, \
+    diagnostic_array, spin_node
+
+
+CHUNK = 30.0  # simulated seconds generated at a time (simulate(..., chunk_duration=CHUNK) gives the same plots)
+
+
+class SyntheticRadars(Node):
+
+    def __init__(self) -> None:
+        super().__init__("synthetic_radars")
+        self.network = declare_network(self)
+        p = self.declare_parameter
+        m = len(self.network)
+        bias = p("true_azimuth_bias", [0.0] * m, describe("True λ_k [rad], in radar_ids order", True)).value
+        start = p("start_time", 0.0, describe("Stamp of simulated t = 0 [s, epoch]; 0 = wall clock now", True)).value
+        self.time_scale = p("time_scale", 1.0, describe("Simulated seconds per wall second", True)).value
+        self.duration = p("duration", 0.0, describe("Simulated seconds to publish (0 = forever)", True)).value
+        self.max_rate = p("max_plot_rate", 50000.0, describe(
+            "Cap on published plots per wall second: paces bursts so reliable DDS loses nothing", True)).value
+        self.sectors = p("sectors_per_scan", 8, describe("RadarPlotArray messages per antenna revolution", True)).value
+        per_radar = p("per_radar_topics", False, describe(
+            "Publish radar k on '<topic>/<id>' instead of one topic", True)).value
+        topic = p("topic", "radar_plots", describe("Plot topic", True)).value
+        self.wait_subscribers = p("wait_for_subscribers", 0, describe(
+            "Hold simulated time at 0 until this many subscribers match the plot topic", True)).value
+        scenario = Scenario(
+            network=self.network, azimuth_bias=np.asarray(bias, dtype=float),
+            n_targets=p("n_targets", 20, describe("Aircraft in the air", True)).value,
+            duration=0.0, seed=p("seed", 1, describe("Master seed of the scenario", True)).value,
+            turn_fraction=p("turn_fraction", 0.0, describe("Share of flight time in turns", True)).value,
+            detection_probability=p("detection_probability", 1.0, describe("P_D per beam crossing", True)).value,
+            gross_error_probability=p("gross_error_probability", 0.0, describe(
+                "Share of plots with a gross error", True)).value,
+            t0=float(start) if start > 0 else float(math.floor(time.time())))
+        self.true_bias = scenario.azimuth_bias
+        self.t0 = scenario.t0
+        self.simulator = Simulator(scenario)
+        self.chunks = self.simulator.chunks(chunk_duration=CHUNK, until=self.duration or None)
+        self.pending: deque[tuple[int, PlotBatch]] = deque()
+        self.publishers_ = ([self.create_publisher(RadarPlotArray, f"{topic}/{rid}", PLOT_QOS)
+                             for rid in self.network.radar_ids] if per_radar
+                            else [self.create_publisher(RadarPlotArray, topic, PLOT_QOS)] * m)
+        truth = self.create_publisher(BiasEstimate, "true_bias", LATCHED_QOS)
+        truth.publish(BiasEstimate(radar_ids=self.network.radar_ids, azimuth_bias=self.true_bias.tolist(),
+                                   covariance=[0.0] * (m * m), observable=[True] * m))
+        self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.sim_time = 0.0
+        self.published = 0
+        self.finished = False
+        self._wall = time.monotonic()
+        self.create_timer(0.01, self._tick)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(f"simulating {scenario.n_targets} aircraft for {', '.join(self.network.radar_ids)}"
+                               f" at ×{self.time_scale:g}, seed {scenario.seed}")
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        dt, self._wall = now - self._wall, now
+        if self.wait_subscribers and self.publishers_[0].get_subscription_count() < self.wait_subscribers:
+            return
+        budget = int(self.max_rate * dt) + 1
+        self.sim_time += dt * self.time_scale
+        while budget > 0:
+            if not self.pending and not self._refill():
+                break
+            k, batch = self.pending[0]
+            if batch.time[-1] - self.t0 > self.sim_time:
+                break
+            self.pending.popleft()
+            self.publishers_[k].publish(self._encode(k, batch))
+            self.published += len(batch)
+            budget -= len(batch)
+        if self.duration and self.finished and not self.pending:
+            self.sim_time = min(self.sim_time, self.duration)
+
+    def _refill(self) -> bool:
+        chunk = next(self.chunks, None)
+        if chunk is None:
+            self.finished = True
+            return False
+        self.pending.extend(scan_batches(chunk[0], self.network, self.sectors))
+        return True
+
+    def _encode(self, k: int, batch: PlotBatch) -> bytes:
+        stamps = cdr.seconds_to_ns(batch.time)
+        return cdr.encode_plot_array(stamps, np.full(len(batch), self.network.radar_ids[k]), batch.target,
+                                     batch.range, batch.azimuth, header_stamp_ns=int(stamps[-1]))
+
+    def _publish_diagnostics(self) -> None:
+        done = self.finished and not self.pending
+        status = diagnostic("synthetic_radars", DiagnosticStatus.OK, "finished" if done else "publishing",
+                            {"plots_published": self.published, "simulated_time_s": f"{self.sim_time:.1f}",
+                             "pending_messages": len(self.pending)})
+        self.diagnostics.publish(diagnostic_array(self, [status]))
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin_node(SyntheticRadars, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

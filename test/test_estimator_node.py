@@ -1,0 +1,198 @@
+"""Launch-style tests of the live estimator (issue 3): real node processes talking over DDS.
+
+synthetic_radars and bias_estimator run as child processes with the Novosibirsk parameter
+file; this test process listens to the latched bias_estimate. Simulated time runs fast.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, requires_ros
+
+pytestmark = requires_ros
+
+CONFIG = ROOT / "config" / "novosibirsk.yaml"
+START = 1.8e9
+TRUE_BIAS = np.array([0.005236, -0.003491, 0.004363, -0.006109])  # as in the config file
+
+
+@pytest.fixture
+def ros():
+    import rclpy
+    from rclpy.node import Node
+
+    from radar_bias_msgs.msg import BiasEstimate
+    from radar_bias_ros.nodes.common import LATCHED_QOS
+
+    rclpy.init()
+    node = Node("estimator_test_listener")
+    node.estimates = []
+    node.create_subscription(BiasEstimate, "bias_estimate", node.estimates.append, LATCHED_QOS)
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def spin(node):
+    import rclpy
+    return lambda t: rclpy.spin_once(node, timeout_sec=t)
+
+
+def solution_of(msg):
+    m = len(msg.radar_ids)
+    cov = np.asarray(msg.covariance, dtype=float).reshape(m, m)
+    return np.asarray(msg.azimuth_bias, dtype=float), np.sqrt(np.diag(cov))
+
+
+def stamp(msg) -> float:
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+def run_scenario(ros, tmp_path, *, duration, n_targets=30, turn_fraction=0.0, seed=5, extra=None,
+                 estimator_params=None):
+    """Publish a scenario into a fresh estimator; returns (estimator process, last estimate)."""
+    from launch_utils import NodeProcess, wait_for
+
+    est = NodeProcess("bias_estimator", [CONFIG], params={"state_file": str(tmp_path / "state.json"),
+                                                          **(estimator_params or {})})
+    syn = NodeProcess("synthetic_radars", [CONFIG], params={
+        "time_scale": 120.0, "duration": duration, "start_time": START, "seed": seed, "n_targets": n_targets,
+        "turn_fraction": turn_fraction, "wait_for_subscribers": 1, **(extra or {})})
+    try:
+        end = START + duration - 20.0
+        wait_for(lambda: ros.estimates and stamp(ros.estimates[-1]) >= end and ros.estimates[-1].segment_count,
+                 timeout=duration / 120.0 + 60.0, spin=spin(ros), what="the estimate at the end of the run",
+                 procs=[est, syn])
+    finally:
+        syn.stop()
+    return est, ros.estimates[-1]
+
+
+def reference_sigma(duration, seed, n_targets, turn_fraction, t_from, t_to):
+    """σ_k from the GLS over the true straight legs of the same plots (the yardstick)."""
+    from radar_bias_ros.core.simulator import Scenario, reference_information, simulate
+    from radar_bias_ros.io.config import load_network
+    from radar_bias_ros.nodes.synthetic_radars import CHUNK
+
+    net = load_network(CONFIG)
+    scenario = Scenario(net, TRUE_BIAS, n_targets=n_targets, duration=duration, seed=seed,
+                        turn_fraction=turn_fraction, t0=START)
+    plots, truth = simulate(scenario, chunk_duration=CHUNK)
+    ref = reference_information(net, plots, truth, t_from, t_to)
+    return np.sqrt(np.diag(ref.covariance))
+
+
+@pytest.mark.parametrize("turn_fraction", [0.0, 0.3])
+def test_converges_within_3_sigma_with_honest_sigma(ros, tmp_path, turn_fraction):
+    duration, seed, n = 900.0, 5, 30
+    est, msg = run_scenario(ros, tmp_path, duration=duration, turn_fraction=turn_fraction, seed=seed, n_targets=n)
+    try:
+        lam, sigma = solution_of(msg)
+        assert all(msg.observable)
+        assert np.all(np.abs(lam - TRUE_BIAS) < 3 * sigma), (lam - TRUE_BIAS) / sigma
+        ref = reference_sigma(duration, seed, n, turn_fraction, START, stamp(msg) + 1e-6)
+        ratio = sigma / ref
+        # below 0.9: plots in turns were taken as straight; above 1.5: good legs were thrown away
+        assert np.all(ratio >= 0.9), ratio
+        if turn_fraction == 0.0:
+            assert np.all(ratio <= 1.5), ratio
+    finally:
+        est.stop()
+
+
+def test_restarted_estimator_resumes_from_state_file(ros, tmp_path):
+    from launch_utils import NodeProcess, wait_for
+
+    est, before = run_scenario(ros, tmp_path, duration=300.0, n_targets=20)
+    wait_for(lambda: (tmp_path / "state.json").exists(), 10, spin(ros), "the state file", [est])
+    time.sleep(1.5)  # the last periodic publication has saved the last closed segments
+    before = ros.estimates[-1]
+    est.stop(signal.SIGKILL)
+    spin(ros)(1.0)  # drain what the killed node had sent
+    ros.estimates.clear()
+    again = NodeProcess("bias_estimator", [CONFIG], params={"state_file": str(tmp_path / "state.json")})
+    try:
+        wait_for(lambda: "resumed" in again.output() and bool(ros.estimates), 20, spin(ros),
+                 "the resumed estimate", [again])
+        after = ros.estimates[-1]
+        assert after.segment_count == before.segment_count > 0
+        assert after.plot_count == before.plot_count
+        assert list(after.azimuth_bias) == list(before.azimuth_bias)
+        assert list(after.covariance) == list(before.covariance)
+        assert "resumed" in again.output()
+    finally:
+        again.stop()
+
+
+def test_corrupt_state_file_is_set_aside(ros, tmp_path):
+    from launch_utils import NodeProcess, wait_for
+
+    state = tmp_path / "state.json"
+    state.write_text('{"format": "radar_bias_ros.state", "version": 1, "sha256": "00", "payload": {}}')
+    est = NodeProcess("bias_estimator", [CONFIG], params={"state_file": str(state)})
+    try:
+        wait_for(lambda: bool(ros.estimates), 20, spin(ros), "an estimate", [est])
+        assert ros.estimates[-1].segment_count == 0
+        assert not any(ros.estimates[-1].observable)
+        assert list(tmp_path.glob("state.json.corrupt-*")), "the bad file is kept aside for inspection"
+        assert "not trusted" in est.output()
+    finally:
+        est.stop()
+
+
+def test_restarting_the_publisher_does_not_disturb_the_estimator(ros, tmp_path):
+    from launch_utils import NodeProcess, wait_for
+
+    est = NodeProcess("bias_estimator", [CONFIG])
+    common = {"time_scale": 120.0, "n_targets": 20, "wait_for_subscribers": 1}
+    syn = NodeProcess("synthetic_radars", [CONFIG], params={**common, "start_time": START, "seed": 7,
+                                                            "duration": 1200.0})
+    try:
+        wait_for(lambda: ros.estimates and stamp(ros.estimates[-1]) > START + 400, 40, spin(ros),
+                 "estimates from the first publisher", [est, syn])
+        syn.kill()  # mid-run, no goodbye
+        first = ros.estimates[-1]
+        syn = NodeProcess("synthetic_radars", [CONFIG], params={
+            **common, "start_time": stamp(first) + 60.0, "seed": 8, "duration": 600.0})
+        wait_for(lambda: stamp(ros.estimates[-1]) > stamp(first) + 500, 40, spin(ros),
+                 "estimates from the restarted publisher", [est, syn])
+        last = ros.estimates[-1]
+        assert last.segment_count > first.segment_count
+        lam, sigma = solution_of(last)
+        assert np.all(np.abs(lam - TRUE_BIAS) < 3 * sigma)
+        assert est.alive()
+    finally:
+        syn.stop()
+        est.stop()
+
+
+def test_window_length_changes_at_run_time_and_bad_values_are_refused(ros, tmp_path):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    from launch_utils import NodeProcess, wait_for
+
+    est = NodeProcess("bias_estimator", [CONFIG])
+    client = ros.create_client(SetParameters, "/bias_estimator/set_parameters")
+    try:
+        wait_for(client.service_is_ready, 20, spin(ros), "the parameter service", [est])
+
+        def set_window(value: float):
+            req = SetParameters.Request(parameters=[Parameter(name="window_length", value=ParameterValue(
+                type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
+            future = client.call_async(req)
+            wait_for(future.done, 10, spin(ros), "set_parameters", [est])
+            return future.result().results[0]
+
+        bad = set_window(-5.0)
+        assert not bad.successful and "window_length" in bad.reason
+        assert set_window(120.0).successful
+    finally:
+        est.stop()
