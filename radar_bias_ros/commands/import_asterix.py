@@ -1,0 +1,91 @@
+"""`radar-bias import-asterix FILE --config F --out BAG`: an ASTERIX recording → a rosbag2 bag.
+
+FILE is a pcap (UDP datagrams of CAT048/CAT034) or a raw ASTERIX file (data blocks back to
+back). Every CHUNK datagrams give one RadarPlotArray per radar on --topic, logged at the
+newest capture time of the chunk (raw files: at the newest plot's stamp), the messages
+asterix_bridge publishes live from a burst, so `radar-bias estimate BAG --config F` works on it. Plot stamps are I048/140 on the
+date of the pcap capture time, or on --date (required for raw files).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+
+CHUNK = 200  # datagrams per conversion (and per RadarPlotArray of each radar)
+
+HELP = "convert an ASTERIX CAT048 recording (pcap or raw) into a rosbag2 bag of RadarPlotArray"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path, help="pcap or raw ASTERIX recording")
+    p.add_argument("--config", required=True, type=Path, help="network parameter file (radars with sac/sic)")
+    p.add_argument("--out", required=True, type=Path, help="bag directory to create")
+    p.add_argument("--date", default="", help="UTC date YYYY-MM-DD of the records [default: pcap capture date]")
+    p.add_argument("--topic", default="radar_plots", help="plot topic [default radar_plots]")
+    p.add_argument("--default-altitude", type=float, default=None,
+                   help="target height [m] for plots without a valid flight level [default: skip them]")
+    p.add_argument("--no-dedupe", action="store_true", help="keep records repeated by redundant feeds")
+    p.add_argument("--port", type=int, action="append", default=None,
+                   help="pcap: keep only datagrams to this UDP port (repeatable)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing bag directory")
+    p.add_argument("--json", action="store_true", help="print the counts as one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..cli import UserError
+    from ..io import asterix as ax
+    from ..io.bag import BagWriter
+    from ..io.config import load_config
+
+    cfg = load_config(args.config)
+    if not cfg.sources:
+        raise UserError(f"{args.config}: no radar has an ASTERIX source (sac, sic)")
+    if not args.file.is_file():
+        raise UserError(f"{args.file}: no such file")
+    date = ax.parse_date(args.date)
+    if date is None and not ax.is_pcap(args.file):
+        raise UserError(f"{args.file}: a raw ASTERIX file has no capture time: give --date YYYY-MM-DD")
+    pipe = ax.AsterixToPlots(cfg.network, ax.geometry_from_config(cfg), cfg.sources, date=date,
+                             default_altitude=args.default_altitude, dedupe=not args.no_dedupe)
+    reading: Counter = Counter()
+    writer = None
+    messages = 0
+    try:
+        wanted = (d for d in ax.read_recording(args.file, reading) if _wanted(d, args.port, reading))
+        for chunk in ax.chunked(wanted, CHUNK):
+            batch = pipe.process_many(chunk)
+            captured = [d.capture_time for d in chunk if d.capture_time is not None]
+            for _, part in ax.split_by_radar(batch):
+                if writer is None:
+                    writer = BagWriter(args.out, overwrite=args.overwrite,
+                                       custom_data={"source": f"asterix:{args.file.name}"})
+                log_time = max(captured) if captured else float(part.time.max())
+                writer.write_plot_batch(args.topic, int(round(log_time * 1e9)), part, cfg.network)
+                messages += 1
+    finally:
+        if writer is not None:
+            writer.close()
+    counts = Counter(pipe.counts)
+    counts.update(reading)
+    report = {"plots": int(counts["plots"]), "messages": messages, "cat048_records": int(counts["cat048_records"]),
+              "datagrams": int(counts["datagrams"]), "skipped": ax.skipped(counts), "out": str(args.out)}
+    if writer is None:
+        raise UserError(f"{args.file}: no plot for the configured radars "
+                        f"({report['cat048_records']} CAT048 records; skipped {report['skipped']})")
+    if args.json:
+        print(json.dumps(report))
+    else:
+        skipped = ", ".join(f"{k} {v}" for k, v in report["skipped"].items()) or "none"
+        print(f"wrote {report['plots']} plots in {messages} messages to {args.out} "
+              f"({report['cat048_records']} CAT048 records; skipped: {skipped})")
+    return 0
+
+
+def _wanted(datagram, ports: list[int] | None, counts: Counter) -> bool:
+    if ports and datagram.port not in ports:
+        counts["other_port"] += 1
+        return False
+    return True
