@@ -84,7 +84,8 @@ class BiasEstimatorNode(Node):
             read_only=True))
         for name in SEGMENT_KEYS:
             p(f"segment.{name}", getattr(d.segmenter, name),
-              describe(SEGMENT_HELP[name], read_only=True, dynamic_typing=True))
+              describe(SEGMENT_HELP.get(name, f"see core.segmenter.SegmenterConfig.{name}"),
+                       read_only=True, dynamic_typing=True))
         return d.with_updates(
             window_length=self.get_parameter("window_length").value,
             derotate=self.get_parameter("derotate").value,
