@@ -11,10 +11,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
 
 HELP = "run synthetic radars, the estimator and the accuracy server live; plot the convergence"
 

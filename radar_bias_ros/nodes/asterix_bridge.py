@@ -30,8 +30,7 @@ from radar_bias_msgs.msg import RadarPlotArray
 from ..core.plots import PlotBatch
 from ..io import asterix as ax
 from ..io import cdr
-from ..io.config import network_config_from_parameters
-from .common import (DIAGNOSTICS_QOS, PLOT_QOS, RADAR_KEYS, declare_network, describe, diagnostic,
+from .common import (DIAGNOSTICS_QOS, PLOT_QOS, declare_network, describe, diagnostic,
                      diagnostic_array, spin_node)
 
 TICK = 0.02                 # [s] period of the socket drain / replay timer (plots wait ≤ this)
@@ -45,8 +44,8 @@ class AsterixBridge(Node):
 
     def __init__(self) -> None:
         super().__init__("asterix_bridge")
-        self.network = declare_network(self)
-        config = self._network_config()
+        config = declare_network(self)
+        self.network = config.network
         s = self._declare_settings()
         sources = dict(config.sources)
         sources.update(ax.parse_source_map(s["source_map"], self.network.radar_ids))
@@ -92,17 +91,6 @@ class AsterixBridge(Node):
                                f"onto {self.publisher.topic_name}")
 
     # -- parameters -------------------------------------------------------------------------
-    def _network_config(self):
-        """NetworkConfig (origin, sources, geodetic sites) of the parameters declare_network declared."""
-        flat = {"radar_ids": list(self.network.radar_ids)}
-        names = ["origin.latitude", "origin.longitude"] + [f"radars.{rid}.{key}" for rid in self.network.radar_ids
-                                                           for key in RADAR_KEYS]
-        for name in names:
-            value = self.get_parameter(name).value
-            if value is not None:
-                flat[name] = value
-        return network_config_from_parameters(flat, "asterix_bridge parameters")
-
     def _declare_settings(self) -> dict:
         p = self.declare_parameter
         d = {

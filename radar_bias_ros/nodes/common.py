@@ -12,8 +12,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..core.network import Network
-from ..io.config import network_from_parameters
+from ..io.config import NetworkConfig, network_config_from_parameters
 
 # Plots: reliable with a deep queue, so a paced feed loses nothing while the estimator works
 # (measured: bench/bench_estimator_node.py). Sensor-data best effort would drop plots silently.
@@ -32,8 +31,8 @@ def describe(text: str, read_only: bool = False, **kwargs) -> ParameterDescripto
     return ParameterDescriptor(description=text, read_only=read_only, **kwargs)
 
 
-def declare_network(node: Node) -> Network:
-    """Declare radar_ids, origin.* and radars.<id>.* (interfaces.md) and build the Network.
+def declare_network(node: Node) -> NetworkConfig:
+    """Declare radar_ids, origin.* and radars.<id>.* (interfaces.md); the network configuration.
 
     Raises ValueError (from the config layer) with a one-line reason when the network is invalid.
     """
@@ -47,7 +46,8 @@ def declare_network(node: Node) -> Network:
     for rid in ids:
         for key in RADAR_KEYS:
             flat[f"radars.{rid}.{key}"] = node.declare_parameter(f"radars.{rid}.{key}", None, anything).value
-    return network_from_parameters({k: v for k, v in flat.items() if v is not None})
+    return network_config_from_parameters({k: v for k, v in flat.items() if v is not None},
+                                          f"{node.get_name()} parameters")
 
 
 def diagnostic(name: str, level: bytes, message: str, values: dict) -> DiagnosticStatus:

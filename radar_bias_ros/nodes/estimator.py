@@ -45,7 +45,7 @@ class BiasEstimatorNode(Node):
 
     def __init__(self) -> None:
         super().__init__("bias_estimator")
-        self.network = declare_network(self)
+        self.network = declare_network(self).network
         self.settings = self._declare_settings()
         self.core = OnlineEstimator(self.network, self.settings)
         self.state_file = StateFile(self.get_parameter("state_file").value)

@@ -32,7 +32,7 @@ class SyntheticRadars(Node):
 
     def __init__(self) -> None:
         super().__init__("synthetic_radars")
-        self.network = declare_network(self)
+        self.network = declare_network(self).network
         p = self.declare_parameter
         m = len(self.network)
         bias = p("true_azimuth_bias", [0.0] * m, describe("True λ_k [rad], in radar_ids order", True)).value
