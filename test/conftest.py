@@ -1,7 +1,6 @@
 """Test session set-up: every DDS participant of this run stays on loopback, in a domain of its own."""
 
 import os
-import sys
 from pathlib import Path
 
 import pytest

@@ -6,8 +6,6 @@ file; this test process listens to the latched bias_estimate. Simulated time run
 
 from __future__ import annotations
 
-import json
-import math
 import signal
 import time
 
