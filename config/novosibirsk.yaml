@@ -77,16 +77,24 @@
     # JSON file keeping the closed segments across restarts ('' = none). A corrupt file is
     # reported and renamed *.corrupt-<time>, never trusted.
     state_file: ""
-    # Straight-segment detection (core/segmenter.py). Defaults suit en-route traffic.
+    # Straight-segment detection (core/segmenter.py). Defaults suit en-route traffic,
+    # σφ ≈ 0.08°; measured on 100 aircraft over 30 min of the Novosibirsk network.
     segment:
-      epsilon: 0.15           # paper's ε: segment closes when a radar's range changed by this fraction
-      delta: 0.15             # paper's δ: ... or when e1/e2 of a radar turned by this angle [rad]
-      max_gap: 30.0           # ... or after this long without a plot of the aircraft [s]
-      max_duration: 300.0     # longest segment [s]
-      significance: 0.01      # false-alarm probability of the χ² manoeuvre test
-      outlier_gate: 0.0001    # false-alarm probability of the gross-error gate on one plot
-      min_plots_per_radar: 5  # plots a radar needs in a segment to count
-      min_radars: 2           # radars a segment needs (one radar cannot see its own bias)
+      epsilon: 0.3              # paper's ε: segment closes when a radar's range changed by this fraction
+      delta: 0.3                # paper's δ: ... or when e1/e2 of a radar turned by this angle [rad]
+                                # (the GLS uses each plot's own geometry, so larger segments cost no bias)
+      max_gap: 30.0             # ... or after this long without a plot of the aircraft [s] (3 scans of 10 s)
+      max_duration: 300.0       # longest segment [s]
+      min_duration: 30.0        # shorter segments are dropped: pieces between manoeuvre cuts in turns are short
+      significance: 0.01        # false-alarm probability of the χ² test of a whole segment's straight-line fit
+      manoeuvre_window: 12.0    # the last 12 s of plots are tested on every plot: catches a turn's onset
+      window_significance: 0.001
+      outlier_gate: 0.0001      # false-alarm probability of the gross-error gate on one plot
+      outlier_lookahead: 3      # following plots that must fit for a failing plot to be an outlier
+      min_plots_per_radar: 5    # plots a radar needs in a segment to count
+      min_radars: 2             # radars a segment needs (one radar cannot see its own bias)
+      reorder_window: 15.0      # plots wait this long [s] so batches of different radars interleave in order
+      release_step: 5.0         # held plots are processed on a fixed 5 s grid (deterministic)
 
 /**/synthetic_radars:
   ros__parameters:

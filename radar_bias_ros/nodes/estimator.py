@@ -37,6 +37,9 @@ SEGMENT_HELP = {
     "outlier_lookahead": "Following plots that must fit for a failing plot to count as an outlier",
     "reorder_window": "Plots wait this long [s] behind the newest so interleaved radar batches sort",
     "release_step": "Held plots are processed in steps of this many seconds (fixed time grid)",
+    "min_duration": "Segments shorter than this [s] are dropped (pieces between manoeuvre cuts in turns)",
+    "manoeuvre_window": "The chi-square increment of the last this-many seconds is tested on every plot [s]",
+    "window_significance": "False-alarm probability of that window test (a turn's onset)",
 }
 
 
@@ -84,7 +87,7 @@ class BiasEstimatorNode(Node):
             read_only=True))
         for name in SEGMENT_KEYS:
             p(f"segment.{name}", getattr(d.segmenter, name),
-              describe(SEGMENT_HELP.get(name, f"see core.segmenter.SegmenterConfig.{name}"),
+              describe(SEGMENT_HELP[name],
                        read_only=True, dynamic_typing=True))
         return d.with_updates(
             window_length=self.get_parameter("window_length").value,
