@@ -61,3 +61,9 @@ class NodeProcess:
 
     def kill(self) -> None:
         self.stop(signal.SIGKILL)
+
+    def __del__(self) -> None:
+        # the log and override files are for a failing run to show; they go with the object
+        if getattr(self, "proc", None) is not None and self.proc.poll() is not None:
+            for path in (Path(self.log.name), Path(self.log.name).with_suffix(".params.yaml")):
+                path.unlink(missing_ok=True)
