@@ -1,0 +1,215 @@
+"""`radar-bias estimate BAG --config F [--json] [--out ESTIMATES_BAG]`: offline bias estimation.
+
+BAG is a rosbag2 directory (one or several .mcap files, read in order as one stream; any
+metadata version) or a bare .mcap. Plots come from every RadarPlotArray/RadarPlot channel in
+log-time order (io.bag). The estimator is the live node's (core.estimator.OnlineEstimator,
+settings from the config's `bias_estimator` section): add_columns() once per recorded message,
+in log order, exactly as bias_estimator does per received message, then flush() at the end of
+the log (--no-flush keeps the open segments open, as a still-running node has them). So the
+result equals the live node's for the same plots.
+
+--out writes the sequence of estimates into a bag: a BiasEstimate on /bias_estimate after
+every message that closed segments (and after the final flush), stamped and logged at the
+newest plot time. A damaged or truncated file gives a one-line warning on stderr; everything
+before the damage is used and the result is still printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+HELP = "estimate the azimuth biases offline from a bag directory or an .mcap file"
+ESTIMATE_TOPIC = "/bias_estimate"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bag", type=Path, help="rosbag2 directory (split or not) or a bare .mcap")
+    p.add_argument("--config", required=True, type=Path, help="network parameter file")
+    p.add_argument("--json", action="store_true", help="print the estimate as one JSON object (interfaces.md)")
+    p.add_argument("--out", type=Path, default=None, metavar="ESTIMATES_BAG",
+                   help="also write the sequence of BiasEstimate messages into this bag directory")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out bag")
+    p.add_argument("--window", type=float, default=None, metavar="S",
+                   help="sliding window [s of plot time] [config bias_estimator.window_length, else 3600]")
+    p.add_argument("--no-flush", action="store_true",
+                   help="do not close the open segments at the end of the log (as a live node still running)")
+    p.add_argument("--quiet", action="store_true", help="no progress line (shown only on a terminal, > 2 s)")
+
+
+@dataclass
+class OfflineResult:
+    """What an offline run produced: the solution and the counters around it.
+
+    solution: core.information.BiasSolution; newest_time: newest plot [s, epoch] or None;
+    statistics: OnlineEstimator.statistics(); messages/plots read; unknown_radars: id → plots;
+    warnings: one-line reader warnings; estimates_written: BiasEstimate messages in --out;
+    decode_s / estimate_s: wall time reading+decoding / inside the estimator [s].
+    """
+
+    solution: object
+    newest_time: float | None
+    statistics: dict
+    messages: int = 0
+    plots: int = 0
+    unknown_radars: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    estimates_written: int = 0
+    decode_s: float = 0.0
+    estimate_s: float = 0.0
+
+
+def estimator_settings(params: dict, window: float | None = None):
+    """EstimatorSettings of the `bias_estimator` node section, --window overriding window_length."""
+    from ..core.estimator import EstimatorSettings
+
+    settings = EstimatorSettings.from_parameters(params)
+    if window is not None:
+        if not (math.isfinite(window) and window > 0):
+            raise ValueError(f"--window must be a positive number of seconds, got {window}")
+        settings = settings.with_updates(window_length=window)
+    return settings
+
+
+def estimate_message(solution, newest_time: float | None):
+    """cdr.BiasEstimateMsg of a BiasSolution, stamped at the newest plot (0 when none)."""
+    from ..io import cdr
+
+    stamp = int(cdr.seconds_to_ns(np.array([newest_time]))[0]) if newest_time is not None else 0
+    return cdr.BiasEstimateMsg(stamp_ns=stamp, radar_ids=list(solution.radar_ids),
+                               azimuth_bias=np.asarray(solution.azimuth_bias, float),
+                               covariance=np.asarray(solution.covariance, float),
+                               observable=np.asarray(solution.observable, bool),
+                               segment_count=int(solution.segment_count), plot_count=int(solution.plot_count),
+                               accuracy=float(solution.accuracy))
+
+
+def _unknown_ids(network, radar_id: np.ndarray, into: dict) -> None:
+    ids, counts = np.unique(radar_id, return_counts=True)
+    for rid, n in zip(ids.tolist(), counts.tolist()):
+        if network.indices([rid])[0] < 0:
+            into[rid] = into.get(rid, 0) + n
+
+
+def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overwrite: bool = False,
+                 flush: bool = True, progress: bool = True) -> OfflineResult:
+    """Run OnlineEstimator over every plot message of `bag` in log order (see module doc)."""
+    from ..core.estimator import OnlineEstimator
+    from ..io.bag import BagWarning, BagWriter, open_bag
+
+    reader = open_bag(bag)
+    core = OnlineEstimator(network, settings)
+    writer = BagWriter(out, overwrite=overwrite, custom_data={"source": f"radar-bias estimate {bag}"}) \
+        if out is not None else None
+    result = OfflineResult(None, None, {})
+    start = time.perf_counter()
+
+    def emit() -> None:
+        if writer is not None:
+            msg = estimate_message(core.solve(), core.newest_time)
+            writer.write_estimate(ESTIMATE_TOPIC, msg.stamp_ns, msg)
+            result.estimates_written += 1
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", BagWarning)  # reported once each, as one line, below
+            for m in reader.plot_messages(progress=progress):
+                t0 = time.perf_counter()
+                unknown_before = core.rejected["unknown_radar"]
+                closed = core.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range,
+                                          m.plots.azimuth)
+                if core.rejected["unknown_radar"] != unknown_before:
+                    _unknown_ids(network, m.plots.radar_id, result.unknown_radars)
+                if closed:
+                    emit()
+                result.estimate_s += time.perf_counter() - t0
+                result.messages += 1
+                result.plots += len(m.plots)
+            t0 = time.perf_counter()
+            if flush and core.flush():
+                emit()
+            result.estimate_s += time.perf_counter() - t0
+    finally:
+        if writer is not None:
+            writer.close()
+    result.decode_s = time.perf_counter() - start - result.estimate_s
+    result.solution = core.solve()
+    result.newest_time = core.newest_time
+    result.statistics = core.statistics()
+    result.warnings = list(reader.warnings)
+    return result
+
+
+# --------------------------------------------------------------------------- output
+
+
+def _fmt(value: float, scale: float, spec: str) -> str:
+    """value·scale formatted by spec; '—' right-aligned to the same width when not finite."""
+    width = int("".join(ch for ch in spec.split(".")[0] if ch.isdigit()) or 0)
+    return format(value * scale, spec) if math.isfinite(value) else "—".rjust(width)
+
+
+def report_lines(result: OfflineResult, truth: dict | None = None) -> list[str]:
+    """The human report: one row per radar (λ̂ [mrad, deg], σ, observable; truth and error/σ
+    when a ground truth is known), then segment, plot and rejection counts."""
+    sol = result.solution
+    sigma = np.sqrt(np.where(np.isfinite(np.diag(sol.covariance)), np.diag(sol.covariance), np.nan))
+    true = None
+    if truth is not None:
+        lookup = dict(zip(truth.get("radar_ids", []), truth.get("azimuth_bias", [])))
+        true = [lookup.get(rid) for rid in sol.radar_ids]
+    head = f"{'radar':<14} {'λ̂ [mrad]':>10} {'λ̂ [deg]':>10} {'σ [mrad]':>9} {'σ [deg]':>8} {'observable':>10}"
+    if true is not None:
+        head += f" {'true [mrad]':>11} {'error/σ':>8}"
+    lines = [head]
+    for k, rid in enumerate(sol.radar_ids):
+        lam, s = float(sol.azimuth_bias[k]), float(sigma[k])
+        row = (f"{rid:<14} {_fmt(lam, 1e3, '+10.4f')} {_fmt(lam, 180 / math.pi, '+10.5f')} "
+               f"{_fmt(s, 1e3, '9.4f')} {_fmt(s, 180 / math.pi, '8.5f')} {'yes' if sol.observable[k] else 'no':>10}")
+        if true is not None:
+            t = true[k]
+            err = (lam - t) / s if t is not None and math.isfinite(lam) and s > 0 else math.nan
+            row += f" {_fmt(t if t is not None else math.nan, 1e3, '+11.4f')} {_fmt(err, 1.0, '+8.2f')}"
+        lines.append(row)
+    stats = result.statistics
+    closed = ", ".join(f"{k} {v}" for k, v in sorted(stats["segments"].items()) if v) or "none"
+    rejected = ", ".join(f"{k} {v}" for k, v in sorted(stats["rejected"].items()) if v) or "none"
+    acc = f"{sol.accuracy:.3e} rad²" if math.isfinite(sol.accuracy) else "— (nothing observable)"
+    lines.append(f"segments in window: {sol.segment_count} ({sol.plot_count} plots); accuracy J = {acc}")
+    lines.append(f"read {result.messages} messages, {result.plots} plots; accepted {stats['accepted']}; "
+                 f"segments closed: {closed}; open at the end: {stats['open_segments']}")
+    lines.append(f"rejected plots: {rejected}")
+    if result.unknown_radars:
+        ids = ", ".join(f"{rid!r} ({n})" for rid, n in sorted(result.unknown_radars.items()))
+        lines.append(f"unknown radar ids (plots rejected): {ids}")
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..io.config import load_config
+    from .simulate import load_ground_truth
+
+    cfg = load_config(args.config, node_name="bias_estimator")
+    settings = estimator_settings(cfg.parameters, args.window)
+    result = estimate_bag(args.bag, cfg.network, settings, out=args.out, overwrite=args.overwrite,
+                          flush=not args.no_flush, progress=not args.quiet)
+    for w in result.warnings:
+        print(f"radar-bias estimate: warning: {w}", file=sys.stderr)
+    if result.unknown_radars and args.json:
+        ids = ", ".join(f"{rid} ({n} plots)" for rid, n in sorted(result.unknown_radars.items()))
+        print(f"radar-bias estimate: warning: plots of unknown radars rejected: {ids}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(result.solution.to_json_dict()))
+    else:
+        print("\n".join(report_lines(result, load_ground_truth(args.bag))))
+        if args.out is not None:
+            print(f"wrote {result.estimates_written} estimates to {args.out}")
+    return 0

@@ -1,0 +1,181 @@
+"""`radar-bias replay BAG [--rate R | --fast]`: publish a log's plots on their topics, in order.
+
+Every plot message of BAG (io.bag: RadarPlotArray and RadarPlot channels, log-time order, a
+split bag as one stream) is published as CDR bytes (publisher.publish(bytes), no message
+objects) on its recorded topic (after --topic-prefix and --remap OLD:=NEW), with the plot QoS
+of the live nodes (nodes.common.PLOT_QOS: reliable, keep_last 1000). So bias_estimator can be
+fed from a log and sees the same messages, in the same order, as `radar-bias estimate`.
+
+Pacing: message i goes out at wall time  t_0 + (log_i − log_0) / rate  (--rate, default 1), or
+at once with --fast; in both cases never faster than --max-plot-rate plots per wall second
+(cumulative: plots sent before i / max rate), because unpaced bursts overflow the reliable
+queues and DDS then loses messages. Publishing starts once every topic has --wait-subscribers
+subscribers (within --wait-timeout), and ends after all messages are acknowledged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+import warnings
+from pathlib import Path
+
+HELP = "publish the plots of a bag on their topics at a chosen rate (feeds a live bias_estimator)"
+NODE_NAME = "radar_bias_replay"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bag", type=Path, help="rosbag2 directory (split or not) or a bare .mcap")
+    speed = p.add_mutually_exclusive_group()
+    speed.add_argument("--rate", type=float, default=1.0, help="log seconds per wall second [default 1]")
+    speed.add_argument("--fast", action="store_true", help="as fast as --max-plot-rate allows")
+    p.add_argument("--max-plot-rate", type=float, default=50_000.0,
+                   help="cap on plots published per wall second [default 50000]")
+    p.add_argument("--topic-prefix", default="", help="prepended to every recorded topic (e.g. /replay)")
+    p.add_argument("--remap", action="append", default=[], metavar="OLD:=NEW",
+                   help="publish recorded topic OLD on NEW (repeatable; applied before --topic-prefix)")
+    p.add_argument("--wait-subscribers", type=int, default=1,
+                   help="subscribers each topic needs before publishing starts [default 1; 0: none]")
+    p.add_argument("--wait-timeout", type=float, default=10.0, help="longest wait for them [s, default 10]")
+    p.add_argument("--ack-timeout", type=float, default=10.0,
+                   help="longest wait at the end for subscribers to acknowledge [s, default 10]")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def topic_map(remaps: list[str], prefix: str):
+    """Recorded topic → published topic: --remap OLD:=NEW first, then --topic-prefix."""
+    table = {}
+    for r in remaps:
+        old, sep, new = r.partition(":=")
+        if not sep or not old or not new:
+            raise ValueError(f"--remap: expected OLD:=NEW, got {r!r}")
+        table[old] = new
+    prefix = prefix.rstrip("/")
+    if prefix and not prefix.startswith("/"):
+        raise ValueError(f"--topic-prefix must start with '/', got {prefix!r}")
+
+    def name(topic: str) -> str:
+        t = table.get(topic, table.get(topic.lstrip("/"), topic))
+        return prefix + (t if t.startswith("/") else "/" + t) if prefix else t
+    return name
+
+
+class Pacer:
+    """Wall-clock schedule: message with log time L [ns] after n plots goes out at
+    start + max((L − L0)/rate, n / max_plot_rate) [s]; rate = inf means --fast."""
+
+    def __init__(self, rate: float, max_plot_rate: float) -> None:
+        if not (rate > 0):
+            raise ValueError(f"--rate must be positive, got {rate}")
+        if not (max_plot_rate > 0):
+            raise ValueError(f"--max-plot-rate must be positive, got {max_plot_rate}")
+        self.rate, self.max_plot_rate = rate, max_plot_rate
+        self.start: float | None = None
+        self.log0: int | None = None
+
+    def wait(self, log_time_ns: int, plots_before: int) -> None:
+        now = time.monotonic()
+        if self.start is None:
+            self.start, self.log0 = now, log_time_ns
+        due = plots_before / self.max_plot_rate
+        if math.isfinite(self.rate):
+            due = max(due, (log_time_ns - self.log0) * 1e-9 / self.rate)
+        delay = self.start + due - now
+        if delay > 0:
+            time.sleep(delay)
+
+
+def _wait_subscribers(publishers: dict, n: int, timeout: float) -> None:
+    from ..cli import UserError
+
+    deadline = time.monotonic() + timeout
+    while True:
+        short = [t for t, p in publishers.items() if p.get_subscription_count() < n]
+        if not short:
+            return
+        if time.monotonic() > deadline:
+            raise UserError(f"no {n} subscriber(s) on {', '.join(short)} after {timeout:g} s "
+                            f"(start the consumer first, or give --wait-subscribers 0)")
+        time.sleep(0.02)
+
+
+def replay(args: argparse.Namespace, node) -> dict:
+    """Publish the bag's plots through `node`; returns the counts and the achieved rates."""
+    from ..io import cdr
+    from ..io.bag import BagWarning, open_bag
+    from ..io.progress import Progress
+    from ..nodes.common import PLOT_QOS
+    from radar_bias_msgs.msg import RadarPlot, RadarPlotArray
+    from rclpy.duration import Duration
+
+    reader = open_bag(args.bag)
+    name = topic_map(args.remap, args.topic_prefix)
+    kinds = {c.topic: c.type_name for c in reader.channels() if c.type_name in (cdr.PLOT_ARRAY, cdr.PLOT)}
+    publishers = {t: node.create_publisher(RadarPlotArray if k == cdr.PLOT_ARRAY else RadarPlot, name(t), PLOT_QOS)
+                  for t, k in kinds.items()}
+    if args.wait_subscribers > 0:
+        _wait_subscribers({name(t): p for t, p in publishers.items()}, args.wait_subscribers, args.wait_timeout)
+    pacer = Pacer(math.inf if args.fast else args.rate, args.max_plot_rate)
+    meter = Progress("plots sent") if not args.quiet else None
+    messages = plots = 0
+    first_log = last_log = None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BagWarning)
+        for m in reader.plot_messages():
+            pub = publishers.get(m.topic)
+            if pub is None:  # a plot channel missing from the summary of a damaged file
+                kind = RadarPlotArray if len(m.plots) != 1 or kinds.get(m.topic) != cdr.PLOT else RadarPlot
+                pub = publishers[m.topic] = node.create_publisher(kind, name(m.topic), PLOT_QOS)
+                kinds.setdefault(m.topic, cdr.PLOT_ARRAY)
+            pacer.wait(m.log_time_ns, plots)
+            if kinds[m.topic] == cdr.PLOT:
+                c = m.plots
+                data = cdr.encode_plot(int(c.stamp_ns[0]), str(c.radar_id[0]), str(c.target_id[0]),
+                                       float(c.range[0]), float(c.azimuth[0]), str(c.frame_id[0]))
+            else:
+                data = cdr.encode_plot_columns(m.plots)
+            pub.publish(data)
+            messages += 1
+            plots += len(m.plots)
+            first_log = m.log_time_ns if first_log is None else first_log
+            last_log = m.log_time_ns
+            if meter:
+                meter.update(len(m.plots))
+    if meter:
+        meter.close()
+    elapsed = time.monotonic() - pacer.start if pacer.start is not None else 0.0
+    unacked = [name(t) for t, p in publishers.items()
+               if args.wait_subscribers > 0 and not p.wait_for_all_acked(Duration(seconds=args.ack_timeout))]
+    span = (last_log - first_log) * 1e-9 if messages else 0.0
+    return {"messages": messages, "plots": plots, "elapsed_s": elapsed, "log_span_s": span,
+            "plot_rate": plots / elapsed if elapsed > 0 else math.inf,
+            "speed": span / elapsed if elapsed > 0 else math.inf, "warnings": list(reader.warnings),
+            "topics": sorted(name(t) for t in publishers), "unacknowledged": unacked}
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()
+    rclpy.init(args=["radar-bias"], context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    try:
+        node = Node(NODE_NAME, context=context)
+        out = replay(args, node)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        context.try_shutdown()
+    for w in out["warnings"]:
+        print(f"radar-bias replay: warning: {w}", file=sys.stderr)
+    if out["unacknowledged"]:
+        print(f"radar-bias replay: warning: not every message was acknowledged on "
+              f"{', '.join(out['unacknowledged'])} within {args.ack_timeout:g} s", file=sys.stderr)
+    print(f"sent {out['messages']} messages, {out['plots']} plots on {', '.join(out['topics'])} in "
+          f"{out['elapsed_s']:.2f} s: {out['plot_rate']:,.0f} plots/s, ×{out['speed']:.1f} log time")
+    return 0

@@ -1,0 +1,175 @@
+"""Process-level (real DDS, loopback): `radar-bias replay` feeds a live bias_estimator, whose
+final estimate equals `radar-bias estimate --no-flush` on the same bag; `radar-bias record`
+writes what it saw into a bag that estimates the same (issue 4)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import requires_ros
+
+from radar_bias_ros.cli import main
+from radar_bias_ros.commands.replay import Pacer, topic_map
+from radar_bias_ros.io import cdr
+from radar_bias_ros.io.bag import open_bag
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config" / "novosibirsk.yaml"
+RADAR_BIAS = Path(sys.executable).parent / "radar-bias"
+# Well below what bias_estimator digests (≈ 20 000 plots/s on this traffic, bench/), so the
+# reliable keep_last(1000) queues never overflow and the node sees every message.
+REPLAY_RATE = "5000"
+
+
+def _cli(*argv) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main([str(a) for a in argv])
+    return code, out.getvalue(), err.getvalue()
+
+
+def _estimate(bag: Path) -> dict:
+    code, out, err = _cli("estimate", bag, "--config", CONFIG, "--json", "--quiet", "--no-flush")
+    assert code == 0, err
+    return json.loads(out)
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("replay") / "scenario"
+    code, _, err = _cli("simulate", "--config", CONFIG, "--duration", "600", "--out", out, "--seed", "11",
+                        "--targets", "15", "--true-bias", "0.1,-0.2,0.3,-0.05", "--turn-fraction", "0.2",
+                        "--gross-error-probability", "0.002")
+    assert code == 0, err
+    return out
+
+
+def test_topic_map_and_pacer_arguments():
+    name = topic_map(["/radar_plots:=/feed/plots"], "")
+    assert name("/radar_plots") == "/feed/plots" and name("/other") == "/other"
+    assert topic_map([], "/replay")("/radar_plots") == "/replay/radar_plots"
+    with pytest.raises(ValueError, match="OLD:=NEW"):
+        topic_map(["nonsense"], "")
+    with pytest.raises(ValueError, match="--rate"):
+        Pacer(0.0, 1000.0)
+    with pytest.raises(ValueError, match="--max-plot-rate"):
+        Pacer(1.0, -1.0)
+
+
+class _Listener:
+    """A subscriber of bias_estimate (latched) in this test process, on its own context."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from radar_bias_msgs.msg import BiasEstimate
+        from radar_bias_ros.nodes.common import LATCHED_QOS
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("replay_test_listener", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.last = None
+        self.node.create_subscription(BiasEstimate, "/bias_estimate", self._on, LATCHED_QOS)
+
+    def _on(self, msg) -> None:
+        self.last = msg
+
+    def spin(self, seconds: float) -> None:
+        self.executor.spin_once(timeout_sec=seconds)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def _stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _assert_same(node_msg, offline: dict) -> None:
+    """The node's BiasEstimate equals the offline JSON to 1e-12 relative (NaN ⇔ null)."""
+    m = len(offline["radar_ids"])
+    assert list(node_msg.radar_ids) == offline["radar_ids"]
+    assert node_msg.segment_count == offline["segment_count"] and node_msg.plot_count == offline["plot_count"]
+    assert list(node_msg.observable) == offline["observable"]
+    as_float = lambda v: np.array([math.nan if x is None else x for x in v], dtype=float)  # noqa: E731
+    np.testing.assert_allclose(np.array(node_msg.azimuth_bias), as_float(offline["azimuth_bias"]), rtol=1e-12)
+    cov = np.array([as_float(row) for row in offline["covariance"]]).reshape(m * m)
+    np.testing.assert_allclose(np.array(node_msg.covariance), cov, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(node_msg.accuracy, offline["accuracy"], rtol=1e-12)
+
+
+@requires_ros
+def test_live_node_fed_by_replay_equals_offline_estimate_and_record_keeps_it(bag, tmp_path):
+    from launch_utils import NodeProcess, wait_for
+
+    offline = _estimate(bag)
+    last_stamp = int(open_bag(bag).read_columns().stamp_ns.max())
+    total_plots = int(open_bag(bag).read_columns().stamp_ns.size)
+    recorded = tmp_path / "recorded"
+    estimator = NodeProcess("bias_estimator", params_files=[CONFIG])
+    recorder = subprocess.Popen([str(RADAR_BIAS), "record", str(recorded), "--topics", "radar_plots"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ,
+                                start_new_session=True)
+    listener = None
+    try:
+        # the node and the recorder must both be subscribed before the first plot goes out
+        replay = subprocess.run([str(RADAR_BIAS), "replay", str(bag), "--fast", "--max-plot-rate", REPLAY_RATE,
+                                 "--wait-subscribers", "2", "--wait-timeout", "30"],
+                                capture_output=True, text=True, timeout=120, env=os.environ)
+        assert replay.returncode == 0, replay.stderr + estimator.output()[-2000:]
+        assert f"{total_plots} plots on /radar_plots" in replay.stdout, replay.stdout
+        listener = _Listener()
+        # the node has taken the last message once its estimate is stamped with the newest plot
+        wait_for(lambda: listener.last is not None and abs(_stamp_ns(listener.last) - last_stamp) < 1000,
+                 30.0, listener.spin, "bias_estimate stamped with the last plot", [estimator])
+        _assert_same(listener.last, offline)
+        time.sleep(1.5)  # the recorder gets the node's periodic (unchanged) estimate too
+    finally:
+        if listener is not None:
+            listener.close()
+        if recorder.poll() is None:
+            recorder.send_signal(signal.SIGINT)
+        try:
+            rec_out, rec_err = recorder.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            recorder.kill()
+            rec_out, rec_err = recorder.communicate()
+        estimator.stop()
+    assert recorder.returncode == 0, rec_err
+    assert "/radar_plots" in rec_out and "/bias_estimate" in rec_out
+    # the recorded plots (in arrival order) estimate exactly as the original bag
+    assert _estimate(recorded) == offline
+    estimates = []
+    from mcap.reader import make_reader
+
+    with open(recorded / "recorded_0.mcap", "rb") as f:
+        for schema, channel, msg in make_reader(f).iter_messages(topics=["/bias_estimate"]):
+            estimates.append(cdr.decode_bias_estimate(msg.data))
+    final = estimates[-1]
+    assert final.segment_count == offline["segment_count"] and abs(final.stamp_ns - last_stamp) < 1000
+    np.testing.assert_allclose(final.azimuth_bias, offline["azimuth_bias"], rtol=1e-12)
+
+
+@requires_ros
+def test_replay_without_subscribers_times_out_with_one_line(bag):
+    proc = subprocess.run([str(RADAR_BIAS), "replay", str(bag), "--topic-prefix", "/nobody_listens",
+                           "--wait-timeout", "1"], capture_output=True, text=True, timeout=60, env=os.environ)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no 1 subscriber(s) on /nobody_listens/radar_plots" in lines[0]
