@@ -68,6 +68,9 @@ def run_scenario(ros, tmp_path, *, duration, n_targets=30, turn_fraction=0.0, se
         wait_for(lambda: ros.estimates and stamp(ros.estimates[-1]) >= end and ros.estimates[-1].segment_count,
                  timeout=duration / 120.0 + 60.0, spin=spin(ros), what="the estimate at the end of the run",
                  procs=[est, syn])
+    except BaseException:
+        est.stop()
+        raise
     finally:
         syn.stop()
     return est, ros.estimates[-1]

@@ -18,6 +18,16 @@ BIN = Path(sys.executable).parent
 UNBUFFERED = {"RCUTILS_LOGGING_BUFFERED_STREAM": "0", "PYTHONUNBUFFERED": "1"}  # logs reach the file at once
 
 
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the starting process dies, so a killed test run leaves no orphan
+    node behind in its DDS domain (Linux prctl PR_SET_PDEATHSIG; elsewhere a no-op)."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+    except OSError:
+        pass
+
+
 class NodeProcess:
     """A node executable run as a child process; stop() ends it (SIGINT, then SIGKILL)."""
 
@@ -36,7 +46,8 @@ class NodeProcess:
             args += ["-r", f"{k}:={v}"]
         self.args = args
         self.proc = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT,
-                                     env={**os.environ, **UNBUFFERED, **(env or {})}, start_new_session=True)
+                                     env={**os.environ, **UNBUFFERED, **(env or {})}, start_new_session=True,
+                                     preexec_fn=_die_with_parent)
 
     def _overrides_file(self, node: str, params: dict) -> str:
         path = Path(self.log.name).with_suffix(".params.yaml")
