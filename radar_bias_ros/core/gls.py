@@ -36,6 +36,7 @@ MOTION = 4  # x0, y0, vx, vy
 EIG_RTOL = 1e-10  # null space of a diagonally scaled information: eigenvalue <= EIG_RTOL · largest
 NULL_TOL = 1e-6  # e_k is in range(I) when its component in that null space is below this
 SEGMENT_RTOL = 1e-10  # eigenvalues of a segment's scaled λ information below this are rounding noise
+RIDGE = 1e-12  # added to the unit diagonal of the scaled normal matrix (fit_chi2): keeps degenerate fits solvable
 
 
 # --------------------------------------------------------------------------------------------
@@ -57,17 +58,45 @@ class EstimableSolution:
     quadratic: float
 
 
-def _scaled_eigh(information: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Eigen-decomposition of Λ after Jacobi scaling s Λ s, s = diag(Λ)^-½, on the rows with Λ_kk > 0.
+def _swap(a: np.ndarray) -> np.ndarray:
+    """Transpose of each matrix in a stack (..., n, n)."""
+    return np.swapaxes(a, -1, -2)
 
-    Returns (idx, s, w, Q): the indices kept, their scales, eigenvalues (ascending), eigenvectors.
-    The scaling makes the relative tolerances independent of the units of the unknowns.
+
+def _c(a: np.ndarray) -> np.ndarray:
+    """Each matrix of a stack in row-major memory order, _f: column-major. Small products are
+    rounded differently per layout (BLAS kernels), so batched code keeps the layouts of the
+    one-matrix code: every segment gets the same bits whether eliminated alone or in a batch."""
+    return np.ascontiguousarray(a)
+
+
+def _f(a: np.ndarray) -> np.ndarray:
+    return _swap(np.ascontiguousarray(_swap(a)))
+
+
+def _scaled_eigh(information: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eigen-decomposition of a stack of Λ (..., n, n) after Jacobi scaling s Λ s, s = diag(Λ)^-½.
+
+    Rows with Λ_kk <= 0 get s_k = 0 (they decouple with eigenvalue 0). Returns (s, w, Q): scales
+    (..., n), eigenvalues ascending (..., n), eigenvectors (..., n, n). The scaling makes the
+    relative tolerances independent of the units of the unknowns.
     """
-    a = 0.5 * (information + information.T)
-    idx = np.flatnonzero(np.diag(a) > 0)
-    s = 1.0 / np.sqrt(np.diag(a)[idx])
-    w, q = np.linalg.eigh(a[np.ix_(idx, idx)] * s[:, None] * s[None, :])
-    return idx, s, w, q
+    a = 0.5 * (information + _swap(information))
+    d = np.diagonal(a, axis1=-2, axis2=-1)
+    on = d > 0
+    s = on / np.sqrt(np.where(on, d, 1.0))
+    w, q = np.linalg.eigh(a * s[..., :, None] * s[..., None, :])
+    return s, w, q
+
+
+def _scaled_pinv(s: np.ndarray, w: np.ndarray, q: np.ndarray, rtol: float = EIG_RTOL
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Pseudo-inverse (..., n, n) of PSD matrices from their _scaled_eigh, and the kept mask (..., n):
+    eigenvalues <= rtol · largest are the numerical null space (dropped)."""
+    keep = w > rtol * np.maximum(w[..., -1:], 0.0)
+    qk = _f(q * keep[..., None, :])
+    pinv = ((qk / np.where(keep, w, np.inf)[..., None, :]) @ _swap(qk)) * s[..., :, None] * s[..., None, :]
+    return pinv, keep
 
 
 def estimable_solve(information: np.ndarray, vector: np.ndarray, rtol: float = EIG_RTOL,
@@ -78,15 +107,15 @@ def estimable_solve(information: np.ndarray, vector: np.ndarray, rtol: float = E
     scaled Λ (eigenvalues <= rtol · largest) is below null_tol. For estimable components the
     pseudo-inverse gives the BLUE and its covariance (Λ⁺)_kl; the others are NaN.
     """
+    information = np.asarray(information, dtype=float)
     n = information.shape[0]
     sol, cov = np.full(n, np.nan), np.full((n, n), np.nan)
     est = np.zeros(n, dtype=bool)
-    idx, s, w, q = _scaled_eigh(np.asarray(information, dtype=float))
+    idx = np.flatnonzero(np.diag(information) > 0)
     if idx.size == 0:
         return EstimableSolution(sol, cov, est, 0, 0.0)
-    keep = w > rtol * max(w[-1], 0.0)
-    qk = q[:, keep]
-    pinv = ((qk / w[keep]) @ qk.T) * s[:, None] * s[None, :]
+    s, w, q = _scaled_eigh(information[np.ix_(idx, idx)])
+    pinv, keep = _scaled_pinv(s, w, q, rtol)
     x = pinv @ vector[idx]
     ok = np.sqrt(np.sum(q[:, ~keep] ** 2, axis=1)) < null_tol
     sub = idx[ok]
@@ -96,27 +125,57 @@ def estimable_solve(information: np.ndarray, vector: np.ndarray, rtol: float = E
     return EstimableSolution(sol, cov, est, int(keep.sum()), float(vector[idx] @ x))
 
 
-def _scaled_pinv(a: np.ndarray, rtol: float = EIG_RTOL) -> np.ndarray:
-    """Pseudo-inverse of a PSD matrix (n×n) through the Jacobi-scaled eigen-decomposition."""
-    out = np.zeros_like(a)
-    idx, s, w, q = _scaled_eigh(a)
-    if idx.size:
-        keep = w > rtol * max(w[-1], 0.0)
-        qk = q[:, keep]
-        out[np.ix_(idx, idx)] = ((qk / w[keep]) @ qk.T) * s[:, None] * s[None, :]
-    return out
+def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray,
+             plot_count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """χ² = zᵀWz − bᵀΛ⁻¹b and dof of k straight-line GLS fits (eq. 5, λ free) given by their sums.
+
+    information (k, D, D), vector (k, D), weighted_sq (k,), plot_count (k, M); D = 4 + M.
+    dof = 2N − 4 − (#radars seen, if >= 2): a lone radar's λ is not estimable. Solved on the
+    Jacobi-scaled normal matrix; unknowns without information (radars not seen) get a unit
+    diagonal, and a RIDGE keeps the exactly degenerate directions (a lone radar's λ, too few
+    plots) solvable without changing χ² (b has no component there). The fast batched form of
+    NormalEquations.chi2()/dof() for the segmenter's χ² tests; returns chi2 (k,) >= 0, dof (k,) int.
+    """
+    k, d = vector.shape
+    diag = np.diagonal(information, axis1=1, axis2=2)
+    on = diag > 0
+    s = on / np.sqrt(np.where(on, diag, 1.0))
+    scaled = information * (s[:, :, None] * s[:, None, :])
+    scaled.reshape(k, d * d)[:, ::d + 1] += ~on + RIDGE
+    rhs = vector * s
+    x = np.linalg.solve(scaled, rhs[..., None])[..., 0]
+    chi2 = np.maximum(weighted_sq - (rhs * x).sum(axis=1), 0.0)
+    seen = (plot_count > 0.5).sum(axis=1)
+    n2 = 2 * np.rint(plot_count.sum(axis=1)).astype(np.int64)
+    return chi2, n2 - np.minimum(n2, MOTION + np.where(seen >= 2, seen, 0))
 
 
 # --------------------------------------------------------------------------------------------
 # Normal equations of plots
 # --------------------------------------------------------------------------------------------
 
-def _reference(network: Network, reference_bias) -> np.ndarray:
+_CONSTANTS: dict[int, tuple[Network, tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+
+
+def _network_constants(network: Network) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(sites (M, 2) [m], 1/σr (M,) [1/m], σφ (M,) [rad]) of a Network, cached (Network is frozen)."""
+    hit = _CONSTANTS.get(id(network))
+    if hit is not None and hit[0] is network:
+        return hit[1]
+    if len(_CONSTANTS) > 64:
+        _CONSTANTS.clear()
+    consts = (network.sites, 1.0 / network.sigma_range, network.sigma_azimuth)
+    _CONSTANTS[id(network)] = (network, consts)
+    return consts
+
+
+def _reference(network: Network, reference_bias, lead: tuple = ()) -> np.ndarray:
+    """λ_ref as (M,) or, per plot set, lead + (M,) [rad]; zeros when None."""
     m = len(network)
     if reference_bias is None:
         return np.zeros(m)
     ref = np.asarray(reference_bias, dtype=float)
-    if ref.shape != (m,) or not np.all(np.isfinite(ref)):
+    if ref.shape not in ((m,), tuple(lead) + (m,)) or not np.all(np.isfinite(ref)):
         raise ValueError(f"reference_bias must be {m} finite values [rad], got shape {ref.shape}")
     return ref
 
@@ -134,23 +193,26 @@ def _check_plots(m: int, time, radar, rng, azimuth) -> None:
 
 
 def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray, range: np.ndarray,
-                           azimuth: np.ndarray, t0: float = 0.0, reference_bias=None
+                           azimuth: np.ndarray, t0=0.0, reference_bias=None
                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Σ C_iᵀ W_i C_i, Σ C_iᵀ W_i z_i and Σ z_iᵀ W_i z_i (eq. 5) for batches of plot sets.
 
     time [s], radar (int index), range [m], azimuth [rad]: (..., N), one plot set per leading
-    index (e.g. Monte Carlo runs). Plots are de-rotated by reference_bias (M,) first, so the λ
-    unknowns are δλ = λ − λ_ref. Returns information (..., 4+M, 4+M), vector (..., 4+M),
-    weighted_sq (...).
+    index (e.g. Monte Carlo runs, or single plots with shape (n, 1)). t0 [s]: state time origin,
+    a scalar or per plot set (..., 1). Plots are de-rotated by reference_bias, (M,) or per plot
+    set (..., M), so the λ unknowns are δλ = λ − λ_ref. Returns information (..., 4+M, 4+M),
+    vector (..., 4+M), weighted_sq (...).
     """
     m = len(network)
     time, rng, az = (np.asarray(a, dtype=float) for a in (time, range, azimuth))
     radar = np.asarray(radar, dtype=np.int64)
     _check_plots(m, time, radar, rng, az)
-    e1, e2 = unit_vectors(az - _reference(network, reference_bias)[radar])
-    site = network.sites[radar]
-    wr = 1.0 / network.sigma_range[radar]
-    sf = network.sigma_azimuth[radar]
+    ref = _reference(network, reference_bias, time.shape[:-1])
+    e1, e2 = unit_vectors(az - (ref[radar] if ref.ndim == 1 else np.take_along_axis(ref, radar, axis=-1)))
+    sites, inv_sigma_range, sigma_azimuth = _network_constants(network)
+    site = sites[radar]
+    wr = inv_sigma_range[radar]
+    sf = sigma_azimuth[radar]
     wa = 1.0 / (sf * rng)
     t = time - t0
     h = np.zeros(time.shape + (2, MOTION + m))
@@ -375,25 +437,64 @@ class NormalEquations:
         if reference_bias is not None and not np.array_equal(np.asarray(reference_bias, float),
                                                              self.reference_bias):
             raise ValueError("eliminate: reference_bias differs from the one the plots were de-rotated by")
-        m = self.radar_count
-        info, vec = np.zeros((m, m)), np.zeros(m)
-        free = self.free_radars()
-        if free.size:
-            mo, la = np.arange(MOTION), MOTION + free
-            lam = self.information
-            k = lam[np.ix_(la, mo)] @ _scaled_pinv(lam[np.ix_(mo, mo)])
-            schur = lam[np.ix_(la, la)] - k @ lam[np.ix_(mo, la)]
-            v = self.vector[la] - k @ self.vector[mo]
-            sq = np.sqrt(np.diag(lam[np.ix_(la, la)]))
-            w, q = np.linalg.eigh(0.5 * (schur + schur.T) / sq[:, None] / sq[None, :])
-            qk = q[:, w > SEGMENT_RTOL]
-            wk = w[w > SEGMENT_RTOL]
-            block = ((qk * wk) @ qk.T) * sq[:, None] * sq[None, :]
-            info[np.ix_(free, free)] = 0.5 * (block + block.T)  # exactly symmetric: states re-load it
-            vec[free] = sq * (qk @ (qk.T @ (v / sq)))
-        vec = vec + info @ self.reference_bias
-        return SegmentInformation(info, vec, self.plot_count.copy(), self.t_min, self.t_max,
-                                  self.chi2(), self.dof())
+        return eliminate_batch(self.information[None], self.vector[None], np.array([self.weighted_sq]),
+                               self.plot_count[None], np.array([self.t_min]), np.array([self.t_max]),
+                               self.reference_bias[None])[0]
+
+
+def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray,
+                    plot_count: np.ndarray, t_min: np.ndarray, t_max: np.ndarray,
+                    reference_bias: np.ndarray) -> list[SegmentInformation]:
+    """NormalEquations.eliminate of S segments at once (Schur complement of the motion block, eq. 5).
+
+    information (S, 4+M, 4+M), vector (S, 4+M), weighted_sq (S,), plot_count (S, M), t_min,
+    t_max (S,) [s], reference_bias (S, M) [rad] (λ_ref each segment's plots were de-rotated by).
+    Segments are grouped by their free radars (those with plots, when at least two have) and
+    each group is solved as one stack of matrices:
+      - chi2, dof of the segment's own fit (χ² = zᵀWz − bᵀΛ⁺b, dof = 2N − rank) on the free block;
+      - information = Λ_λλ − Λ_λm Λ_mm⁺ Λ_mλ over the free radars, its eigen-directions below
+        SEGMENT_RTOL (scaled; rounding noise) removed, and vector = b_λ − Λ_λm Λ_mm⁺ b_m
+        projected accordingly, + information·λ_ref, so segments about different references add.
+    Radars not free get zero information. Returns one SegmentInformation per segment.
+    """
+    count, m = plot_count.shape
+    info, vec = np.zeros((count, m, m)), np.zeros((count, m))
+    chi2, dof = np.zeros(count), np.zeros(count, dtype=np.int64)
+    seen = plot_count > 0
+    free = seen & (np.sum(seen, axis=1) >= 2)[:, None]
+    patterns, group = np.unique(free, axis=0, return_inverse=True)
+    mo = np.arange(MOTION)
+    for p, pattern in enumerate(patterns):
+        rows = np.flatnonzero(group.reshape(-1) == p)
+        fr = np.flatnonzero(pattern)
+        f = np.concatenate((mo, MOTION + fr))
+        lam, b = information[rows], vector[rows]
+        bf = _c(b[:, f])
+        pinv, keep = _scaled_pinv(*_scaled_eigh(lam[:, f[:, None], f]))
+        chi2[rows] = np.maximum(weighted_sq[rows] - (bf[:, None, :] @ (pinv @ bf[..., None]))[:, 0, 0], 0.0)
+        dof[rows] = 2 * np.sum(plot_count[rows], axis=1) - np.sum(keep, axis=1)
+        if fr.size:
+            info[np.ix_(rows, fr, fr)], vec[np.ix_(rows, fr)] = _schur_lambda(lam, b, MOTION + fr)
+    vec = vec + (info @ reference_bias[..., None])[..., 0]
+    return [SegmentInformation(info[i], vec[i], plot_count[i].copy(), float(t_min[i]), float(t_max[i]),
+                               float(chi2[i]), int(dof[i])) for i in range(count)]
+
+
+def _schur_lambda(lam: np.ndarray, b: np.ndarray, la: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Information (G, F, F) and vector (G, F) about λ at indices la after eliminating the motion,
+    for a stack of normal equations lam (G, D, D), b (G, D) (see eliminate_batch)."""
+    mo = np.arange(MOTION)
+    pinv_mm, _ = _scaled_pinv(*_scaled_eigh(lam[:, mo[:, None], mo]))
+    k = _c(lam[:, la[:, None], mo]) @ pinv_mm
+    lam_ll = _c(lam[:, la[:, None], la])
+    schur = lam_ll - k @ _c(lam[:, mo[:, None], la])
+    v = _c(b[:, la]) - (k @ _c(b[:, mo])[..., None])[..., 0]
+    sq = np.sqrt(np.diagonal(lam_ll, axis1=1, axis2=2))
+    w, q = np.linalg.eigh(0.5 * (schur + _swap(schur)) / sq[:, :, None] / sq[:, None, :])
+    qk = _f(q * (w > SEGMENT_RTOL)[:, None, :])
+    block = ((qk * w[:, None, :]) @ _swap(qk)) * sq[:, :, None] * sq[:, None, :]
+    vec = sq * (qk @ (_swap(qk) @ (v / sq)[..., None]))[..., 0]
+    return 0.5 * (block + _swap(block)), vec  # exactly symmetric: states re-load it
 
 
 def segment_information(network: Network, plots: PlotBatch, reference_bias=None) -> SegmentInformation:

@@ -93,6 +93,7 @@ class InformationWindow:
         self.length = self._checked_length(length)
         self.resum_every = int(resum_every)
         self._segments: list[SegmentInformation] = []
+        self._oldest_end = math.inf  # min t_end of the held segments: expire() has nothing to do before it
         self._reset_totals()
 
     @staticmethod
@@ -130,15 +131,17 @@ class InformationWindow:
         """Add one segment's information (ValueError if its radar count differs or it holds NaN)."""
         self._check(segment)
         self._segments.append(segment)
+        self._oldest_end = min(self._oldest_end, segment.t_end)
         self._accumulate(segment, 1.0)
 
     def expire(self, now: float) -> int:
         """Drop the segments with t_end < now − length; returns how many were dropped."""
         cutoff = float(now) - self.length
-        old = [s for s in self._segments if s.t_end < cutoff]
-        if not old:
+        if not self._oldest_end < cutoff:
             return 0
+        old = [s for s in self._segments if s.t_end < cutoff]
         self._segments = [s for s in self._segments if s.t_end >= cutoff]
+        self._oldest_end = min((s.t_end for s in self._segments), default=math.inf)
         had = self._informative > 0
         for s in old:
             self._accumulate(s, -1.0)

@@ -54,8 +54,16 @@ class Network:
             raise KeyError(f"unknown radar {radar_id!r} (configured: {', '.join(self.radar_ids)})") from None
 
     def indices(self, radar_ids) -> np.ndarray:
-        """Vector of indices for an iterable of ids; -1 where the id is not configured."""
-        return np.array([self._index.get(r, -1) for r in radar_ids], dtype=np.int64)
+        """Vector of indices for an iterable of ids; -1 where the id is not configured.
+
+        Looks up each distinct id once (a message usually carries one radar's plots).
+        """
+        ids = np.asarray(radar_ids)
+        if ids.size == 0:
+            return np.empty(0, dtype=np.int64)
+        unique, inverse = np.unique(ids, return_inverse=True)
+        table = np.array([self._index.get(str(r), -1) for r in unique], dtype=np.int64)
+        return table[inverse.reshape(-1)]
 
     @property
     def sites(self) -> np.ndarray:

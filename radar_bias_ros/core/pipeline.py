@@ -1,8 +1,12 @@
-"""The offline estimation pipeline: Segmenter + InformationWindow fed exactly as the live node is.
+"""The offline estimation pipeline: a thin layer over estimator.OnlineEstimator.
 
-Batches go to the Segmenter in the given order; every accepted segment's information enters the
-window, and the window drops segments whose end is older than window_length behind the newest
-plot seen. The live estimator does the same per received RadarPlotArray, so both agree exactly.
+Batches go to an OnlineEstimator in the given order, exactly as the live node feeds it per
+received RadarPlotArray (segmenter -> GLS information -> sliding window, the window dropping
+segments whose end is older than window_length behind the newest plot), so both agree exactly.
+Unlike the node, the pipeline does not de-rotate new segments by the running λ̂ (derotate=False):
+plots are linearised about a fixed reference (reference_bias, else config.reference_bias, else 0).
+Plots stamped far ahead of the newest are held back as time jumps, as in the node
+(EstimatorSettings.max_time_jump, jump_confirm).
 
 For λ ≳ 1° the small-angle model (eq. 1, r λ e2) biases λ̂; `iterations` > 1 repeats the pass
 with the plots de-rotated by the previous λ̂ (the GLS is then linear in the small δλ).
@@ -17,10 +21,11 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
+from .estimator import EstimatorSettings, OnlineEstimator
 from .information import BiasSolution, InformationWindow
 from .network import Network
 from .plots import PlotBatch
-from .segmenter import Segmenter, SegmenterConfig
+from .segmenter import SegmenterConfig
 
 UNLIMITED = 1e300  # an "infinite" window for InformationWindow (which wants a finite length) [s]
 
@@ -32,6 +37,14 @@ def _window_length(length: float) -> float:
     return UNLIMITED if math.isinf(length) else length
 
 
+def _settings(config: SegmenterConfig | None, window_length: float, reference_bias) -> EstimatorSettings:
+    """OnlineEstimator settings of one pass: fixed reference, no running de-rotation."""
+    config = config or SegmenterConfig()
+    if reference_bias is not None:
+        config = replace(config, reference_bias=np.asarray(reference_bias, dtype=float))
+    return EstimatorSettings(window_length=_window_length(window_length), segmenter=config, derotate=False)
+
+
 def estimate_sequence(network: Network, batches: Iterable[PlotBatch], config: SegmenterConfig | None = None,
                       window_length: float = math.inf, reference_bias=None,
                       stats: Counter | None = None) -> Iterator[tuple[float, BiasSolution]]:
@@ -40,30 +53,14 @@ def estimate_sequence(network: Network, batches: Iterable[PlotBatch], config: Se
     reference_bias (M,) [rad]: plots de-rotated by it (None: config.reference_bias).
     stats, if given, receives the Segmenter's counters at the end.
     """
-    config = config or SegmenterConfig()
-    if reference_bias is not None:
-        config = replace(config, reference_bias=np.asarray(reference_bias, dtype=float))
-    seg = Segmenter(network, config)
-    window = InformationWindow(network.radar_ids, _window_length(window_length))
-    newest = -math.inf
+    est = OnlineEstimator(network, _settings(config, window_length, reference_bias))
     for batch in batches:
-        closed = seg.add(batch)
-        if len(batch):
-            newest = max(newest, float(np.max(batch.time)))
-        if closed:
-            yield newest, _update(window, closed, newest)
-    closed = seg.flush()
-    if closed:
-        yield newest, _update(window, closed, newest)
+        if est.add(batch):
+            yield est.newest_time, est.solve()
+    if est.flush():
+        yield (-math.inf if est.newest_time is None else est.newest_time), est.solve()
     if stats is not None:
-        stats.update(seg.stats)
-
-
-def _update(window: InformationWindow, closed, now: float) -> BiasSolution:
-    for c in closed:
-        window.add(c.information)
-    window.expire(now)
-    return window.solve()
+        stats.update(est.segmenter.stats)
 
 
 def estimate(network: Network, batches: Iterable[PlotBatch], config: SegmenterConfig | None = None,

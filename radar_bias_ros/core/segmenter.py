@@ -38,12 +38,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import chdtri
 
-from .gls import MOTION, NormalEquations, SegmentInformation, normal_equations_batch
+from .gls import MOTION, SegmentInformation, eliminate_batch, fit_chi2, normal_equations_batch
 from .network import Network
 from .plots import PlotBatch
 
 TWO_PI = 2.0 * np.pi
-RIDGE = 1e-12  # added to the unit diagonal of the scaled normal matrix: keeps degenerate prefixes solvable
 REASONS = ("gap", "duration", "range_change", "direction_change")  # run-closing reasons, by priority
 
 
@@ -121,11 +120,12 @@ class _Chi2Threshold:
     def __init__(self, alpha: float) -> None:
         self.alpha, self.table = alpha, np.zeros(1)
 
-    def __call__(self, dof):
-        top = int(np.max(dof)) if np.size(dof) else 0
+    def __call__(self, dof: np.ndarray) -> np.ndarray:
+        dof = np.maximum(dof, 0)
+        top = int(dof.max()) if dof.size else 0
         if top >= len(self.table):
             self.table = chdtri(np.maximum(np.arange(max(2 * top, 256)), 1), self.alpha)
-        return self.table[np.maximum(dof, 0)]
+        return self.table[dof]
 
 
 class Segmenter:
@@ -139,6 +139,9 @@ class Segmenter:
     duration, range_change, direction_change, flush; segments — manoeuvre (cut by a χ² test),
     accepted, too_short (too few radars/plots or shorter than min_duration).
     open_count: aircraft with an open run; pending_count: plots held for reordering.
+
+    Per aircraft slot the state is kept in arrays; the plots of all open runs live in one
+    _RunStore. Runs that close during one release step are split together (_split_runs).
     """
 
     def __init__(self, network: Network, config: SegmenterConfig | None = None) -> None:
@@ -149,9 +152,12 @@ class Segmenter:
         self._pending: list[PlotBatch] = []
         self._newest, self._released = -np.inf, -np.inf
         self._slots: dict[str, int] = {}
+        self._target_of: dict[int, str] = {}
         self._free: list[int] = []
         self._grow(64)
-        self._runs: dict[int, list[PlotBatch]] = {}
+        self._store = _RunStore()
+        self._next_run = 0
+        self._closing: list[tuple[int, str, str, np.ndarray | None]] = []  # (run, target, reason, ref)
         self._threshold = _Chi2Threshold(self.config.significance)
         self._window_threshold = _Chi2Threshold(self.config.window_significance)
         self._gate = float(chdtri(2, self.config.outlier_gate))
@@ -159,8 +165,9 @@ class Segmenter:
     # ----------------------------------------------------------------------------- state
     def _grow(self, size: int) -> None:
         old = getattr(self, "_t_last", np.empty(0)).shape[0]
-        def ext(name, fill, shape=()):
-            arr = np.full((size,) + shape, fill, dtype=float)
+
+        def ext(name, fill, shape=(), dtype=float):
+            arr = np.full((size,) + shape, fill, dtype=dtype)
             if old:
                 arr[:old] = getattr(self, name)
             setattr(self, name, arr)
@@ -169,9 +176,9 @@ class Segmenter:
         ext("_ref_range", np.nan, (self.m,))
         ext("_ref_azimuth", np.nan, (self.m,))
         ext("_t_radar", -np.inf, (self.m,))
+        ext("_run", -1, dtype=np.int64)  # id of the slot's open run, -1: none
+        self._run_ref = getattr(self, "_run_ref", {})  # slot -> reference its open run latched
         self._free.extend(range(size - 1, old - 1, -1))
-        self._run_ref = getattr(self, "_run_ref", {})
-        self._target_of = getattr(self, "_target_of", {})
 
     def _slot(self, target: str) -> int:
         s = self._slots.get(target)
@@ -185,8 +192,8 @@ class Segmenter:
 
     def _forget(self, s: int) -> None:
         del self._slots[self._target_of.pop(s)]
-        for name in ("_t_last", "_t_radar"):
-            getattr(self, name)[s] = -np.inf
+        self._t_last[s] = -np.inf
+        self._t_radar[s] = -np.inf
         self._free.append(s)
 
     def _checked_reference(self, ref) -> np.ndarray | None:
@@ -200,7 +207,7 @@ class Segmenter:
     @property
     def open_count(self) -> int:
         """Aircraft with an open (not yet closed) run."""
-        return len(self._runs)
+        return int(np.count_nonzero(self._run >= 0))
 
     @property
     def pending_count(self) -> int:
@@ -220,20 +227,21 @@ class Segmenter:
         boundary = np.floor((self._newest - self.config.reorder_window) / step) * step
         if not boundary > self._released:
             return []
-        return self._release(boundary)
+        self._release(boundary)
+        return self._split_runs()
 
     def flush(self) -> list[ClosedSegment]:
         """Process every held plot and close every open run (end of a stream or log).
 
         The segmenter then starts afresh (aircraft forgotten, counters kept).
         """
-        out = self._release(np.inf, idle=False)
-        for s in sorted(self._runs, key=lambda s: self._target_of[s]):
-            out += self._close(s, "flush")
+        self._release(np.inf, idle=False)
+        for s in sorted(np.flatnonzero(self._run >= 0), key=lambda s: self._target_of[s]):
+            self._close(int(s), "flush")
         for s in list(self._target_of):
             self._forget(s)
         self._newest, self._released = -np.inf, -np.inf
-        return out
+        return self._split_runs()
 
     def _valid(self, plots: PlotBatch) -> PlotBatch:
         n = len(plots)
@@ -247,48 +255,50 @@ class Segmenter:
         if not ok.all():
             self.stats["invalid"] += int(n - ok.sum())
             plots = plots[ok]
+        target = np.asarray(plots.target)
         return PlotBatch(np.asarray(plots.time, float), np.asarray(plots.radar, np.int64),
-                         np.asarray(plots.target).astype(str), np.asarray(plots.range, float),
-                         np.asarray(plots.azimuth, float))
+                         target if target.dtype.kind == "U" else target.astype(str),
+                         np.asarray(plots.range, float), np.asarray(plots.azimuth, float))
 
     # ----------------------------------------------------------------------------- release
-    def _release(self, boundary: float, idle: bool = True) -> list[ClosedSegment]:
+    def _release(self, boundary: float, idle: bool = True) -> None:
         """Process the held plots older than boundary [s]; close runs idle for max_gap."""
         self._released = boundary
-        if not self._pending:
-            return self._close_idle(boundary) if idle else []
-        held = PlotBatch.concatenate(self._pending)
-        now = held.time < boundary
-        self._pending = [held[~now]] if not now.all() else []
-        plots = held[now]
-        out: list[ClosedSegment] = []
-        if len(plots):
-            slot = self._slots_of(plots.target)
-            order = np.lexsort((plots.radar, plots.time, slot))
-            out = self._process(plots[order], slot[order])
-        return out + self._close_idle(boundary) if idle else out
+        if self._pending:
+            held = PlotBatch.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
+            now = held.time < boundary
+            self._pending = [held[~now]] if not now.all() else []
+            plots = held[now]
+            if len(plots):
+                slot = self._slots_of(plots.target)
+                order = np.lexsort((plots.radar, plots.time, slot))
+                self._process(plots[order], slot[order])
+        if idle:
+            self._close_idle(boundary)
 
     def _slots_of(self, targets: np.ndarray) -> np.ndarray:
         uniq, inverse = np.unique(targets, return_inverse=True)
-        return np.array([self._slot(t) for t in uniq], dtype=np.int64)[inverse]
+        return np.array([self._slot(t) for t in uniq.tolist()], dtype=np.int64)[inverse.reshape(-1)]
 
-    def _process(self, p: PlotBatch, slot: np.ndarray) -> list[ClosedSegment]:
+    def _process(self, p: PlotBatch, slot: np.ndarray) -> None:
         """Plots sorted by (aircraft, time, radar): reject late ones, then cut runs in rounds.
 
         Each round appends every aircraft's plots up to its first run-breaking plot, closes
         those runs, and goes on with the breaking plots and what follows them.
         """
         keep = self._reject_late(p, slot)
-        p, slot = p[keep], slot[keep]
-        out: list[ClosedSegment] = []
+        if not keep.all():
+            p, slot = p[keep], slot[keep]
         while len(p):
             after, first, reason = self._breaks(p, slot)
+            if not after.any():
+                self._extend(p, slot)
+                return
             self._extend(p[~after], slot[~after])
-            for i, why in zip(first, reason):
-                if int(slot[i]) in self._runs:
-                    out += self._close(int(slot[i]), REASONS[why])
+            for s, why in zip(slot[first].tolist(), reason.tolist()):
+                if self._run[s] >= 0:
+                    self._close(s, REASONS[why])
             p, slot = p[after], slot[after]
-        return out
 
     def _reject_late(self, p: PlotBatch, slot: np.ndarray) -> np.ndarray:
         """Mask of plots to keep: drop duplicates and plots older than their aircraft's last one."""
@@ -310,7 +320,7 @@ class Segmenter:
         head = np.r_[True, slot[1:] != slot[:-1]]
         heads = np.flatnonzero(head)
         group = np.cumsum(head) - 1
-        open_run = np.isin(slot[heads], np.fromiter(self._runs, np.int64, len(self._runs)))
+        open_run = self._run[slot[heads]] >= 0
         t_start = np.where(open_run, self._t_start[slot[heads]], p.time[heads])[group]
         t_prev = np.where(open_run, self._t_last[slot[heads]], p.time[heads])
         prev = np.r_[0.0, p.time[:-1]]
@@ -321,6 +331,8 @@ class Segmenter:
                           np.abs(p.range - r0) > cfg.epsilon * r0,
                           np.abs(np.mod(p.azimuth - a0 + np.pi, TWO_PI) - np.pi) > cfg.delta])
         bad = flags.any(axis=0)
+        if not bad.any():
+            return bad, np.empty(0, np.int64), np.empty(0, np.int64)
         first_bad = np.minimum.reduceat(np.where(bad, np.arange(n), n), heads)
         after = np.arange(n) >= first_bad[group]
         first = first_bad[first_bad < n]
@@ -342,13 +354,16 @@ class Segmenter:
         if not len(p):
             return
         bounds = np.flatnonzero(np.r_[True, slot[1:] != slot[:-1], True])
-        for a, b in zip(bounds[:-1], bounds[1:]):
-            s = int(slot[a])
-            if s not in self._runs:
-                self._runs[s] = []
-                self._t_start[s] = p.time[a]
+        heads = bounds[:-1]
+        fresh = self._run[slot[heads]] < 0
+        if fresh.any():  # open runs: ids, start time, the reference they latch
+            new = slot[heads[fresh]]
+            self._run[new] = self._next_run + np.arange(new.size)
+            self._next_run += int(new.size)
+            self._t_start[new] = p.time[heads[fresh]]
+            for s in new.tolist():
                 self._run_ref[s] = self.reference
-            self._runs[s].append(p[a:b])
+        self._store.append(p, self._run[slot])
         key = slot * self.m + p.radar
         _, first = np.unique(key, return_index=True)
         unset = np.isnan(self._ref_range[slot[first], p.radar[first]])
@@ -359,185 +374,374 @@ class Segmenter:
         self._t_last[slot[last]] = p.time[last]
         np.maximum.at(self._t_radar, (slot, p.radar), p.time)
 
-    def _close_idle(self, boundary: float) -> list[ClosedSegment]:
+    def _close_idle(self, boundary: float) -> None:
         """Close runs silent for max_gap before the processed boundary; forget those aircraft."""
         limit = boundary - self.config.max_gap
-        idle = sorted((s for s in self._runs if self._t_last[s] < limit), key=lambda s: self._target_of[s])
-        out: list[ClosedSegment] = []
+        silent = self._t_last < limit
+        idle = sorted(np.flatnonzero(silent & (self._run >= 0)).tolist(), key=lambda s: self._target_of[s])
         for s in idle:
-            out += self._close(s, "gap")
-        for target, s in list(self._slots.items()):
-            if s not in self._runs and self._t_last[s] < limit:
+            self._close(s, "gap")
+        for s in np.flatnonzero(silent).tolist():
+            if s in self._target_of:
                 self._forget(s)
-        return out
 
     # ----------------------------------------------------------------------------- segments
-    def _close(self, s: int, reason: str) -> list[ClosedSegment]:
-        run = PlotBatch.concatenate(self._runs.pop(s))
-        ref = self._run_ref.pop(s, None)
+    def _close(self, s: int, reason: str) -> None:
+        """End slot s's run; it is split with the other runs closed in this step (_split_runs)."""
+        self._closing.append((int(self._run[s]), self._target_of[s], reason, self._run_ref.pop(s, None)))
+        self._run[s] = -1
         self._ref_range[s] = np.nan
         self._ref_azimuth[s] = np.nan
         self.stats[reason] += 1
-        return _RunSplitter(self, run, ref).split(self._target_of[s], reason)
 
-    def _accept(self, counts: np.ndarray) -> bool:
-        """At least min_radars radars with min_plots_per_radar plots each."""
-        return int(np.sum(counts >= self.config.min_plots_per_radar)) >= self.config.min_radars
+    def _split_runs(self) -> list[ClosedSegment]:
+        """Split every run closed since the last call into straight segments, all runs together."""
+        if not self._closing:
+            return []
+        closing, self._closing = self._closing, []
+        return _SplitBatch(self, closing, *self._store.take([c[0] for c in closing])).segments()
 
-
-class _RunSplitter:
-    """Splits one closed run into straight segments by the χ² test (module docstring, stage 2).
-
-    Per-plot normal equations (gls.normal_equations_batch) are packed in rows
-    [Λ_i (D·D) | b_i (D) | zᵀWz_i | plot count (M)], D = 4 + M, and summed cumulatively, so the fit
-    of any [a, e) is cum[e] − cum[a]. χ² = zᵀWz − bᵀΛ⁻¹b over the motion and the λ of the radars
-    seen (a lone radar's λ is not estimable: gls), dof = 2N − 4 − (#radars seen, if >= 2).
-    """
-
-    BLOCK = 48  # prefix ends examined in a first block; blocks double until a window fails
-
-    def __init__(self, seg: Segmenter, run: PlotBatch, ref: np.ndarray | None) -> None:
-        self.seg, self.run, self.ref, m = seg, run, ref, seg.m
-        self.t0 = float(run.time[0])
-        info, vec, wsq = normal_equations_batch(seg.network, run.time[:, None], run.radar[:, None],
-                                                run.range[:, None], run.azimuth[:, None], self.t0, ref)
-        self.d = MOTION + m
-        n = len(run)
-        self.parts = np.concatenate([info.reshape(n, -1), vec, wsq[:, None], np.eye(m)[run.radar]], axis=1)
-        self.cum = np.concatenate([np.zeros((1, self.parts.shape[1])), np.cumsum(self.parts, axis=0)])
-        self.keep = np.ones(n, dtype=bool)
-        self._diag = np.arange(self.d) * (self.d + 1)
-        self.window_start = np.searchsorted(run.time, run.time - seg.config.manoeuvre_window, side="left")
-
-    def _unpack(self, sums: np.ndarray):
-        d = self.d
-        return (sums[:, :d * d].reshape(-1, d, d), sums[:, d * d:d * d + d], sums[:, d * d + d],
-                sums[:, d * d + d + 1:])
-
-    def fits(self, sums: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """χ² (k,), dof (k,) and χ²-test outcome (k,) of k plot sets given as packed sums (k, K).
-
-        Solved on the Jacobi-scaled normal matrix; unknowns without information (radars not
-        seen) get a unit diagonal, and a RIDGE keeps the exactly degenerate directions (a lone
-        radar's λ, too few plots) solvable without changing χ² (b has no component there).
-        """
-        d = self.d
+    def _fits(self, sums: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """χ² (k,), dof (k,) and χ²-test outcome (k,) of k plot sets given as packed sums (k, K)."""
+        d = MOTION + self.m
         dd = d * d
-        diag = sums[:, self._diag]
-        on = diag > 0
-        s = on / np.sqrt(np.where(on, diag, 1.0))
-        scaled = sums[:, :dd] * (s[:, :, None] * s[:, None, :]).reshape(-1, dd)
-        scaled[:, self._diag] += ~on + RIDGE
-        rhs = sums[:, dd:dd + d] * s
-        x = np.linalg.solve(scaled.reshape(-1, d, d), rhs[..., None])[..., 0]
-        chi2 = np.maximum(sums[:, dd + d] - np.sum(rhs * x, axis=1), 0.0)
-        cnt = sums[:, dd + d + 1:]
-        seen = np.sum(cnt > 0.5, axis=1)
-        n2 = 2 * np.rint(np.sum(cnt, axis=1)).astype(np.int64)
-        dof = n2 - np.minimum(n2, MOTION + np.where(seen >= 2, seen, 0))
-        return chi2, dof, (dof <= 0) | (chi2 <= self.seg._threshold(dof))
+        chi2, dof = fit_chi2(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d],
+                             sums[:, dd + d + 1:])
+        return chi2, dof, (dof <= 0) | (chi2 <= self._threshold(dof))
 
     def _window_ok(self, increment: np.ndarray, dof: np.ndarray) -> np.ndarray:
         """χ² increment of a window of plots (dof = its dof increase) passes window_significance."""
-        return (dof <= 0) | (increment <= self.seg._window_threshold(dof))
+        return (dof <= 0) | (increment <= self._window_threshold(dof))
 
-    def split(self, target: str, reason: str) -> list[ClosedSegment]:
-        n, start, out = len(self.run), 0, []
+
+class _RunStore:
+    """The plots of all open runs in growing column arrays, each tagged with its run id.
+
+    A run's plots are appended in time order; take() removes closed runs and returns their plots.
+    """
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self.size = 0
+        self.cols = {"time": np.empty(capacity), "radar": np.empty(capacity, np.int64),
+                     "range": np.empty(capacity), "azimuth": np.empty(capacity),
+                     "run": np.empty(capacity, np.int64)}
+
+    def append(self, p: PlotBatch, run: np.ndarray) -> None:
+        n = len(p)
+        if self.size + n > len(self.cols["run"]):
+            cap = max(2 * len(self.cols["run"]), self.size + n)
+            for name, col in self.cols.items():
+                grown = np.empty(cap, dtype=col.dtype)
+                grown[:self.size] = col[:self.size]
+                self.cols[name] = grown
+        a, b = self.size, self.size + n
+        c = self.cols
+        c["time"][a:b], c["radar"][a:b], c["range"][a:b], c["azimuth"][a:b] = p.time, p.radar, p.range, p.azimuth
+        c["run"][a:b] = run
+        self.size = b
+
+    def take(self, runs: list[int]) -> tuple[dict, np.ndarray]:
+        """Remove the plots of runs (ids) from the store; returns their columns, run after run in
+        the order given (each in time order), and the run bounds (len(runs) + 1,)."""
+        ids = np.asarray(runs, dtype=np.int64)
+        live = self.cols["run"][:self.size]
+        lo = min(int(live.min()), int(ids.min()))
+        where = np.full(max(int(live.max()), int(ids.max())) - lo + 1, -1, dtype=np.int64)
+        where[ids - lo] = np.arange(ids.size)
+        pos = where[live - lo]
+        taken = pos >= 0
+        sel = np.flatnonzero(taken)
+        order = sel[np.argsort(pos[sel], kind="stable")]
+        out = {name: col[:self.size][order] for name, col in self.cols.items() if name != "run"}
+        bounds = np.concatenate(([0], np.cumsum(np.bincount(pos[sel], minlength=ids.size))))
+        rest = ~taken
+        n = int(rest.sum())
+        for col in self.cols.values():
+            col[:n] = col[:self.size][rest]
+        self.size = n
+        return out, bounds
+
+
+PREFIX = "prefix"  # a splitter's request for the fits of the prefixes [a, lo) .. [a, hi] (see _SplitBatch)
+
+
+class _SplitBatch:
+    """The runs closed in one release step, split into straight segments together.
+
+    Per-plot normal equations (gls.normal_equations_batch, all runs in one call, each about its
+    own t0 = first plot time and its own reference) are packed in rows
+    [Λ_i (D·D) | b_i (D) | zᵀWz_i | plot count (M)], D = 4 + M, K columns, and summed cumulatively
+    per run, so the fit of any [a, e) of run r is cum[e] − cum[a]. Each run's _RunSplitter.split()
+    is a generator yielding lists of requests, each (PREFIX, a, lo, hi) — the fits of the prefixes
+    ending at lo..hi, answered with the index of the first failing window (or -1) while the fits
+    land in the buffers chi, dof, ok (plot i of a run holds the fit of [a, a + 1 + i)) — or an
+    array of packed sums (k, K), answered with their (χ², dof, test outcome). One fit_chi2 call
+    per round serves every run's requests; the window tests of the prefixes run vectorised.
+    """
+
+    def __init__(self, seg: Segmenter, closing: list, cols: dict, bounds: np.ndarray) -> None:
+        self.seg, m = seg, seg.m
+        lengths = np.diff(bounds)
+        n, runs = int(bounds[-1]), len(closing)
+        t0 = np.repeat(cols["time"][bounds[:-1]], lengths)
+        refs = [c[3] for c in closing]
+        ref = None
+        if any(r is not None for r in refs):
+            ref = np.repeat(np.stack([np.zeros(m) if r is None else r for r in refs]), lengths, axis=0)
+        info, vec, wsq = normal_equations_batch(seg.network, cols["time"][:, None], cols["radar"][:, None],
+                                                cols["range"][:, None], cols["azimuth"][:, None], t0[:, None], ref)
+        self.parts = np.concatenate([info.reshape(n, -1), vec, wsq[:, None], np.eye(m)[cols["radar"]]], axis=1)
+        self.offset = bounds[:-1]  # run r's plots (parts, buffers) start here ...
+        self.base = self.offset + np.arange(runs)  # ... and its cumulative sums (with a leading 0 row) here
+        self.cum = np.zeros((n + runs, self.parts.shape[1]))
+        self.window_start = np.zeros(n, dtype=np.int64)  # per plot, run-local: the window ending there starts here
+        self.chi, self.dof, self.ok = np.zeros(n), np.zeros(n, np.int64), np.zeros(n, bool)
+        self.splitters = []
+        for r, ((_, target, reason, ref_r), a, b) in enumerate(zip(closing, bounds[:-1].tolist(),
+                                                                  bounds[1:].tolist())):
+            c = int(self.base[r])
+            np.cumsum(self.parts[a:b], axis=0, out=self.cum[c + 1:c + 1 + b - a])
+            t = cols["time"][a:b]
+            self.window_start[a:b] = np.searchsorted(t, t - seg.config.manoeuvre_window, side="left")
+            self.splitters.append(_RunSplitter(self, r, target, reason, ref_r, t))
+
+    def segments(self) -> list[ClosedSegment]:
+        """Run every splitter to its end; ClosedSegments of the accepted pieces, in closing order."""
+        active = []
+        for sp in self.splitters:
+            gen = sp.split()
+            try:
+                active.append((gen, sp, next(gen)))
+            except StopIteration:
+                pass
+        while active:
+            answers = self._answer([(sp, req) for _, sp, reqs in active for req in reqs])
+            running, o = [], 0
+            for gen, sp, reqs in active:
+                try:
+                    running.append((gen, sp, gen.send(answers[o:o + len(reqs)])))
+                except StopIteration:
+                    pass
+                o += len(reqs)
+            active = running
+        return self._eliminate()
+
+    def _answer(self, active: list) -> list:
+        """Fit every request of one round at once (see class docstring)."""
+        prefix = [(sp.run, req[1], req[2], req[3]) for sp, req in active if req.__class__ is tuple]
+        sums = [req for _, req in active if req.__class__ is not tuple]
+        if prefix:
+            run, a, lo, hi = np.array(prefix, dtype=np.int64).T
+            count = hi - lo + 1
+            start = count.cumsum() - count
+            row = np.repeat(np.arange(len(prefix)), count)
+            a_row = a[row]
+            end = (lo - start)[row] + np.arange(len(row))  # prefix [a, end) of each row
+            cum = self.cum
+            sums[:0] = [cum[c + x:c + y + 1] - cum[c + z] for c, x, y, z in
+                        zip(self.base[run].tolist(), lo.tolist(), hi.tolist(), a.tolist())]
+        chi2, dof, ok = self.seg._fits(sums[0] if len(sums) == 1 else np.concatenate(sums))
+        o = 0
+        if prefix:
+            n = len(row)
+            first = np.minimum.reduceat(self._window_failures(run[row], a_row, end, chi2[:n], dof[:n], ok[:n]),
+                                        start)
+            bad = np.where(first < n, first - start + lo - a - 1, -1).tolist()
+            o = n
+        answers, i = [], 0
+        for _, req in active:
+            if req.__class__ is tuple:
+                answers.append(bad[i])
+                i += 1
+            else:
+                k = len(req)
+                answers.append((chi2[o:o + k], dof[o:o + k], ok[o:o + k]))
+                o += k
+        return answers
+
+    def _window_failures(self, run, a, end, chi2, dof, ok) -> np.ndarray:
+        """Store the prefix fits in the buffers; per row its index where its window test fails,
+        len(rows) where it passes. The window ending at e holds plots [w, e); its χ² increment is
+        tested against the fit of [a, w) when that one is determined (dof > 0)."""
+        off = self.offset[run]
+        at = off + end - a - 1
+        self.chi[at], self.dof[at], self.ok[at] = chi2, dof, ok
+        w = self.window_start[off + end - 1]
+        base = off + np.maximum(w - a - 1, 0)  # buffer index of the fit of [a, w)
+        valid = (w > a) & (self.dof[base] > 0)
+        fail = valid & ~self.seg._window_ok(chi2 - self.chi[base], dof - self.dof[base])
+        n = len(end)
+        return np.where(fail, np.arange(n), n)
+
+    def _eliminate(self) -> list[ClosedSegment]:
+        """ClosedSegments of the accepted pieces, motion eliminated in one batch (gls.eliminate_batch)."""
+        pieces = [(sp, piece) for sp in self.splitters for piece in sp.pieces]
+        if not pieces:
+            return []
+        d = MOTION + self.seg.m
+        dd = d * d
+        sums = np.stack([piece[2] for _, piece in pieces])
+        counts = np.rint(sums[:, dd + d + 1:]).astype(np.int64)
+        ref = np.stack([sp.reference for sp, _ in pieces])
+        infos = eliminate_batch(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d], counts,
+                                np.array([p[3] for _, p in pieces]), np.array([p[4] for _, p in pieces]), ref)
+        return [ClosedSegment(sp.target, info, piece[1]) for (sp, piece), info in zip(pieces, infos)]
+
+
+class _RunSplitter:
+    """Splits one closed run into straight segments by the χ² tests (module docstring, stage 2).
+
+    split() is a generator of fit requests (see _SplitBatch); cum, parts, chi, dof, ok and
+    window_start are this run's views of the batch arrays. χ² = zᵀWz − bᵀΛ⁻¹b over the motion and
+    the λ of the radars seen (gls.fit_chi2), dof = 2N − 4 − (#radars seen, if >= 2). The accepted
+    pieces end in `pieces` as (b, reason, packed sums of [a, b), t_min, t_max).
+    """
+
+    BLOCK, GROWTH = 16, 3  # prefix ends examined in a first block; later blocks grow by GROWTH
+
+    def __init__(self, batch: _SplitBatch, run: int, target: str, reason: str, ref: np.ndarray | None,
+                 time: np.ndarray) -> None:
+        self.seg, self.run, self.target, self.reason, self.time = batch.seg, run, target, reason, time
+        self.reference = np.zeros(batch.seg.m) if ref is None else ref
+        n = self.n = len(time)
+        a, c = int(batch.offset[run]), int(batch.base[run])
+        self.parts, self.cum = batch.parts[a:a + n], batch.cum[c:c + n + 1]
+        self.chi, self.dof, self.ok = batch.chi[a:a + n], batch.dof[a:a + n], batch.ok[a:a + n]
+        self.window_start = batch.window_start[a:a + n]
+        self.keep = np.ones(n, dtype=bool)
+        self.dropped = 0
+        self.pieces: list[tuple] = []
+
+    def split(self):
+        """Cut the run into segments, sending fit requests (lists, see _SplitBatch) as it goes.
+
+        When a search ends, three requests go out together: the outlier check of its suspect
+        plot, the trim of its leading window and the first block of the next search. If the
+        suspect is a gross error the other two are dropped and the search restarts without it.
+        """
+        n, start, first = self.n, 0, None
         while start < n:
-            end, suspect = self._passing_end(start)
-            if suspect is not None and self._outlier(start, *suspect):
+            end, suspect = yield from self._passing_end(start, first)
+            pair = self._outlier_request(start, *suspect) if suspect is not None else None
+            trim = self._trim_starts(start, end) if self._acceptable(start, end) else False
+            nxt = self._block(end, end, self.BLOCK) if end < n else None
+            requests = [] if pair is None else [pair]
+            if trim is not None and trim is not False:
+                requests.append(self.cum[end] - self.cum[trim])
+            if nxt is not None:
+                requests.append(nxt)
+            answers = iter((yield requests) if requests else ())
+            if pair is not None and self._outlier(start, suspect[0], suspect[3], next(answers)):
+                first = None  # the speculative trim and next block are dropped
                 continue
-            out += self._emit(target, start, end, reason if end == n else "manoeuvre")
+            trimmed = next(answers) if trim is not None and trim is not False else None
+            self._emit(start, end, self.reason if end == n else "manoeuvre", trim, trimmed)
+            first = None if nxt is None else (nxt[3], self.BLOCK * self.GROWTH, next(answers))
             start = end
-        return out
 
-    def _passing_end(self, a: int) -> tuple[int, tuple | None]:
+    def _block(self, a: int, hi: int, block: int) -> tuple:
+        """Request of the fits of the prefixes [a, hi + 1) .. [a, hi + block] (clipped to the run)."""
+        return PREFIX, a, hi + 1, min(self.n, hi + block)
+
+    def _passing_end(self, a: int, first: tuple | None = None):
         """Where the segment starting at plot a ends, and the plot suspected of a gross error.
 
-        Prefixes [a, e) are fitted (in doubling blocks of ends). A manoeuvre shows first in the χ² increment of the last
+        Prefixes [a, e) are fitted in growing blocks of ends (first: (hi, next block, answer) of
+        a block already fitted). A manoeuvre shows first in the χ² increment of the last
         manoeuvre_window seconds of plots (window test at window_significance): at the first
         failing window the segment ends before that window (its plots start the next one).
         Otherwise the segment is the longest prefix passing the χ² test (at significance) before
-        the first failing window. Returns (end, (suspect, increment, failing end, window χ² base)).
+        the first failing window.
+        Returns (end, (suspect, increment, failing end, window χ² base)).
         """
-        n = len(self.run)
-        chis, dofs, oks, hi, block = [], [], [], a, self.BLOCK
-        while hi < n:  # prefix ends in doubling blocks, until a window fails or the run ends
-            lo, hi = hi + 1, min(n, hi + block)
-            block *= 2
-            chi, dof, ok = self.fits(self.cum[lo:hi + 1] - self.cum[a])
-            chis.append(chi)
-            dofs.append(dof)
-            oks.append(ok)
-            chi, dof, ok = np.concatenate(chis), np.concatenate(dofs), np.concatenate(oks)
-            ends = np.arange(a + 1, hi + 1)
-            w = self.window_start[ends - 1]  # the window ending at e holds plots [w, e)
-            iw = np.maximum(w - a - 1, 0)  # index of end w in the arrays
-            valid = (w > a) & (dof[iw] > 0)  # the prefix before the window is determined
-            bad = np.flatnonzero(valid & ~self._window_ok(chi - chi[iw], dof - dof[iw]))
-            if bad.size:
-                break
-        limit = int(bad[0]) if bad.size else len(ends)
-        if limit == len(ends) and ok[-1]:
-            return n, None
+        n, chi, dof, ok = self.n, self.chi, self.dof, self.ok
+        hi, block, limit = (a, self.BLOCK, -1) if first is None else first
+        while hi < n and limit < 0:  # until a window fails or the run ends
+            req = self._block(a, hi, block)
+            hi, block = req[3], block * self.GROWTH
+            limit = (yield [req])[0]
+        length = hi - a
+        if limit < 0:
+            if ok[length - 1]:
+                return n, None
+            limit = length
         last = int(np.flatnonzero(ok[:limit])[-1])  # [a, a+1) always passes (dof 0)
-        if limit < len(ends) and last == limit - 1:  # the window test failed first: back off
-            start = int(w[limit])
+        if limit < length and last == limit - 1:  # the window test failed first: back off
+            start = int(self.window_start[a + limit])
+            iw = max(start - a - 1, 0)
             inc = chi[start - a:limit + 1] - chi[start - a - 1:limit]  # increments of plots start..a+limit
             k = int(np.argmax(inc))
-            return start, (start + k, float(inc[k]), a + 1 + limit, (chi[iw[limit]], dof[iw[limit]]))
+            return start, (start + k, float(inc[k]), a + 1 + limit, (chi[iw], dof[iw]))
         j = a + 1 + last  # plot j breaks the χ² of [a, j)
         return j, (j, float(chi[last + 1] - chi[last]), j + 1, None)
 
-    def _outlier(self, a: int, j: int, increment: float, failed: int, window) -> bool:
-        """Plot j (χ² increment `increment`) made the fit of [a, failed) fail: it is a gross error
-        (dropped, counted) if the increment exceeds the gate and the fit of [a, failed) and of
-        the next outlier_lookahead plots passes without it."""
-        n = len(self.run)
-        stop = min(n, failed + self.seg.config.outlier_lookahead)
+    def _outlier_request(self, a: int, j: int, increment: float, failed: int, window) -> np.ndarray | None:
+        """Plot j (χ² increment `increment`) made the fit of [a, failed) fail. It may be a gross
+        error if the increment exceeds the gate: then the fits of [a, failed + outlier_lookahead)
+        and [a, failed) without it are requested (None: not a candidate)."""
+        stop = min(self.n, failed + self.seg.config.outlier_lookahead)
         if increment <= self.seg._gate or stop == failed:
-            return False
-        chi, dof, ok = self.fits(np.stack([self.cum[stop], self.cum[failed]]) - self.cum[a] - self.parts[j])
-        if not ok[0] or (window is not None and not self._window_ok(chi[1:] - window[0], dof[1:] - window[1])[0]):
+            return None
+        return np.stack([self.cum[stop], self.cum[failed]]) - self.cum[a] - self.parts[j]
+
+    def _outlier(self, a: int, j: int, window, answer) -> bool:
+        """Plot j is a gross error (dropped, counted) if the fits without it pass: the longer one
+        the χ² test, the shorter one's last window the window test."""
+        chi, dof, ok = answer
+        if not ok[0] or (window is not None and not self.seg._window_ok(chi[1:] - window[0], dof[1:] - window[1])[0]):
             return False
         self.keep[j] = False
+        self.dropped += 1
         self.cum[j + 1:] -= self.parts[j]
         self.seg.stats["outlier"] += 1
         return True
 
-    def _trim_start(self, a: int, b: int) -> int:
-        """Drop leading plots of [a, b) that the rest does not fit (the end of a turn): the first
-        manoeuvre_window seconds are tested as a window against the fit of the rest."""
-        w_end = int(np.searchsorted(self.run.time, self.run.time[a] + self.seg.config.manoeuvre_window))
-        if w_end >= b - 1:
-            return a
-        starts = np.arange(a, w_end + 1)
-        chi, dof, _ = self.fits(self.cum[b] - self.cum[starts])
-        if dof[-1] <= 0:
-            return a
-        ok = self._window_ok(chi - chi[-1], dof - dof[-1])
-        bad = np.flatnonzero(~ok)
-        return a if not bad.size else int(starts[bad[-1] + 1])
+    def _trim_starts(self, a: int, b: int) -> np.ndarray | None:
+        """Starts a..w_end of the fits [s, b) that test the first manoeuvre_window seconds of
+        [a, b) against the rest (None: the window is all of it, nothing to trim)."""
+        w_end = int(np.searchsorted(self.time, self.time[a] + self.seg.config.manoeuvre_window))
+        return None if w_end >= b - 1 else np.arange(a, w_end + 1)
 
-    def _emit(self, target: str, a: int, b: int, reason: str) -> list[ClosedSegment]:
+    def _trimmed(self, starts: np.ndarray, answer) -> int:
+        """Drop leading plots that the rest does not fit (the end of a turn): new start."""
+        chi, dof, _ = answer
+        if dof[-1] <= 0:
+            return int(starts[0])
+        ok = self.seg._window_ok(chi - chi[-1], dof - dof[-1])
+        bad = np.flatnonzero(~ok)
+        return int(starts[0]) if not bad.size else int(starts[bad[-1] + 1])
+
+    def _emit(self, a: int, b: int, reason: str, trim, answer) -> None:
+        """Record [a, b) as a piece if it is acceptable once trimmed (trim: False when [a, b) was not
+        acceptable before trimming, None when there was nothing to trim, else the trim starts)."""
+        stats = self.seg.stats
         if reason == "manoeuvre":
-            self.seg.stats["manoeuvre"] += 1
-        if self._acceptable(a, b):
-            a0, a = a, self._trim_start(a, b)
-            self.seg.stats["trimmed"] += int(np.sum(self.keep[a0:a]))
+            stats["manoeuvre"] += 1
+        if trim is not False:
+            a0 = a
+            a = a if trim is None else self._trimmed(trim, answer)
+            stats["trimmed"] += int(np.count_nonzero(self.keep[a0:a]))
         if not self._acceptable(a, b):
-            self.seg.stats["too_short"] += 1
-            return []
-        info, vec, wsq, cnt = self._unpack((self.cum[b] - self.cum[a])[None])
-        counts = np.rint(cnt[0]).astype(np.int64)
-        t = self.run.time[a:b][self.keep[a:b]]
-        eq = NormalEquations(info[0], vec[0], float(wsq[0]), counts, float(t.min()), float(t.max()), self.t0, self.ref)
-        self.seg.stats["accepted"] += 1
-        self.seg.stats["used"] += int(counts.sum())
-        return [ClosedSegment(target, eq.eliminate(self.ref), reason)]
+            stats["too_short"] += 1
+            return
+        sums = self.cum[b] - self.cum[a]
+        t_min, t_max = self._span(a, b)
+        stats["accepted"] += 1
+        stats["used"] += int(np.rint(sums[-self.seg.m:]).sum())
+        self.pieces.append((b, reason, sums, t_min, t_max))
+
+    def _span(self, a: int, b: int) -> tuple[float, float] | None:
+        """Time of the first and last kept plot of [a, b), None if none is kept."""
+        if not self.dropped:
+            return float(self.time[a]), float(self.time[b - 1])
+        t = self.time[a:b][self.keep[a:b]]
+        return (float(t[0]), float(t[-1])) if len(t) else None
 
     def _acceptable(self, a: int, b: int) -> bool:
-        """Enough radars with enough plots, and long enough (min_duration)."""
-        counts = (self.cum[b] - self.cum[a])[-self.seg.m:]
-        t = self.run.time[a:b][self.keep[a:b]]
-        return len(t) > 0 and self.seg._accept(np.rint(counts)) and t[-1] - t[0] >= self.seg.config.min_duration
+        """Enough radars (min_radars) with enough plots (min_plots_per_radar), long enough (min_duration)."""
+        span = self._span(a, b)
+        if span is None or span[1] - span[0] < self.seg.config.min_duration:
+            return False
+        cfg, m = self.seg.config, self.seg.m
+        counts = (self.cum[b, -m:] - self.cum[a, -m:]).tolist()
+        return sum(round(c) >= cfg.min_plots_per_radar for c in counts) >= cfg.min_radars
