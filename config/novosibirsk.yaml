@@ -77,6 +77,11 @@
     # JSON file keeping the closed segments across restarts ('' = none). A corrupt file is
     # reported and renamed *.corrupt-<time>, never trusted.
     state_file: ""
+    # A plot stamped more than max_time_jump [s] ahead of the newest is rejected as a bogus
+    # stamp (it would expire the window and make its aircraft's next plots look out of
+    # order), unless jump_confirm such plots in a row show the feed's clock really moved on.
+    max_time_jump: 60.0
+    jump_confirm: 200
     # Straight-segment detection (core/segmenter.py). Defaults suit en-route traffic,
     # σφ ≈ 0.08°; measured on 100 aircraft over 30 min of the Novosibirsk network.
     segment:

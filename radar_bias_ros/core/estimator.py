@@ -29,14 +29,16 @@ class EstimatorSettings:
     """window_length: sliding window [s of plot time]; segmenter: straight-segment detection;
     derotate: new segments are linearised about the current λ̂ (removes the small-angle bias
     of eq. 1 for λ of a degree or more, at no cost for small λ); max_time_jump, jump_confirm:
-    one plot with a bogus future stamp must not expire the whole window, so plots far ahead
-    of the newest are rejected ("time_jump") unless a run of them shows the clock moved."""
+    one plot with a bogus future stamp must not expire the window nor make its aircraft's
+    next plots look out of order, so plots more than a few scans ahead of the newest are
+    rejected ("time_jump") unless a run of them shows the clock moved (a feed back after an
+    outage). A stamp less than max_time_jump ahead cannot be told from a real plot."""
 
     window_length: float = 3600.0
     segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
     derotate: bool = True
-    max_time_jump: float = 600.0   # plots this far [s] ahead of the newest are held suspect ...
-    jump_confirm: int = 500        # ... until this many in a row confirm the feed really jumped
+    max_time_jump: float = 60.0    # plots this far [s] ahead of the newest are rejected ...
+    jump_confirm: int = 200        # ... until this many in a row show the feed's clock really moved
 
     def with_updates(self, window_length: float | None = None, segmenter: dict | None = None,
                      derotate: bool | None = None) -> "EstimatorSettings":
@@ -52,7 +54,11 @@ class EstimatorSettings:
         unknown = sorted(set(seg) - set(SEGMENT_KEYS))
         if unknown:
             raise ValueError(f"unknown segment parameters {unknown} (known: {', '.join(SEGMENT_KEYS)})")
-        return cls().with_updates(params.get("window_length"), seg, params.get("derotate"))
+        base = cls()
+        for name in ("max_time_jump", "jump_confirm"):
+            if params.get(name) is not None:
+                base = replace(base, **{name: type(getattr(base, name))(params[name])})
+        return base.with_updates(params.get("window_length"), seg, params.get("derotate"))
 
 
 def _typed(values: dict) -> dict:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -59,6 +60,8 @@ class BiasEstimatorNode(Node):
         self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._on_plots, PLOT_QOS, raw=True)
                                for t in topics]
         self._dirty = False
+        self._unpublished = False  # closed segments not yet in a published estimate
+        self._deferred = None      # one-shot timer publishing them once min_publish_interval allows
         self._last_publish = 0.0
         self._last_update = None  # wall time of the last closed segment
         self._publish_timer = self.create_timer(self.get_parameter("publish_period").value, self._on_timer)
@@ -85,10 +88,16 @@ class BiasEstimatorNode(Node):
         p("derotate", d.derotate, describe(
             "Linearise new segments about the current estimate (needed for biases of a degree or more)",
             read_only=True))
+        p("max_time_jump", d.max_time_jump, describe(
+            "Plots stamped this far [s] ahead of the newest are rejected as bogus ...", read_only=True))
+        p("jump_confirm", d.jump_confirm, describe(
+            "... unless this many in a row show that the feed's clock really moved on", read_only=True))
         for name in SEGMENT_KEYS:
             p(f"segment.{name}", getattr(d.segmenter, name),
               describe(SEGMENT_HELP[name],
                        read_only=True, dynamic_typing=True))
+        d = replace(d, max_time_jump=float(self.get_parameter("max_time_jump").value),
+                    jump_confirm=int(self.get_parameter("jump_confirm").value))
         return d.with_updates(
             window_length=self.get_parameter("window_length").value,
             derotate=self.get_parameter("derotate").value,
@@ -120,23 +129,36 @@ class BiasEstimatorNode(Node):
         closed = self.core.add_columns(columns.time, columns.radar_id, columns.target_id, columns.range,
                                        columns.azimuth)
         if closed:
-            self._dirty = True
+            self._dirty = self._unpublished = True
             self._last_update = time.monotonic()
             self._publish()
 
     def _on_timer(self) -> None:
         self._publish(force=True)
 
+    def _on_deferred(self) -> None:
+        self.destroy_timer(self._deferred)
+        self._deferred = None
+        if self._unpublished:
+            self._publish()
+
     def _publish(self, force: bool = False) -> None:
         now = time.monotonic()
-        if not force and now - self._last_publish < self.get_parameter("min_publish_interval").value:
+        wait = self._last_publish + self.get_parameter("min_publish_interval").value - now
+        if not force and wait > 0:
+            # not dropped until the next period (up to publish_period late): out as soon as allowed
+            if self._deferred is None:
+                self._deferred = self.create_timer(wait, self._on_deferred)
             return
         self._last_publish = now
+        self._unpublished = False
         if self.core.expire():
             self._dirty = True
         solution = self.core.solve()
         self.publisher.publish(estimate_message(solution, self.core.newest_time))
-        if self._dirty:
+        # The snapshot costs O(window) (tens of ms for thousands of segments): save on the
+        # periodic publication only (publish_period), not on every closing message.
+        if self._dirty and force:
             self._save()
             self._dirty = False
 
@@ -160,6 +182,8 @@ class BiasEstimatorNode(Node):
         self.get_logger().info(f"resumed {self.core.segment_count} segments from {self.state_file.path}")
 
     def _save(self) -> None:
+        if self.state_file.path is None:  # no state file: do not build the snapshot at all
+            return
         try:
             self.state_file.save(self.core.snapshot())
         except OSError as exc:
