@@ -197,3 +197,37 @@ def test_window_length_changes_at_run_time_and_bad_values_are_refused(ros, tmp_p
         assert set_window(120.0).successful
     finally:
         est.stop()
+
+
+def test_a_radar_that_falls_silent_is_reported(ros, tmp_path):
+    """Plots of one radar stop: its information stays until it expires, /diagnostics names it."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from launch_utils import NodeProcess, wait_for
+    from radar_bias_msgs.msg import RadarPlotArray
+    from radar_bias_ros.core.simulator import Scenario, scan_batches, simulate
+    from radar_bias_ros.io import cdr
+    from radar_bias_ros.io.config import load_network
+    from radar_bias_ros.nodes.common import PLOT_QOS
+
+    net = load_network(CONFIG)
+    plots, _ = simulate(Scenario(net, TRUE_BIAS, n_targets=10, duration=400.0, seed=3, t0=START))
+    ids = np.array(net.radar_ids)
+    status = {}
+    ros.create_subscription(DiagnosticArray, "/diagnostics", lambda m: status.update(
+        {s.name: s for s in m.status}), 10)
+    pub = ros.create_publisher(RadarPlotArray, "radar_plots", PLOT_QOS)
+    est = NodeProcess("bias_estimator", [CONFIG])
+    try:
+        wait_for(lambda: pub.get_subscription_count() > 0, 20, spin(ros), "the estimator", [est])
+        for k, batch in scan_batches(plots, net):
+            if k == 2 and batch.time[0] > START + 200.0:
+                continue  # EAST_225 falls silent after 200 s
+            pub.publish(cdr.encode_plot_array(cdr.seconds_to_ns(batch.time), ids[batch.radar], batch.target,
+                                              batch.range, batch.azimuth))
+            spin(ros)(0.0)
+        wait_for(lambda: "silent: EAST_225" in getattr(status.get("bias_estimator: radars"), "message", ""),
+                 20, spin(ros), "the silent radar in /diagnostics", [est])
+        assert est.alive()
+    finally:
+        est.stop()

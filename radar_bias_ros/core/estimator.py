@@ -80,6 +80,7 @@ class OnlineEstimator:
         self.accepted = 0
         self.closed: Counter = Counter()  # segments that entered the window, by closing reason
         self.newest_time: float | None = None
+        self.last_plot_time = np.full(len(network), -np.inf)  # per radar [s]: tells a radar that fell silent
         self._jump_run = 0  # consecutive plots rejected as time jumps
         self._solution: BiasSolution | None = None
 
@@ -97,6 +98,7 @@ class OnlineEstimator:
         if len(plots):
             newest = float(np.max(plots.time))
             self.newest_time = newest if self.newest_time is None else max(self.newest_time, newest)
+            np.maximum.at(self.last_plot_time, plots.radar, plots.time)
         ref = self.reference if self.settings.derotate else None
         return self._take(self.segmenter.add(plots, reference_bias=ref))
 
@@ -158,6 +160,13 @@ class OnlineEstimator:
     @property
     def segment_count(self) -> int:
         return self.window.segment_count
+
+    def silent_for(self) -> np.ndarray:
+        """(M,) plot time [s] since each radar's last accepted plot, behind the newest of any radar
+        (inf for a radar never heard): a radar that fell silent while the others go on."""
+        if self.newest_time is None:
+            return np.full(len(self.network), np.inf)
+        return self.newest_time - self.last_plot_time
 
     def statistics(self) -> dict:
         """Counters for diagnostics: plots accepted/rejected by reason, open and closed segments."""

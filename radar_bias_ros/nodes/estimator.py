@@ -213,7 +213,18 @@ class BiasEstimatorNode(Node):
                               f"{len(observable)}/{len(solution.radar_ids)} radars observable",
                               {"observable": ",".join(observable) or "none",
                                "last_update_age_s": f"{age:.1f}", "accuracy_rad2": solution.accuracy})
-        self.diagnostics.publish(diagnostic_array(self, [plots, segments, estimate]))
+        self.diagnostics.publish(diagnostic_array(self, [plots, segments, estimate, self._radar_health()]))
+
+    def _radar_health(self) -> DiagnosticStatus:
+        """A radar silent for several antenna turns (in plot time) while others report: WARN."""
+        silent = self.core.silent_for()
+        limit = np.maximum(6.0 * self.network.rotation_period, 60.0)
+        quiet = [rid for rid, s, lim in zip(self.network.radar_ids, silent, limit) if s > lim]
+        values = {f"silent_s.{rid}": ("never heard" if math.isinf(s) else f"{s:.1f}")
+                  for rid, s in zip(self.network.radar_ids, silent)}
+        heard_any = self.core.newest_time is not None
+        return diagnostic("bias_estimator: radars", DiagnosticStatus.WARN if quiet and heard_any else DiagnosticStatus.OK,
+                          f"silent: {', '.join(quiet)}" if quiet and heard_any else "all radars reporting", values)
 
 
 def estimate_message(solution: BiasSolution, newest_time: float | None) -> BiasEstimate:
