@@ -61,6 +61,8 @@ class Network:
         ids = np.asarray(radar_ids)
         if ids.size == 0:
             return np.empty(0, dtype=np.int64)
+        if (ids == ids.flat[0]).all():  # the usual message: one radar's plots
+            return np.full(ids.shape, self._index.get(str(ids.flat[0]), -1), dtype=np.int64).reshape(-1)
         unique, inverse = np.unique(ids, return_inverse=True)
         table = np.array([self._index.get(str(r), -1) for r in unique], dtype=np.int64)
         return table[inverse.reshape(-1)]

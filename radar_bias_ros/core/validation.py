@@ -30,7 +30,7 @@ def validate_plots(network: Network, time: np.ndarray, radar_id: np.ndarray, tar
     checks = {
         "unknown_radar": radar < 0,
         "non_finite": ~(np.isfinite(time) & np.isfinite(range_) & np.isfinite(azimuth)),
-        "no_target": np.char.str_len(target.astype(str)) == 0 if target.size else np.zeros(0, bool),
+        "no_target": target == "" if target.size else np.zeros(0, bool),
     }
     with np.errstate(invalid="ignore"):
         checks["bad_range"] = ~checks["non_finite"] & ~(range_ > 0)

@@ -1,0 +1,27 @@
+"""Every plot is accepted or rejected with exactly one counted reason."""
+
+import numpy as np
+
+from radar_bias_ros.core.network import Network, Radar
+from radar_bias_ros.core.validation import validate_plots
+
+NET = Network((Radar("A", 0.0, 0.0, 70.0, 0.0014), Radar("B", 1e3, 0.0, 70.0, 0.0014)))
+
+
+def test_each_bad_plot_counts_once_and_good_ones_keep_their_order():
+    time = [1.0, 2.0, np.nan, 4.0, 5.0, 6.0, 7.0, 8.0, np.inf]
+    radar = ["A", "B", "A", "C", "A", "B", "A", "B", "C"]
+    target = ["t1", "t2", "t1", "t1", "", "t2", "t1", "t2", "t1"]
+    rng = [1e5, 2e5, 1e5, 1e5, 1e5, -1.0, 1e5, 1e5, 1e5]
+    az = [0.1, 1.0, 0.1, 0.1, 0.1, 1.0, 2 * np.pi, 6.2, 0.1]
+    plots, rejected = validate_plots(NET, time, radar, target, rng, az)
+    assert plots.time.tolist() == [1.0, 2.0, 8.0]
+    assert plots.radar.tolist() == [0, 1, 1]
+    assert dict(rejected) == {"unknown_radar": 2, "non_finite": 1, "no_target": 1, "bad_range": 1, "bad_azimuth": 1}
+    assert len(plots) + sum(rejected.values()) == len(time)
+
+
+def test_one_radar_per_message_and_mixed_ids_map_alike():
+    assert NET.indices(np.array(["B"] * 4)).tolist() == [1, 1, 1, 1]
+    assert NET.indices(["A", "Z", "B", "A"]).tolist() == [0, -1, 1, 0]
+    assert NET.indices([]).tolist() == []
