@@ -35,8 +35,6 @@ from __future__ import annotations
 import argparse
 import os
 import pstats
-import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -110,43 +108,13 @@ def reference_segments(traffic: Traffic, n_messages: int) -> np.ndarray:
 
 # --------------------------------------------------------------------------- node process
 
-class ProfiledNode:
-    """bias_estimator under cProfile, with NodeProcess's interface (alive, stop, output, proc)."""
-
-    def __init__(self, params: dict, out: Path) -> None:
-        import yaml
-
-        from radar_bias_ros.nodes.launch import UNBUFFERED
-
-        self.log = tempfile.NamedTemporaryFile(prefix="bias_estimator-prof-", suffix=".log", delete=False)
-        over = Path(self.log.name).with_suffix(".params.yaml")
-        over.write_text(yaml.safe_dump({"/**/bias_estimator": {"ros__parameters": params}}))
-        self.args = [sys.executable, "-m", "cProfile", "-o", str(out), "-m", "radar_bias_ros.nodes.estimator",
-                     "--ros-args", "--params-file", str(CONFIG), "--params-file", str(over)]
-        self.proc = subprocess.Popen(self.args, stdout=self.log, stderr=subprocess.STDOUT,
-                                     env={**os.environ, **UNBUFFERED}, start_new_session=True)
-
-    def output(self) -> str:
-        return Path(self.log.name).read_text(errors="replace")
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def stop(self, sig: int = signal.SIGINT, timeout: float = 30.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        return self.proc.returncode
-
-
 def start_node(params: dict, profile: Path | None = None):
+    """bias_estimator as a process; with profile, under cProfile writing to that file."""
     from radar_bias_ros.nodes.launch import NodeProcess
 
-    return ProfiledNode(params, profile) if profile else NodeProcess("bias_estimator", [CONFIG], params=params)
+    command = ([sys.executable, "-m", "cProfile", "-o", str(profile), "-m", "radar_bias_ros.nodes.estimator"]
+               if profile else None)
+    return NodeProcess("bias_estimator", [CONFIG], params=params, command=command)
 
 
 def cpu_seconds(pid: int) -> float:

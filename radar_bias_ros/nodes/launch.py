@@ -32,9 +32,11 @@ class NodeProcess:
     """A node executable run as a child process; stop() ends it (SIGINT, then SIGKILL)."""
 
     def __init__(self, executable: str, params_files: list[Path] = (), params: dict | None = None,
-                 remaps: dict | None = None, env: dict | None = None, node_name: str | None = None) -> None:
+                 remaps: dict | None = None, env: dict | None = None, node_name: str | None = None,
+                 command: list[str] | None = None) -> None:
+        """command: what runs the node instead of the installed executable (e.g. under cProfile)."""
         self.log = tempfile.NamedTemporaryFile(prefix=f"{executable}-", suffix=".log", delete=False)
-        args = [str(BIN / executable), "--ros-args"]
+        args = [*(command or [str(BIN / executable)]), "--ros-args"]
         files = [str(f) for f in params_files]
         if params:
             # `-p` is a /** rule and loses to a /**/<node> section of a parameter file; a later
@@ -60,7 +62,7 @@ class NodeProcess:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 30.0) -> int:
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
             try:
