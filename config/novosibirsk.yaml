@@ -1,7 +1,8 @@
 # The radar network of the Novosibirsk zone (Bedin's paper): four surveillance radars.
 #
-# One file for every program: the bias_estimator and accuracy_server nodes
-# (ros2 run radar_bias_ros bias_estimator --ros-args --params-file config/novosibirsk.yaml)
+# One file for every program: the nodes
+#   .venv/bin/bias_estimator --ros-args --params-file config/novosibirsk.yaml [-p window_length:=600.0]
+#   (or `ros2 run radar_bias_ros bias_estimator --ros-args ...` where ros2cli is installed)
 # and the command line (radar-bias estimate BAG --config config/novosibirsk.yaml).
 #
 # Plane Π: local tangent plane, x east, y north, metres. Azimuths are radians clockwise
@@ -57,12 +58,14 @@
         rotation_period: 10.0   # [s]; ASSUMED en-route radar
         plots_per_segment: 20
 
-# ---------------------------------------------------------------------------------------
-# Node sections. Keys here apply to that node only and override `/**` above.
-# ---------------------------------------------------------------------------------------
+    # -------------------------------------------------------------------------------------
+    # Node parameters. They stand in `/**` too, so that `-p name:=value` given after
+    # --params-file overrides them (ROS 2 lets a `/**/<node>` section outrank `-p`); each
+    # node reads only the keys it declares. A second --params-file with a `/**/<node>`
+    # section also overrides them, per node.
+    # -------------------------------------------------------------------------------------
 
-/**/bias_estimator:
-  ros__parameters:
+    # ---- bias_estimator ------------------------------------------------------------------
     # RadarPlotArray topics to subscribe to (reliable, keep_last 1000). Plots carry their
     # radar_id, so one topic for all radars is fine; list several for per-radar feeds.
     plot_topics: ["radar_plots"]
@@ -82,6 +85,9 @@
     # order), unless jump_confirm such plots in a row show the feed's clock really moved on.
     max_time_jump: 60.0
     jump_confirm: 200
+    # Linearise new segments about the current estimate (removes the small-angle bias of
+    # the model for biases of a degree or more; harmless for small ones).
+    derotate: true
     # Straight-segment detection (core/segmenter.py). Defaults suit en-route traffic,
     # σφ ≈ 0.08°; measured on 100 aircraft over 30 min of the Novosibirsk network.
     segment:
@@ -101,8 +107,7 @@
       reorder_window: 15.0      # plots wait this long [s] so batches of different radars interleave in order
       release_step: 5.0         # held plots are processed on a fixed 5 s grid (deterministic)
 
-/**/synthetic_radars:
-  ros__parameters:
+    # ---- synthetic_radars ----------------------------------------------------------------
     # True biases λ_k [rad] to simulate, in radar_ids order (0.3°, −0.2°, 0.25°, −0.35°).
     true_azimuth_bias: [0.005236, -0.003491, 0.004363, -0.006109]
     n_targets: 40             # aircraft in the air at any time
@@ -112,13 +117,14 @@
     duration: 0.0             # simulated seconds to publish, 0 = forever
     start_time: 0.0           # stamp of simulated t = 0 [s, epoch]; 0 = wall clock at start
     topic: "radar_plots"
+    per_radar_topics: false   # true: radar k publishes on "<topic>/<radar id>" instead
+    wait_for_subscribers: 0   # hold simulated time at 0 until this many subscribers match
     sectors_per_scan: 8       # RadarPlotArray messages per antenna revolution
     max_plot_rate: 50000.0    # pacing cap [plots per wall second]: reliable DDS loses unpaced bursts
     detection_probability: 1.0
     gross_error_probability: 0.0
 
-/**/accuracy_server:
-  ros__parameters:
+    # ---- accuracy_server -----------------------------------------------------------------
     # Grid of the precomputed accuracy map in plane Π [m]; .nan = the sites' bounding box
     # widened by grid_margin.
     x_min: .nan
@@ -132,5 +138,6 @@
     cache_dir: "~/.cache/radar_bias_ros"   # grids cached by a hash of their inputs; "" = no cache
     frame_id: "map"              # frame of the published accuracy_map (OccupancyGrid) and accuracy_map/raw (Image)
     occupancy_percentile: 99.0   # accuracy_map level 100 = this percentile of sqrt(J)
+    config_file: ""             # another network file to read radar_ids/radars from ("" = this one)
     follow_parameters: false     # true = recompute in the background when radars.* / grid parameters change
 

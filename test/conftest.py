@@ -8,10 +8,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
 
-# Child node processes inherit these: no discovery traffic leaves the machine, and parallel runs
-# (or a developer's live demo) in other domains never cross-talk with the tests.
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+# Child node processes inherit these: no discovery traffic leaves the machine, and the tests
+# never talk to a user's running nodes (nor inject bad plots into them): a domain of their own,
+# whatever the shell exported (RADAR_BIAS_TEST_DOMAIN pins one if needed).
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ["ROS_DOMAIN_ID"] = os.environ.get("RADAR_BIAS_TEST_DOMAIN", str(120 + os.getpid() % 100))
 
 
 @pytest.fixture(scope="session")

@@ -212,4 +212,10 @@ def run(args: argparse.Namespace) -> int:
         print("\n".join(report_lines(result, load_ground_truth(args.bag))))
         if args.out is not None:
             print(f"wrote {result.estimates_written} estimates to {args.out}")
+    if result.unknown_radars and not result.statistics["accepted"]:
+        # every plot belongs to radars the config does not know: surely the wrong config
+        ids = ", ".join(sorted(result.unknown_radars))
+        print(f"radar-bias estimate: error: no plot of {args.bag} is from a configured radar "
+              f"(the log has {ids}; {args.config} has {', '.join(cfg.network.radar_ids)})", file=sys.stderr)
+        return 2
     return 0

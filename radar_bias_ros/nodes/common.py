@@ -8,6 +8,7 @@ from typing import Callable
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -31,6 +32,25 @@ def describe(text: str, read_only: bool = False, **kwargs) -> ParameterDescripto
     return ParameterDescriptor(description=text, read_only=read_only, **kwargs)
 
 
+def declare(node: Node, name: str, default, text: str, read_only: bool = True, minimum: float | None = None):
+    """Declare a parameter and return its value as the type of `default`.
+
+    Numbers are declared with dynamic typing, so `100` and `100.0` both work in a YAML file;
+    a value of the wrong kind or not above `minimum` is a ValueError naming the parameter.
+    """
+    number = isinstance(default, (int, float)) and not isinstance(default, bool)
+    value = node.declare_parameter(name, default, describe(text, read_only, dynamic_typing=number)).value
+    if number:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"parameter {name} must be a number, got {value!r}")
+        if isinstance(default, int) and float(value) != int(value):
+            raise ValueError(f"parameter {name} must be a whole number, got {value!r}")
+        value = type(default)(value)
+        if minimum is not None and not value > minimum:
+            raise ValueError(f"parameter {name} must be greater than {minimum:g}, got {value!r}")
+    return value
+
+
 def declare_network(node: Node) -> NetworkConfig:
     """Declare radar_ids, origin.* and radars.<id>.* (interfaces.md); the network configuration.
 
@@ -39,6 +59,11 @@ def declare_network(node: Node) -> NetworkConfig:
     ids = node.declare_parameter("radar_ids", [""], describe(
         "Ordered radar ids; each needs a radars.<id> entry", read_only=True)).value
     ids = [i for i in ids if i]
+    known = {f"radars.{rid}.{key}" for rid in ids for key in RADAR_KEYS}
+    unknown = sorted(n for n in node._parameter_overrides if n.startswith("radars.") and n not in known)
+    if unknown:  # a misspelt key (sigma_azimth) or a radar missing from radar_ids: say which
+        raise ValueError(f"unknown network parameter(s) {', '.join(unknown)} "
+                         f"(radar_ids: {', '.join(ids)}; radar keys: {', '.join(RADAR_KEYS)})")
     flat: dict = {"radar_ids": ids}
     anything = describe("see config/novosibirsk.yaml", read_only=True, dynamic_typing=True)
     for key in ("origin.latitude", "origin.longitude"):
@@ -66,15 +91,19 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> int
 
     A node that cannot start (invalid parameters) logs one line and exits with status 2.
     """
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # e.g. RCLError: a missing or malformed --params-file
+        print(f"error: cannot start: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
     node = None
     try:
         node = factory()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except (ValueError, ParameterException, OSError) as exc:
+        print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 2
     finally:
         if node is not None:

@@ -13,7 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import FloatingPointRange, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
 from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
@@ -22,10 +22,9 @@ from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
 from ..core.information import BiasSolution
 from ..io import cdr
 from ..io.state import StateFile
-from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, declare_network, describe, diagnostic,
+from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, declare, declare_network, describe, diagnostic,
                      diagnostic_array, spin_node)
 
-POSITIVE = FloatingPointRange(from_value=1e-3, to_value=1e9, step=0.0)
 SEGMENT_HELP = {
     "epsilon": "Segment closes when a radar's range changed by this fraction (paper's ε)",
     "delta": "Segment closes when e1/e2 of a radar turned by this angle [rad] (paper's δ)",
@@ -75,33 +74,32 @@ class BiasEstimatorNode(Node):
     # -- parameters -------------------------------------------------------------------------
     def _declare_settings(self) -> EstimatorSettings:
         d = EstimatorSettings()
-        p = self.declare_parameter
-        p("plot_topics", ["radar_plots"], describe("RadarPlotArray topics to subscribe", read_only=True))
-        p("window_length", d.window_length, describe(
-            "Sliding window [s, plot time]: segments that ended earlier than this before the newest plot "
-            "are removed", floating_point_range=[POSITIVE]))
-        p("publish_period", 1.0, describe("Period of bias_estimate publication [s]",
-                                          floating_point_range=[POSITIVE]))
-        p("min_publish_interval", 0.05, describe(
-            "Closed segments publish at once, but not more often than this [s]"))
-        p("state_file", "", describe("JSON file keeping the window across restarts ('' = none)", read_only=True))
-        p("derotate", d.derotate, describe(
-            "Linearise new segments about the current estimate (needed for biases of a degree or more)",
-            read_only=True))
-        p("max_time_jump", d.max_time_jump, describe(
-            "Plots stamped this far [s] ahead of the newest are rejected as bogus ...", read_only=True))
-        p("jump_confirm", d.jump_confirm, describe(
-            "... unless this many in a row show that the feed's clock really moved on", read_only=True))
-        for name in SEGMENT_KEYS:
-            p(f"segment.{name}", getattr(d.segmenter, name),
-              describe(SEGMENT_HELP[name],
-                       read_only=True, dynamic_typing=True))
-        d = replace(d, max_time_jump=float(self.get_parameter("max_time_jump").value),
-                    jump_confirm=int(self.get_parameter("jump_confirm").value))
-        return d.with_updates(
-            window_length=self.get_parameter("window_length").value,
-            derotate=self.get_parameter("derotate").value,
-            segmenter={n: self.get_parameter(f"segment.{n}").value for n in SEGMENT_KEYS})
+        self.declare_parameter("plot_topics", ["radar_plots"], describe(
+            "RadarPlotArray topics to subscribe", read_only=True))
+        self.declare_parameter("state_file", "", describe(
+            "JSON file keeping the window across restarts ('' = none)", read_only=True))
+        window = declare(self, "window_length", d.window_length,
+                         "Sliding window [s, plot time]: segments that ended longer ago than this behind the "
+                         "newest plot are removed", read_only=False, minimum=0.0)
+        declare(self, "publish_period", 1.0, "Period of bias_estimate publication [s]", read_only=False, minimum=0.0)
+        declare(self, "min_publish_interval", 0.05, "Closed segments publish at once, but not more often "
+                "than this [s]", read_only=False, minimum=0.0)
+        derotate = declare(self, "derotate", d.derotate, "Linearise new segments about the current estimate "
+                           "(needed for biases of a degree or more)")
+        jump = declare(self, "max_time_jump", d.max_time_jump, "Plots stamped this far [s] ahead of the newest "
+                       "are rejected as bogus ...", minimum=0.0)
+        confirm = declare(self, "jump_confirm", d.jump_confirm, "... unless this many in a row show that the "
+                          "feed's clock really moved on", minimum=0)
+        seg = {n: declare(self, f"segment.{n}", getattr(d.segmenter, n), SEGMENT_HELP[n]) for n in SEGMENT_KEYS}
+        self._refuse_unknown("segment.", {f"segment.{n}" for n in SEGMENT_KEYS})
+        return replace(d, max_time_jump=jump, jump_confirm=confirm).with_updates(
+            window_length=window, derotate=derotate, segmenter=seg)
+
+    def _refuse_unknown(self, prefix: str, known: set[str]) -> None:
+        """A misspelt key under our own prefix must not be ignored silently."""
+        unknown = sorted(n for n in self._parameter_overrides if n.startswith(prefix) and n not in known)
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         for prm in params:

@@ -21,7 +21,7 @@ from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
 from ..core.plots import PlotBatch
 from ..core.simulator import Scenario, Simulator, scan_batches
 from ..io import cdr
-from .common import DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, declare_network, describe, diagnostic, \
+from .common import DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, declare, declare_network, describe, diagnostic, \
     diagnostic_array, spin_node
 
 
@@ -33,28 +33,29 @@ class SyntheticRadars(Node):
     def __init__(self) -> None:
         super().__init__("synthetic_radars")
         self.network = declare_network(self).network
-        p = self.declare_parameter
         m = len(self.network)
-        bias = p("true_azimuth_bias", [0.0] * m, describe("True λ_k [rad], in radar_ids order", True)).value
-        start = p("start_time", 0.0, describe("Stamp of simulated t = 0 [s, epoch]; 0 = wall clock now", True)).value
-        self.time_scale = p("time_scale", 1.0, describe("Simulated seconds per wall second", True)).value
-        self.duration = p("duration", 0.0, describe("Simulated seconds to publish (0 = forever)", True)).value
-        self.max_rate = p("max_plot_rate", 50000.0, describe(
-            "Cap on published plots per wall second: paces bursts so reliable DDS loses nothing", True)).value
-        self.sectors = p("sectors_per_scan", 8, describe("RadarPlotArray messages per antenna revolution", True)).value
-        per_radar = p("per_radar_topics", False, describe(
-            "Publish radar k on '<topic>/<id>' instead of one topic", True)).value
-        topic = p("topic", "radar_plots", describe("Plot topic", True)).value
-        self.wait_subscribers = p("wait_for_subscribers", 0, describe(
-            "Hold simulated time at 0 until this many subscribers match the plot topic", True)).value
+        bias = self.declare_parameter("true_azimuth_bias", [0.0] * m, describe(
+            "True λ_k [rad], in radar_ids order", True)).value
+        start = declare(self, "start_time", 0.0, "Stamp of simulated t = 0 [s, epoch]; 0 = wall clock now")
+        self.time_scale = declare(self, "time_scale", 1.0, "Simulated seconds per wall second", minimum=0.0)
+        self.duration = declare(self, "duration", 0.0, "Simulated seconds to publish (0 = forever)")
+        self.max_rate = declare(self, "max_plot_rate", 50000.0, "Cap on published plots per wall second: "
+                                "paces bursts so reliable DDS loses nothing", minimum=0.0)
+        self.sectors = declare(self, "sectors_per_scan", 8, "RadarPlotArray messages per antenna revolution",
+                               minimum=0)
+        per_radar = declare(self, "per_radar_topics", False, "Publish radar k on '<topic>/<id>' instead of one topic")
+        topic = declare(self, "topic", "radar_plots", "Plot topic")
+        self.wait_subscribers = declare(self, "wait_for_subscribers", 0,
+                                        "Hold simulated time at 0 until this many subscribers match the plot topic")
+        if len(bias) != m:
+            raise ValueError(f"true_azimuth_bias needs {m} values (one per radar of radar_ids), got {len(bias)}")
         scenario = Scenario(
             network=self.network, azimuth_bias=np.asarray(bias, dtype=float),
-            n_targets=p("n_targets", 20, describe("Aircraft in the air", True)).value,
-            duration=0.0, seed=p("seed", 1, describe("Master seed of the scenario", True)).value,
-            turn_fraction=p("turn_fraction", 0.0, describe("Share of flight time in turns", True)).value,
-            detection_probability=p("detection_probability", 1.0, describe("P_D per beam crossing", True)).value,
-            gross_error_probability=p("gross_error_probability", 0.0, describe(
-                "Share of plots with a gross error", True)).value,
+            n_targets=declare(self, "n_targets", 20, "Aircraft in the air", minimum=-1),
+            duration=0.0, seed=declare(self, "seed", 1, "Master seed of the scenario"),
+            turn_fraction=declare(self, "turn_fraction", 0.0, "Share of flight time in turns"),
+            detection_probability=declare(self, "detection_probability", 1.0, "P_D per beam crossing"),
+            gross_error_probability=declare(self, "gross_error_probability", 0.0, "Share of plots with a gross error"),
             t0=float(start) if start > 0 else float(math.floor(time.time())))
         self.true_bias = scenario.azimuth_bias
         self.t0 = scenario.t0
