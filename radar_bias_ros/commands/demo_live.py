@@ -133,16 +133,30 @@ def convergence_plot(history, truth, radar_ids, path: Path, t0: float) -> Path:
     lam = np.degrees(np.array([h[1] for h in history]))
     sig = np.degrees(np.array([h[2] for h in history]))
     m = len(radar_ids)
-    fig, axes = plt.subplots(m, 1, figsize=(9, 1.9 * m + 1), sharex=True, squeeze=False)
-    for k, ax in enumerate(axes[:, 0]):
+    fig, axes = plt.subplots(m + 1, 1, figsize=(9, 1.9 * (m + 1) + 1), sharex=True, squeeze=False)
+    known = truth is not None and len(truth) == m
+    for k, ax in enumerate(axes[:m, 0]):
         ax.fill_between(t, lam[:, k] - sig[:, k], lam[:, k] + sig[:, k], color="tab:blue", alpha=0.25,
                         label="±σ reported")
         ax.plot(t, lam[:, k], color="tab:blue", lw=1.2, label="λ̂")
-        if truth is not None and len(truth) == m:
+        if known:
             ax.axhline(math.degrees(truth[k]), color="k", ls="--", lw=1, label="true λ")
         ax.set_ylabel(f"{radar_ids[k]}\n[deg]")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=8, ncol=3)
+    # σ shrinks below what the panels above can show: the normalised error says whether it is honest
+    ax = axes[m, 0]
+    if known:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = (lam - np.degrees(truth)) / sig
+        for k in range(m):
+            ax.plot(t, z[:, k], lw=1, label=radar_ids[k])
+        ax.legend(loc="upper right", fontsize=7, ncol=min(m, 4))
+    for level in (-3, 3):
+        ax.axhline(level, color="tab:red", ls=":", lw=1)
+    ax.set_ylim(-5, 5)
+    ax.set_ylabel("(λ̂ − λ) / σ")
+    ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("simulated time [min]")
     fig.suptitle("Azimuth bias estimates converging (live bias_estimator)")
     fig.tight_layout()
