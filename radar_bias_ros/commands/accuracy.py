@@ -62,12 +62,14 @@ def table(result: dict) -> str:
     """Readable table: √J and √J_k [mrad], √J [deg]; 'not observable' rows."""
     ids = result["radar_ids"]
     width = max(9, *(len(i) + 2 for i in ids))
-    head = f"{'x [km]':>10}{'y [km]':>10}{'√J [mrad]':>12}{'√J [deg]':>11}" + "".join(f"{i:>{width}}" for i in ids)
+    head = f"{'x [km]':>10} {'y [km]':>10}{'√J [mrad]':>12}{'√J [deg]':>11}" + "".join(f"{i:>{width}}" for i in ids)
     lines = ["geometric accuracy of the azimuth-bias estimate (paper eq. 8); per radar: √J_k [mrad]", head]
     for p in result["points"]:
-        row = f"{p['x'] / 1e3:>10.3f}{p['y'] / 1e3:>10.3f}"
+        row = f"{p['x'] / 1e3:>10.3f} {p['y'] / 1e3:>10.3f}"
         if p["accuracy"] is None:
-            row += "   not observable here (u = 0: collinear sites or a point on a site)"
+            why = ("one radar cannot tell its bias from the track" if len(ids) == 1
+                   else "u = 0: collinear sites or a point on a site")
+            row += f"   not observable here ({why})"
         else:
             row += f"{_root(p['accuracy'], 1e3):>12}{_root(p['accuracy'], 180 / math.pi):>11}"
             row += "".join(f"{_root(v, 1e3):>{width}}" for v in p["per_radar"])
