@@ -79,19 +79,6 @@ def estimator_settings(params: dict, window: float | None = None):
     return settings
 
 
-def estimate_message(solution, newest_time: float | None):
-    """cdr.BiasEstimateMsg of a BiasSolution, stamped at the newest plot (0 when none)."""
-    from ..io import cdr
-
-    stamp = int(cdr.seconds_to_ns(np.array([newest_time]))[0]) if newest_time is not None else 0
-    return cdr.BiasEstimateMsg(stamp_ns=stamp, radar_ids=list(solution.radar_ids),
-                               azimuth_bias=np.asarray(solution.azimuth_bias, float),
-                               covariance=np.asarray(solution.covariance, float),
-                               observable=np.asarray(solution.observable, bool),
-                               segment_count=int(solution.segment_count), plot_count=int(solution.plot_count),
-                               accuracy=float(solution.accuracy))
-
-
 def _unknown_ids(network, radar_id: np.ndarray, into: dict) -> None:
     ids, counts = np.unique(radar_id, return_counts=True)
     for rid, n in zip(ids.tolist(), counts.tolist()):
@@ -103,6 +90,7 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
                  flush: bool = True, progress: bool = True) -> OfflineResult:
     """Run OnlineEstimator over every plot message of `bag` in log order (see module doc)."""
     from ..core.estimator import OnlineEstimator
+    from ..io import cdr
     from ..io.bag import BagWarning, BagWriter, open_bag
 
     reader = open_bag(bag)
@@ -114,7 +102,7 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
 
     def emit() -> None:
         if writer is not None:
-            msg = estimate_message(core.solve(), core.newest_time)
+            msg = cdr.solution_message(core.solve(), core.newest_time)
             writer.write_estimate(ESTIMATE_TOPIC, msg.stamp_ns, msg)
             result.estimates_written += 1
 

@@ -258,6 +258,21 @@ class BiasEstimateMsg:
     accuracy: float = float("nan")
 
 
+def solution_message(solution, newest_time: float | None) -> BiasEstimateMsg:
+    """BiasEstimate (interfaces.md) of a core BiasSolution, stamped at the newest plot used (0 when none).
+
+    The one translation of an estimate into a message: the live node publishes its CDR, the
+    offline tools write it into bags.
+    """
+    stamp = int(seconds_to_ns(np.array([newest_time]))[0]) if newest_time is not None else 0
+    return BiasEstimateMsg(stamp_ns=stamp, radar_ids=list(solution.radar_ids),
+                           azimuth_bias=np.asarray(solution.azimuth_bias, float),
+                           covariance=np.asarray(solution.covariance, float),
+                           observable=np.asarray(solution.observable, bool),
+                           segment_count=int(solution.segment_count), plot_count=int(solution.plot_count),
+                           accuracy=float(solution.accuracy))
+
+
 def ns_to_seconds(stamp_ns: np.ndarray) -> np.ndarray:
     """int64 ns → float64 s, splitting whole seconds first to keep sub-µs precision."""
     stamp_ns = np.asarray(stamp_ns, dtype=np.int64)

@@ -19,7 +19,6 @@ from rclpy.node import Node
 from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
 
 from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
-from ..core.information import BiasSolution
 from ..io import cdr
 from ..io.state import StateFile
 from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, declare, declare_network, describe, diagnostic,
@@ -153,7 +152,7 @@ class BiasEstimatorNode(Node):
         if self.core.expire():
             self._dirty = True
         solution = self.core.solve()
-        self.publisher.publish(estimate_message(solution, self.core.newest_time))
+        self.publisher.publish(cdr.encode_bias_estimate(cdr.solution_message(solution, self.core.newest_time)))
         # The snapshot costs O(window) (tens of ms for thousands of segments): save on the
         # periodic publication only (publish_period), not on every closing message.
         if self._dirty and force:
@@ -223,23 +222,6 @@ class BiasEstimatorNode(Node):
         heard_any = self.core.newest_time is not None
         return diagnostic("bias_estimator: radars", DiagnosticStatus.WARN if quiet and heard_any else DiagnosticStatus.OK,
                           f"silent: {', '.join(quiet)}" if quiet and heard_any else "all radars reporting", values)
-
-
-def estimate_message(solution: BiasSolution, newest_time: float | None) -> BiasEstimate:
-    """BiasEstimate from a BiasSolution (interfaces.md); stamp = newest plot used."""
-    msg = BiasEstimate()
-    if newest_time is not None and math.isfinite(newest_time):
-        sec = math.floor(newest_time)
-        msg.header.stamp.sec = int(sec)
-        msg.header.stamp.nanosec = min(int(round((newest_time - sec) * 1e9)), 999_999_999)
-    msg.radar_ids = list(solution.radar_ids)
-    msg.azimuth_bias = np.asarray(solution.azimuth_bias, dtype=float).tolist()
-    msg.covariance = np.asarray(solution.covariance, dtype=float).ravel().tolist()
-    msg.observable = [bool(b) for b in solution.observable]
-    msg.segment_count = int(solution.segment_count)
-    msg.plot_count = int(solution.plot_count)
-    msg.accuracy = float(solution.accuracy)
-    return msg
 
 
 def main(args: list[str] | None = None) -> int:
