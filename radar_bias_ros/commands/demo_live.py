@@ -59,7 +59,8 @@ class DemoSession:
         self.monitor = Monitor()
         time.sleep(1.0)  # let discovery settle before plots flow
         self.procs.append(NodeProcess("synthetic_radars", [self.config], params={
-            "time_scale": a.time_scale, "duration": a.duration, "seed": a.seed, "start_time": START_TIME}))
+            "time_scale": a.time_scale, "duration": a.duration, "seed": a.seed, "start_time": START_TIME,
+            "wait_for_subscribers": 1}))
         end = START_TIME + a.duration
         deadline = time.monotonic() + a.duration / a.time_scale + 60.0
         shown = 0.0
@@ -71,10 +72,20 @@ class DemoSession:
             if time.monotonic() - shown > 1.0:
                 shown = time.monotonic()
                 self._show()
-            last = self.monitor.history[-1][0] if self.monitor.history else 0.0
-            if last >= end - 30.0:
+            if self._settled(end):
                 break
         self._show(final=True)
+
+    def _settled(self, end: float) -> bool:
+        """The simulation is over and the estimator has digested it: the estimate stopped changing
+        for 2 s of wall time (so the final table does not depend on when the loop looked)."""
+        msg = self.monitor.latest
+        if msg is None or msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec < end - 30.0:
+            return False
+        key = (msg.segment_count, msg.plot_count)
+        if key != getattr(self, "_last_key", None):
+            self._last_key, self._since = key, time.monotonic()
+        return time.monotonic() - self._since > 2.0
 
     def _show(self, final: bool = False) -> None:
         msg = self.monitor.latest if self.monitor else None
