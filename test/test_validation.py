@@ -5,6 +5,8 @@ import numpy as np
 from radar_bias_ros.core.network import Network, Radar
 from radar_bias_ros.core.validation import validate_plots
 
+from conftest import requires_ros
+
 NET = Network((Radar("A", 0.0, 0.0, 70.0, 0.0014), Radar("B", 1e3, 0.0, 70.0, 0.0014)))
 
 
@@ -25,3 +27,20 @@ def test_one_radar_per_message_and_mixed_ids_map_alike():
     assert NET.indices(np.array(["B"] * 4)).tolist() == [1, 1, 1, 1]
     assert NET.indices(["A", "Z", "B", "A"]).tolist() == [0, -1, 1, 0]
     assert NET.indices([]).tolist() == []
+
+
+@requires_ros
+def test_a_stamp_with_nanosec_out_of_range_is_rejected_not_shifted():
+    from rclpy.serialization import serialize_message
+
+    from radar_bias_msgs.msg import RadarPlot, RadarPlotArray
+    from radar_bias_ros.io import cdr
+
+    msg = RadarPlotArray()
+    for i, target in enumerate(["A", "B", "LONGER", "C"]):  # mixed lengths: the general decoding path too
+        plot = RadarPlot(radar_id="A", target_id=target, range=1e5, azimuth=0.1)
+        plot.header.stamp.sec, plot.header.stamp.nanosec = 1_700_000_000 + i, 1_500_000_000 if i in (0, 2) else 5
+        msg.plots.append(plot)
+    cols = cdr.decode_plot_array(serialize_message(msg))
+    plots, rejected = validate_plots(NET, cols.time, cols.radar_id, cols.target_id, cols.range, cols.azimuth)
+    assert plots.target.tolist() == ["B", "C"] and rejected == {"non_finite": 2}

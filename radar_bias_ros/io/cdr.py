@@ -273,11 +273,24 @@ def solution_message(solution, newest_time: float | None) -> BiasEstimateMsg:
                            accuracy=float(solution.accuracy))
 
 
+INVALID_STAMP = np.iinfo(np.int64).min  # a decoded stamp whose nanosec is not in [0, 1e9)
+
+
+def _stamp(sec, nsec):
+    """sec, nanosec of builtin_interfaces/Time → int64 ns; INVALID_STAMP when nanosec ≥ 1e9."""
+    sec, nsec = np.asarray(sec, np.int64), np.asarray(nsec, np.int64)
+    return np.where(nsec < 1_000_000_000, sec * 1_000_000_000 + nsec, INVALID_STAMP)
+
+
 def ns_to_seconds(stamp_ns: np.ndarray) -> np.ndarray:
-    """int64 ns → float64 s, splitting whole seconds first to keep sub-µs precision."""
+    """int64 ns → float64 s, splitting whole seconds first to keep sub-µs precision.
+
+    INVALID_STAMP becomes NaN, so plot validation rejects it (counted as non_finite).
+    """
     stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
     sec = np.floor_divide(stamp_ns, 1_000_000_000)
-    return sec.astype(np.float64) + (stamp_ns - sec * 1_000_000_000).astype(np.float64) * 1e-9
+    t = sec.astype(np.float64) + (stamp_ns - sec * 1_000_000_000).astype(np.float64) * 1e-9
+    return np.where(stamp_ns == INVALID_STAMP, np.nan, t)
 
 
 def seconds_to_ns(t: np.ndarray) -> np.ndarray:
@@ -501,7 +514,7 @@ class _Reader:
 
     def header(self) -> tuple[int, str]:
         sec, nsec = self.unpack(_TIME, 4)
-        return sec * 1_000_000_000 + nsec, self.string()
+        return int(_stamp(sec, nsec)), self.string()
 
     def count(self, item_size: int) -> int:
         n = self.u32()
@@ -560,7 +573,7 @@ def _uniform_tail(r: _Reader, first: int, n: int, stride: int, lens: tuple[int, 
         return None
     sec = _strided(data, first, m, stride, "<i4").astype(np.int64)
     nsec = _strided(data, first + 4, m, stride, "<u4").astype(np.int64)
-    cols = (sec * 1_000_000_000 + nsec,
+    cols = (_stamp(sec, nsec),
             _strided_str(data, first + 12, m, stride, fl - 1),
             _strided_str(data, first + o_radar + 4, m, stride, rl - 1),
             _strided_str(data, first + o_target + 4, m, stride, tl - 1),
@@ -614,7 +627,7 @@ def _general_tail(r: _Reader, m: int):
             out[sel] = chars.copy().view(f"S{length - 1}").reshape(-1).astype(f"<U{length - 1}")
         return out
 
-    stamp = gather(starts, "<i4").astype(np.int64) * 1_000_000_000 + gather(starts + 4, "<u4")
+    stamp = _stamp(gather(starts, "<i4"), gather(starts + 4, "<u4"))
     return (stamp, strings(starts + 12, lens[:, 0]), strings(o_radar + 4, lens[:, 1]),
             strings(o_target + 4, lens[:, 2]), gather(o_range, "<f8"), gather(o_range + 8, "<f8"))
 
