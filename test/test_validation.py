@@ -44,3 +44,8 @@ def test_a_stamp_with_nanosec_out_of_range_is_rejected_not_shifted():
     cols = cdr.decode_plot_array(serialize_message(msg))
     plots, rejected = validate_plots(NET, cols.time, cols.radar_id, cols.target_id, cols.range, cols.azimuth)
     assert plots.target.tolist() == ["B", "C"] and rejected == {"non_finite": 2}
+
+
+def test_infinite_range_alone_is_rejected():
+    plots, rejected = validate_plots(NET, [1.0, 2.0], ["A", "A"], ["t", "t"], [np.inf, 1e5], [0.1, 0.1])
+    assert plots.time.tolist() == [2.0] and rejected == {"non_finite": 1}

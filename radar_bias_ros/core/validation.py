@@ -27,6 +27,12 @@ def validate_plots(network: Network, time: np.ndarray, radar_id: np.ndarray, tar
     time, range_, azimuth = (np.asarray(a, dtype=float) for a in (time, range_, azimuth))
     radar = network.indices(radar_id)
     target = np.asarray(target)
+    with np.errstate(invalid="ignore"):  # the usual message is clean: one pass decides it
+        clean = ((radar >= 0) & np.isfinite(time) & (range_ > 0) & (range_ < np.inf) & (azimuth >= 0)
+                 & (azimuth < TWO_PI)
+                 & (target != "")).all() if target.size else True
+    if clean:
+        return PlotBatch(time, radar, target, range_, azimuth), Counter()
     checks = {
         "unknown_radar": radar < 0,
         "non_finite": ~(np.isfinite(time) & np.isfinite(range_) & np.isfinite(azimuth)),
