@@ -60,6 +60,7 @@ def test_integers_are_accepted_for_real_parameters(tmp_path):
     ("bias_estimator", ["-p", "radars.EAST_225.sigma_azimth:=0.001"], "radars.EAST_225.sigma_azimth"),
     ("synthetic_radars", ["-p", "time_scale:=-1.0"], "time_scale must be greater than 0"),
     ("synthetic_radars", ["-p", "n_targets:=many"], "n_targets must be a number"),
+    ("synthetic_radars", ["-p", "n_targets:=.inf"], "n_targets must be finite"),
 ])
 def test_bad_parameters_give_one_line_and_exit_2(tmp_path, exe, args, says):
     code, out = start(exe, "--params-file", params(tmp_path, NETWORK_ONLY), *args)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from typing import Callable
 
@@ -32,23 +33,30 @@ def describe(text: str, read_only: bool = False, **kwargs) -> ParameterDescripto
     return ParameterDescriptor(description=text, read_only=read_only, **kwargs)
 
 
+def checked_number(name: str, value, kind: type, minimum: float | None = None):
+    """`value` as `kind` (int or float), or a ValueError naming the parameter: not a number,
+    not finite, not whole (for int), or not above `minimum`. At start-up and at run time alike."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"parameter {name} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ValueError(f"parameter {name} must be finite, got {value!r}")
+    if kind is int and float(value) != int(value):
+        raise ValueError(f"parameter {name} must be a whole number, got {value!r}")
+    value = kind(value)
+    if minimum is not None and not value > minimum:
+        raise ValueError(f"parameter {name} must be greater than {minimum:g}, got {value!r}")
+    return value
+
+
 def declare(node: Node, name: str, default, text: str, read_only: bool = True, minimum: float | None = None):
     """Declare a parameter and return its value as the type of `default`.
 
-    Numbers are declared with dynamic typing, so `100` and `100.0` both work in a YAML file;
-    a value of the wrong kind or not above `minimum` is a ValueError naming the parameter.
+    Numbers are declared with dynamic typing, so `100` and `100.0` both work in a YAML file,
+    and checked by checked_number.
     """
     number = isinstance(default, (int, float)) and not isinstance(default, bool)
     value = node.declare_parameter(name, default, describe(text, read_only, dynamic_typing=number)).value
-    if number:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"parameter {name} must be a number, got {value!r}")
-        if isinstance(default, int) and float(value) != int(value):
-            raise ValueError(f"parameter {name} must be a whole number, got {value!r}")
-        value = type(default)(value)
-        if minimum is not None and not value > minimum:
-            raise ValueError(f"parameter {name} must be greater than {minimum:g}, got {value!r}")
-    return value
+    return checked_number(name, value, type(default), minimum) if number else value
 
 
 def declare_network(node: Node) -> NetworkConfig:

@@ -21,8 +21,8 @@ from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
 from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
 from ..io import cdr
 from ..io.state import StateFile
-from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, declare, declare_network, describe, diagnostic,
-                     diagnostic_array, spin_node)
+from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, checked_number, declare, declare_network, describe,
+                     diagnostic, diagnostic_array, spin_node)
 
 SEGMENT_HELP = {
     "epsilon": "Segment closes when a radar's range changed by this fraction (paper's ε)",
@@ -101,18 +101,19 @@ class BiasEstimatorNode(Node):
             raise ValueError(f"unknown parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
 
     def _on_set_parameters(self, params) -> SetParametersResult:
+        values = {}
         for prm in params:
             if prm.name in ("window_length", "publish_period", "min_publish_interval"):
-                value = prm.value
-                if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-                    return SetParametersResult(successful=False, reason=f"{prm.name} must be a positive number")
-        for prm in params:
-            if prm.name == "window_length":
-                self.core.set_window_length(float(prm.value))
-                self._dirty = True
-            elif prm.name == "publish_period":
-                self._publish_timer.cancel()
-                self._publish_timer = self.create_timer(float(prm.value), self._on_timer)
+                try:
+                    values[prm.name] = checked_number(prm.name, prm.value, float, minimum=0.0)
+                except ValueError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        if "window_length" in values:
+            self.core.set_window_length(values["window_length"])
+            self._dirty = True
+        if "publish_period" in values:
+            self._publish_timer.cancel()
+            self._publish_timer = self.create_timer(values["publish_period"], self._on_timer)
         return SetParametersResult(successful=True)
 
     # -- data -------------------------------------------------------------------------------
