@@ -19,6 +19,11 @@ from ..nodes.launch import NodeProcess
 START_TIME = 1.8e9  # fixed stamp of simulated t = 0, so a demo run is reproducible
 
 
+def stamp_seconds(msg) -> float:
+    """header.stamp of a message [s]."""
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
 class Monitor(Node):
     """Keeps every bias_estimate (for the convergence plot) and the truth."""
 
@@ -31,7 +36,7 @@ class Monitor(Node):
         self.create_subscription(BiasEstimate, "true_bias", self._on_truth, LATCHED_QOS)
 
     def _on_estimate(self, msg: BiasEstimate) -> None:
-        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        t = stamp_seconds(msg)
         m = len(msg.radar_ids)
         cov = np.asarray(msg.covariance, dtype=float).reshape(m, m) if m else np.zeros((0, 0))
         self.latest = msg
@@ -80,7 +85,7 @@ class DemoSession:
         """The simulation is over and the estimator has digested it: the estimate stopped changing
         for 2 s of wall time (so the final table does not depend on when the loop looked)."""
         msg = self.monitor.latest
-        if msg is None or msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec < end - 30.0:
+        if msg is None or stamp_seconds(msg) < end - 30.0:
             return False
         key = (msg.segment_count, msg.plot_count)
         if key != getattr(self, "_last_key", None):
@@ -119,7 +124,7 @@ def table(msg: BiasEstimate, truth: np.ndarray | None, t0: float) -> list[str]:
     """The live table: λ̂ ± σ against the truth, in degrees (what operators read)."""
     m = len(msg.radar_ids)
     cov = np.asarray(msg.covariance, dtype=float).reshape(m, m) if m else np.zeros((0, 0))
-    t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec - t0
+    t = stamp_seconds(msg) - t0
     lines = [f"simulated t = {t / 60:6.1f} min   segments {msg.segment_count}   plots {msg.plot_count}",
              f"{'radar':<14}{'λ̂ [deg]':>10}{'σ [deg]':>10}{'true [deg]':>12}{'error/σ':>10}"]
     for k, rid in enumerate(msg.radar_ids):
