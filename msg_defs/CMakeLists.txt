@@ -11,6 +11,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RadarPlot.msg"
   "msg/RadarPlotArray.msg"
   "msg/BiasEstimate.msg"
+  "msg/ReferencePlot.msg"
+  "msg/ReferencePlotArray.msg"
   "srv/GetGeometricAccuracy.srv"
   DEPENDENCIES std_msgs
 )

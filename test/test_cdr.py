@@ -105,6 +105,9 @@ def test_bias_estimate_round_trip_and_mcap_ros2(m):
     np.testing.assert_array_equal(msg.azimuth_bias, est.azimuth_bias)
     np.testing.assert_array_equal(msg.covariance, est.covariance.reshape(-1))
     assert (msg.segment_count, msg.plot_count, msg.accuracy) == (7, 140, 2.5e-7)
+    assert msg.parameters == [f"{rid}/azimuth_bias" for rid in est.radar_ids]
+    np.testing.assert_array_equal(msg.full_covariance, est.covariance.reshape(-1))
+    assert len(msg.time_bias) == m and np.isnan(msg.time_bias).all()
     back = cdr.decode_bias_estimate(data)
     np.testing.assert_array_equal(back.covariance, est.covariance)
     np.testing.assert_array_equal(back.azimuth_bias, est.azimuth_bias)
@@ -140,7 +143,7 @@ def test_schema_text_layout_and_embedded_copies():
     assert text.count(sep) == 3
     assert [line for line in text.splitlines() if line.startswith("MSG:")] == [
         "MSG: radar_bias_msgs/RadarPlot", "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
-    for name in ("RadarPlot", "RadarPlotArray", "BiasEstimate"):
+    for name in ("RadarPlot", "RadarPlotArray", "BiasEstimate", "ReferencePlot", "ReferencePlotArray"):
         path = REPO / "msg_defs" / "msg" / f"{name}.msg"
         if path.exists():
             assert cdr._MSG_TEXT[f"radar_bias_msgs/msg/{name}"] == path.read_text(encoding="utf-8")
@@ -182,12 +185,50 @@ def test_agrees_with_rclpy_serialize_message():
         assert len(ours) == len(theirs) and deserialize_message(ours, RadarPlotArray) == msg
         back = cdr.decode_plot_array(theirs)
         assert list(back.radar_id) == list(c["radar_id"]) and list(back.stamp_ns) == list(c["stamp_ns"])
+    params = ["R1/azimuth_bias", "R1/range_bias", "R22/azimuth_bias", "R22/time_bias"]
     est = BiasEstimate(radar_ids=["R1", "R22", "R333"], azimuth_bias=[1e-3, 2e-3, 3e-3],
                        covariance=list(np.arange(9.0)), observable=[True, False, True],
-                       segment_count=4, plot_count=80, accuracy=1.5e-6)
-    ours = cdr.encode_bias_estimate(cdr.BiasEstimateMsg(0, "", list(est.radar_ids), np.array(est.azimuth_bias),
-                                                        np.arange(9.0).reshape(3, 3), np.array([True, False, True]),
-                                                        4, 80, 1.5e-6))
+                       segment_count=4, plot_count=80, accuracy=1.5e-6, parameters=params,
+                       range_bias=[150.0, -1.0, 2.0], range_gain=[1e-4, 0.0, -2e-4], time_bias=[0.5, 0.25, 0.0],
+                       full_covariance=list(np.arange(16.0)))
+    ours = cdr.encode_bias_estimate(cdr.BiasEstimateMsg(
+        0, "", list(est.radar_ids), np.array(est.azimuth_bias), np.arange(9.0).reshape(3, 3),
+        np.array([True, False, True]), 4, 80, 1.5e-6, params, np.array(est.range_bias),
+        np.array(est.range_gain), np.array(est.time_bias), np.arange(16.0).reshape(4, 4)))
     assert deserialize_message(ours, BiasEstimate) == est
     back = cdr.decode_bias_estimate(serialize_message(est))
-    assert back.radar_ids == ["R1", "R22", "R333"] and back.plot_count == 80
+    assert back.radar_ids == ["R1", "R22", "R333"] and back.plot_count == 80 and back.parameters == params
+    np.testing.assert_array_equal(back.full_covariance, np.arange(16.0).reshape(4, 4))
+    np.testing.assert_array_equal(back.time_bias, est.time_bias)
+
+
+OLD_BIAS_ESTIMATE = """std_msgs/Header header
+string[] radar_ids
+float64[] azimuth_bias
+float64[] covariance
+bool[] observable
+uint32 segment_count
+uint32 plot_count
+float64 accuracy
+"""
+
+
+def test_bias_estimate_of_a_log_before_the_appended_fields_decodes():
+    """A BiasEstimate of the 2025 layout (serialised by rosbags from the old definition) decodes as
+    the paper's model: parameters = λ of every radar, new arrays NaN, full_covariance = covariance."""
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg(OLD_BIAS_ESTIMATE, "old_msgs/msg/BiasEstimate"))
+    cls = store.types["old_msgs/msg/BiasEstimate"]
+    header = store.types["std_msgs/msg/Header"](stamp=store.types["builtin_interfaces/msg/Time"](sec=5, nanosec=7),
+                                                frame_id="map")
+    cov = np.array([[4.0, 1.0], [1.0, 9.0]])
+    old = cls(header=header, radar_ids=["A", "B"], azimuth_bias=np.array([1e-3, -2e-3]),
+              covariance=cov.reshape(-1), observable=np.array([True, True]), segment_count=3,
+              plot_count=60, accuracy=13.0)
+    back = cdr.decode_bias_estimate(bytes(store.serialize_cdr(old, "old_msgs/msg/BiasEstimate")))
+    assert back.radar_ids == ["A", "B"] and back.stamp_ns == 5_000_000_007 and back.accuracy == 13.0
+    assert back.parameters == ["A/azimuth_bias", "B/azimuth_bias"]
+    np.testing.assert_array_equal(back.full_covariance, cov)
+    assert np.isnan(back.range_bias).all() and np.isnan(back.range_gain).all() and np.isnan(back.time_bias).all()

@@ -51,18 +51,21 @@ def test_interfaces_match_the_contract_field_by_field():
     if not md.exists():
         pytest.skip("../shared/interfaces.md not present")
     contract = re.findall(r"`((?:msg|srv)/\w+\.(?:msg|srv))`\s*```\n(.*?)```", md.read_text(), re.S)
-    assert len(contract) == 4
+    assert len(contract) == 6
     for name, body in contract:
         assert _fields((ROOT / "msg_defs" / name).read_text()) == _fields(body), name
 
 
 @requires_ros
 def test_generated_messages_have_the_contract_fields():
-    from radar_bias_msgs.msg import BiasEstimate, RadarPlot
+    from radar_bias_msgs.msg import BiasEstimate, RadarPlot, ReferencePlot, ReferencePlotArray
     from radar_bias_msgs.srv import GetGeometricAccuracy
 
     assert list(RadarPlot.get_fields_and_field_types()) == ["header", "radar_id", "target_id", "range", "azimuth"]
-    assert list(BiasEstimate.get_fields_and_field_types())[-1] == "accuracy"
+    assert list(BiasEstimate.get_fields_and_field_types())[-6:] == [
+        "accuracy", "parameters", "range_bias", "range_gain", "time_bias", "full_covariance"]
+    assert list(ReferencePlot.get_fields_and_field_types()) == ["header", "source_id", "target_id", "x", "y", "sigma"]
+    assert list(ReferencePlotArray.get_fields_and_field_types()) == ["header", "plots"]
     assert "per_radar" in GetGeometricAccuracy.Response.get_fields_and_field_types()
 
 

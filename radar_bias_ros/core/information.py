@@ -29,6 +29,9 @@ class BiasSolution:
     radar_ids (M); azimuth_bias (M,) λ̂ [rad], NaN where not observable; covariance (M, M) P_λλ
     [rad²], NaN rows/columns where not observable; observable (M,) bool; accuracy J = trace of
     P_λλ over the observable radars [rad²] (inf if none is); segment_count; plot_count.
+    parameters: every estimated quantity `<radar_id>/<kind>` (the order of full_covariance);
+    range_bias [m], range_gain [1], time_bias [s] (M,) NaN where not estimated or not
+    observable. Left out, they describe the paper's model: λ only, full_covariance = covariance.
     """
 
     radar_ids: list
@@ -38,6 +41,20 @@ class BiasSolution:
     accuracy: float
     segment_count: int
     plot_count: int
+    parameters: list | None = None
+    range_bias: np.ndarray | None = None
+    range_gain: np.ndarray | None = None
+    time_bias: np.ndarray | None = None
+    full_covariance: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        m = len(self.radar_ids)
+        if self.parameters is None:
+            self.parameters = [f"{rid}/azimuth_bias" for rid in self.radar_ids]
+            self.full_covariance = np.asarray(self.covariance, float)
+        for name in ("range_bias", "range_gain", "time_bias"):
+            if getattr(self, name) is None:
+                setattr(self, name, np.full(m, np.nan))
 
     def to_json_dict(self) -> dict:
         """The `estimate --json` object of interfaces.md, null where not observable."""
@@ -48,7 +65,12 @@ class BiasSolution:
                 "covariance": [[num(v) for v in row] for row in self.covariance],
                 "observable": [bool(o) for o in self.observable],
                 "segment_count": int(self.segment_count), "plot_count": int(self.plot_count),
-                "accuracy": num(self.accuracy)}
+                "accuracy": num(self.accuracy),
+                "parameters": list(self.parameters),
+                "range_bias": [num(v) for v in self.range_bias],
+                "range_gain": [num(v) for v in self.range_gain],
+                "time_bias": [num(v) for v in self.time_bias],
+                "full_covariance": [[num(v) for v in row] for row in self.full_covariance]}
 
 
 def solve_information(information, vector, radar_ids, segment_count: int = 0,

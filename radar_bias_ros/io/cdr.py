@@ -16,7 +16,11 @@ Definitions (interfaces.md): RadarPlot = {Header header, string radar_id, string
 float64 range [m], float64 azimuth [rad]}; RadarPlotArray = {Header header, RadarPlot[] plots};
 BiasEstimate = {Header header, string[] radar_ids, float64[] azimuth_bias [rad],
 float64[] covariance (row-major M×M) [rad²], bool[] observable, uint32 segment_count,
-uint32 plot_count, float64 accuracy [rad²]}.
+uint32 plot_count, float64 accuracy [rad²], string[] parameters, float64[] range_bias [m],
+float64[] range_gain [1], float64[] time_bias [s], float64[] full_covariance (row-major)}; the
+appended fields may be absent (logs written before 2026-12-15): they then decode as the paper's
+model. ReferencePlot = {Header header, string source_id, string target_id, float64 x [m],
+float64 y [m], float64 sigma [m]}; ReferencePlotArray = {Header header, ReferencePlot[] plots}.
 """
 
 from __future__ import annotations
@@ -33,6 +37,8 @@ import numpy as np
 PLOT = "radar_bias_msgs/msg/RadarPlot"
 PLOT_ARRAY = "radar_bias_msgs/msg/RadarPlotArray"
 BIAS_ESTIMATE = "radar_bias_msgs/msg/BiasEstimate"
+REFERENCE = "radar_bias_msgs/msg/ReferencePlot"
+REFERENCE_ARRAY = "radar_bias_msgs/msg/ReferencePlotArray"
 HEADER = "std_msgs/msg/Header"
 TIME = "builtin_interfaces/msg/Time"
 
@@ -91,12 +97,30 @@ _MSG_TEXT = {
     BIAS_ESTIMATE: (
         "std_msgs/Header header    # header.stamp: time of the newest plot used\n"
         "string[] radar_ids        # order of every per-radar array and of the matrix below\n"
-        "float64[] azimuth_bias    # estimated \u03bb_k [rad]; NaN where not observable\n"
-        "float64[] covariance      # P_\u03bb\u03bb, row-major M\u00d7M [rad\u00b2]; NaN rows/columns where not observable\n"
-        "bool[] observable         # \u03bb_k can be estimated from the current window\n"
+        "float64[] azimuth_bias    # estimated λ_k [rad]; NaN where not observable\n"
+        "float64[] covariance      # P_λλ, row-major M×M [rad²]; NaN rows/columns where not observable\n"
+        "bool[] observable         # λ_k can be estimated from the current window\n"
         "uint32 segment_count      # straight-line segments used\n"
         "uint32 plot_count         # plots in those segments\n"
-        "float64 accuracy          # J = trace of P_\u03bb\u03bb over the observable radars [rad\u00b2]\n"
+        "float64 accuracy          # J = trace of P_λλ over the observable radars [rad²]\n"
+        "string[] parameters       # every estimated quantity, `<radar_id>/<kind>`: the order of full_covariance\n"
+        "float64[] range_bias      # b_k [m] per radar_ids; NaN where not estimated or not observable\n"
+        "float64[] range_gain      # g_k [1] per radar_ids; NaN likewise\n"
+        "float64[] time_bias       # τ_k [s] per radar_ids; NaN likewise\n"
+        "float64[] full_covariance # covariance of all `parameters`, row-major; `covariance` above is its λ block\n"
+    ),
+    REFERENCE: (
+        "# One position report of an aircraft by a reference source without bias (ADS-B, multilateration).\n"
+        "std_msgs/Header header    # header.stamp: time of applicability of the position (GNSS time)\n"
+        "string source_id          # one of the configured reference_ids\n"
+        "string target_id          # same identity as RadarPlot.target_id (Mode S address)\n"
+        "float64 x                 # position in plane Π [m]\n"
+        "float64 y\n"
+        "float64 sigma             # 1-σ error of each horizontal coordinate [m]\n"
+    ),
+    REFERENCE_ARRAY: (
+        "std_msgs/Header header\n"
+        "ReferencePlot[] plots\n"
     ),
 }
 
@@ -108,14 +132,18 @@ _DEPENDENCIES = {
     PLOT: ["std_msgs/Header"],
     PLOT_ARRAY: ["radar_bias_msgs/RadarPlot", "std_msgs/Header"],
     BIAS_ESTIMATE: ["std_msgs/Header"],
+    REFERENCE: ["std_msgs/Header"],
+    REFERENCE_ARRAY: ["radar_bias_msgs/ReferencePlot", "std_msgs/Header"],
 }
 
 # RIHS01 type hashes, read from the built package's rosidl JSON (share/<pkg>/msg/<Name>.json,
-# "type_hashes") on 2025-12-14 from /work/main/.venv; used only when no ament prefix is found.
+# "type_hashes") on 2026-12-15 from the built package; used only when no ament prefix is found.
 TYPE_HASHES = {
     PLOT: "RIHS01_36b388b4c8f30eaf9e6a70619fbf79b3004d6d87f63fd672fe995a5b9d4e03c9",
     PLOT_ARRAY: "RIHS01_90a2f4a854bdfda3d3c46bea1b22caf18afbbb2812ede6ed4bf2eeb39d0dc903",
-    BIAS_ESTIMATE: "RIHS01_fabeb183834110fd76cd505d5307c64a8ee974018555f6dc10aa307e70d341a1",
+    BIAS_ESTIMATE: "RIHS01_d0dd43b428a8bf57691c5437430613b162d266c8ddc271c850333af37198892b",
+    REFERENCE: "RIHS01_c97bd74193b49b68ffe1b8a8d45512868de94ee4c9850c904f06bd331133e1d7",
+    REFERENCE_ARRAY: "RIHS01_31194dea02951491cbe2834ce16f1a232513bfd734fdcfc03eec2312bc4b5bc4",
     HEADER: "RIHS01_f49fb3ae2cf070f793645ff749683ac6b06203e41c891e17701b1cb597ce6a01",
     TIME: "RIHS01_b106235e25a4c5ed35098aa0a61a3ee9c9b18d197f398b0e4206cea9acf9c197",
 }
@@ -256,6 +284,25 @@ class BiasEstimateMsg:
     segment_count: int = 0
     plot_count: int = 0
     accuracy: float = float("nan")
+    parameters: list[str] | None = None
+    range_bias: np.ndarray | None = None
+    range_gain: np.ndarray | None = None
+    time_bias: np.ndarray | None = None
+    full_covariance: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        # A message of the paper's model (or of a log written before the fields were appended):
+        # λ only, the new arrays NaN and full_covariance = covariance, as interfaces.md says.
+        m = len(self.radar_ids)
+        if self.parameters is None:
+            self.parameters = [f"{rid}/azimuth_bias" for rid in self.radar_ids]
+            if self.full_covariance is None:
+                self.full_covariance = np.asarray(self.covariance, float)
+        for name in ("range_bias", "range_gain", "time_bias"):
+            if getattr(self, name) is None:
+                setattr(self, name, np.full(m, np.nan))
+        if self.full_covariance is None:
+            self.full_covariance = np.full((len(self.parameters),) * 2, np.nan)
 
 
 def solution_message(solution, newest_time: float | None) -> BiasEstimateMsg:
@@ -270,7 +317,11 @@ def solution_message(solution, newest_time: float | None) -> BiasEstimateMsg:
                            covariance=np.asarray(solution.covariance, float),
                            observable=np.asarray(solution.observable, bool),
                            segment_count=int(solution.segment_count), plot_count=int(solution.plot_count),
-                           accuracy=float(solution.accuracy))
+                           accuracy=float(solution.accuracy), parameters=list(solution.parameters),
+                           range_bias=np.asarray(solution.range_bias, float),
+                           range_gain=np.asarray(solution.range_gain, float),
+                           time_bias=np.asarray(solution.time_bias, float),
+                           full_covariance=np.asarray(solution.full_covariance, float))
 
 
 INVALID_STAMP = np.iinfo(np.int64).min  # a decoded stamp whose nanosec is not in [0, 1e9)
@@ -700,6 +751,11 @@ def encode_bias_estimate(msg: BiasEstimateMsg) -> bytes:
     w.buf += observable.astype(np.uint8).tobytes()
     w.pack(struct.Struct("<II"), int(msg.segment_count), int(msg.plot_count), align=4)
     w.pack(struct.Struct("<d"), float(msg.accuracy), align=8)
+    w.pack(_U32, len(msg.parameters), align=4)
+    for name in msg.parameters:
+        w.string(str(name))
+    for values in (msg.range_bias, msg.range_gain, msg.time_bias, msg.full_covariance):
+        w.float64_array(values)
     return w.finish()
 
 
@@ -718,4 +774,12 @@ def decode_bias_estimate(data: bytes) -> BiasEstimateMsg:
     r.pos += n_obs
     segments, plots = r.unpack(struct.Struct("<II"), 4)
     (accuracy,) = r.unpack(struct.Struct("<d"), 8)
-    return BiasEstimateMsg(stamp, frame, ids, bias, cov, observable, segments, plots, accuracy)
+    msg = BiasEstimateMsg(stamp, frame, ids, bias, cov, observable, segments, plots, accuracy)
+    if r.pos >= r.end:  # a log written before the fields were appended
+        return msg
+    msg.parameters = [r.string() for _ in range(r.count(5))]
+    msg.range_bias, msg.range_gain, msg.time_bias = (r.float64_array() for _ in range(3))
+    full = r.float64_array()
+    n = len(msg.parameters)
+    msg.full_covariance = full.reshape(n, n) if full.size == n * n else full
+    return msg
