@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
-from radar_bias_ros.io import cdr
+from radar_bias_ros.io import cdr, msgdefs
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -137,17 +137,21 @@ def test_time_conversions_keep_nanoseconds():
         cdr.seconds_to_ns([np.nan])
 
 
-def test_schema_text_layout_and_embedded_copies():
+def test_schema_text_layout_and_definitions_without_an_install(monkeypatch):
     text = cdr.schema_text(cdr.PLOT_ARRAY)
     sep = "\n" + "=" * 80 + "\n"
     assert text.count(sep) == 3
     assert [line for line in text.splitlines() if line.startswith("MSG:")] == [
         "MSG: radar_bias_msgs/RadarPlot", "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
-    for name in ("RadarPlot", "RadarPlotArray", "BiasEstimate", "ReferencePlot", "ReferencePlotArray"):
-        path = REPO / "msg_defs" / "msg" / f"{name}.msg"
-        if path.exists():
-            assert cdr._MSG_TEXT[f"radar_bias_msgs/msg/{name}"] == path.read_text(encoding="utf-8")
-    assert cdr.type_hash(cdr.PLOT_ARRAY).startswith("RIHS01_") and len(cdr.type_hash(cdr.PLOT_ARRAY)) == 71
+    installed = {t: (cdr.msg_text(t), cdr.type_hash(t)) for t in (cdr.PLOT, cdr.PLOT_ARRAY, cdr.BIAS_ESTIMATE,
+                                                                   cdr.REFERENCE, cdr.REFERENCE_ARRAY)}
+    # No ament prefix: our texts from msg_defs/, the hashes computed by rosbags, not looked up.
+    monkeypatch.setattr(msgdefs, "ament_prefixes", lambda: [])
+    for type_name, (text, digest) in installed.items():
+        name = type_name.rsplit("/", 1)[1]
+        assert msgdefs.msg_text(type_name) == (REPO / "msg_defs" / "msg" / f"{name}.msg").read_text(encoding="utf-8")
+        assert msgdefs.type_hash(type_name) == digest and digest.startswith("RIHS01_") and len(digest) == 71
+    assert msgdefs.msg_text(cdr.HEADER) == "builtin_interfaces/Time stamp\nstring frame_id\n"
 
 
 def _requires_ros():

@@ -12,35 +12,23 @@ of plots 2…N is then a constant stride, proved by checking every length field 
 offsets, and the columns are strided numpy views. Otherwise a short loop finds the plot
 offsets and the columns are gathered with numpy.
 
-Definitions (interfaces.md): RadarPlot = {Header header, string radar_id, string target_id,
-float64 range [m], float64 azimuth [rad]}; RadarPlotArray = {Header header, RadarPlot[] plots};
-BiasEstimate = {Header header, string[] radar_ids, float64[] azimuth_bias [rad],
-float64[] covariance (row-major M×M) [rad²], bool[] observable, uint32 segment_count,
-uint32 plot_count, float64 accuracy [rad²], string[] parameters, float64[] range_bias [m],
-float64[] range_gain [1], float64[] time_bias [s], float64[] full_covariance (row-major)}; the
-appended fields may be absent (logs written before 2026-12-15): they then decode as the paper's
-model. ReferencePlot = {Header header, string source_id, string target_id, float64 x [m],
-float64 y [m], float64 sigma [m]}; ReferencePlotArray = {Header header, ReferencePlot[] plots}.
+The message values live in messages.py, the definitions (schemas, hashes) in msgdefs.py and the
+time conversions in stamps.py; their names are re-exported here, where callers import them.
 """
 
 from __future__ import annotations
 
-import json
-import os
 import struct
-import sys
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-PLOT = "radar_bias_msgs/msg/RadarPlot"
-PLOT_ARRAY = "radar_bias_msgs/msg/RadarPlotArray"
-BIAS_ESTIMATE = "radar_bias_msgs/msg/BiasEstimate"
-REFERENCE = "radar_bias_msgs/msg/ReferencePlot"
-REFERENCE_ARRAY = "radar_bias_msgs/msg/ReferencePlotArray"
-HEADER = "std_msgs/msg/Header"
-TIME = "builtin_interfaces/msg/Time"
+from .messages import BiasEstimateMsg, PlotColumns, solution_message  # noqa: F401  (re-export)
+from .msgdefs import (  # noqa: F401  (re-export)
+    BIAS_ESTIMATE, HEADER, PLOT, PLOT_ARRAY, REFERENCE, REFERENCE_ARRAY, TIME, ament_prefixes,
+    msg_text, parse_fields, schema_text, type_hash)
+from .stamps import INVALID_STAMP, ns_to_seconds, seconds_to_ns  # noqa: F401  (re-export)
+from .stamps import split_ns as _split_ns
+from .stamps import stamp_from_parts as _stamp
 
 ENCAPSULATION_CDR_LE = b"\x00\x01\x00\x00"
 
@@ -51,315 +39,6 @@ _F64X2 = struct.Struct("<dd")
 
 class CdrError(ValueError):
     """A buffer that is not a valid CDR encoding of the expected message."""
-
-
-# --------------------------------------------------------------------------- definitions
-
-# .msg texts exactly as installed by the packages (radar_bias_msgs: msg_defs/msg/*.msg;
-# std_msgs, builtin_interfaces: ROS 2 Jazzy). Used when no ament prefix holds the files.
-_MSG_TEXT = {
-    HEADER: (
-        "# Standard metadata for higher-level stamped data types.\n"
-        "# This is generally used to communicate timestamped data\n"
-        "# in a particular coordinate frame.\n"
-        "\n"
-        "# Two-integer timestamp that is expressed as seconds and nanoseconds.\n"
-        "builtin_interfaces/Time stamp\n"
-        "\n"
-        "# Transform frame with which this data is associated.\n"
-        "string frame_id\n"
-    ),
-    TIME: (
-        "# This message communicates ROS Time defined here:\n"
-        "# https://design.ros2.org/articles/clock_and_time.html\n"
-        "\n"
-        "# The seconds component, valid over all int32 values.\n"
-        "int32 sec\n"
-        "\n"
-        "# The nanoseconds component, valid in the range [0, 1e9), to be added to the seconds component. \n"
-        "# e.g.\n"
-        "# The time -1.7 seconds is represented as {sec: -2, nanosec: 3e8}\n"
-        "# The time 1.7 seconds is represented as {sec: 1, nanosec: 7e8}\n"
-        "uint32 nanosec\n"
-    ),
-    PLOT: (
-        "# One radar plot: a single range/azimuth measurement of one aircraft.\n"
-        "std_msgs/Header header    # header.stamp: time of the measurement\n"
-        "string radar_id           # one of the configured radar_ids\n"
-        "string target_id          # aircraft identity shared by all radars (e.g. Mode S address \"3C660C\")\n"
-        "float64 range             # measured range in plane \u03a0 [m]\n"
-        "float64 azimuth           # measured azimuth [rad], clockwise from north, in [0, 2\u03c0)\n"
-    ),
-    PLOT_ARRAY: (
-        "std_msgs/Header header\n"
-        "RadarPlot[] plots\n"
-    ),
-    BIAS_ESTIMATE: (
-        "std_msgs/Header header    # header.stamp: time of the newest plot used\n"
-        "string[] radar_ids        # order of every per-radar array and of the matrix below\n"
-        "float64[] azimuth_bias    # estimated λ_k [rad]; NaN where not observable\n"
-        "float64[] covariance      # P_λλ, row-major M×M [rad²]; NaN rows/columns where not observable\n"
-        "bool[] observable         # λ_k can be estimated from the current window\n"
-        "uint32 segment_count      # straight-line segments used\n"
-        "uint32 plot_count         # plots in those segments\n"
-        "float64 accuracy          # J = trace of P_λλ over the observable radars [rad²]\n"
-        "string[] parameters       # every estimated quantity, `<radar_id>/<kind>`: the order of full_covariance\n"
-        "float64[] range_bias      # b_k [m] per radar_ids; NaN where not estimated or not observable\n"
-        "float64[] range_gain      # g_k [1] per radar_ids; NaN likewise\n"
-        "float64[] time_bias       # τ_k [s] per radar_ids; NaN likewise\n"
-        "float64[] full_covariance # covariance of all `parameters`, row-major; `covariance` above is its λ block\n"
-    ),
-    REFERENCE: (
-        "# One position report of an aircraft by a reference source without bias (ADS-B, multilateration).\n"
-        "std_msgs/Header header    # header.stamp: time of applicability of the position (GNSS time)\n"
-        "string source_id          # one of the configured reference_ids\n"
-        "string target_id          # same identity as RadarPlot.target_id (Mode S address)\n"
-        "float64 x                 # position in plane Π [m]\n"
-        "float64 y\n"
-        "float64 sigma             # 1-σ error of each horizontal coordinate [m]\n"
-    ),
-    REFERENCE_ARRAY: (
-        "std_msgs/Header header\n"
-        "ReferencePlot[] plots\n"
-    ),
-}
-
-# Direct dependencies as rosbag2's LocalMessageDefinitionSource finds them (sorted set of the
-# field types as written in the .msg, a bare name prefixed with the message's own package).
-_DEPENDENCIES = {
-    HEADER: ["builtin_interfaces/Time"],
-    TIME: [],
-    PLOT: ["std_msgs/Header"],
-    PLOT_ARRAY: ["radar_bias_msgs/RadarPlot", "std_msgs/Header"],
-    BIAS_ESTIMATE: ["std_msgs/Header"],
-    REFERENCE: ["std_msgs/Header"],
-    REFERENCE_ARRAY: ["radar_bias_msgs/ReferencePlot", "std_msgs/Header"],
-}
-
-# RIHS01 type hashes, read from the built package's rosidl JSON (share/<pkg>/msg/<Name>.json,
-# "type_hashes") on 2026-12-15 from the built package; used only when no ament prefix is found.
-TYPE_HASHES = {
-    PLOT: "RIHS01_36b388b4c8f30eaf9e6a70619fbf79b3004d6d87f63fd672fe995a5b9d4e03c9",
-    PLOT_ARRAY: "RIHS01_90a2f4a854bdfda3d3c46bea1b22caf18afbbb2812ede6ed4bf2eeb39d0dc903",
-    BIAS_ESTIMATE: "RIHS01_d0dd43b428a8bf57691c5437430613b162d266c8ddc271c850333af37198892b",
-    REFERENCE: "RIHS01_c97bd74193b49b68ffe1b8a8d45512868de94ee4c9850c904f06bd331133e1d7",
-    REFERENCE_ARRAY: "RIHS01_31194dea02951491cbe2834ce16f1a232513bfd734fdcfc03eec2312bc4b5bc4",
-    HEADER: "RIHS01_f49fb3ae2cf070f793645ff749683ac6b06203e41c891e17701b1cb597ce6a01",
-    TIME: "RIHS01_b106235e25a4c5ed35098aa0a61a3ee9c9b18d197f398b0e4206cea9acf9c197",
-}
-
-_SEPARATOR = "=" * 80 + "\n"
-
-
-def _full_name(name: str) -> str:
-    """'std_msgs/Header' → 'std_msgs/msg/Header'."""
-    parts = name.split("/")
-    return name if len(parts) == 3 else f"{parts[0]}/msg/{parts[1]}"
-
-
-def ament_prefixes() -> list[Path]:
-    """Install prefixes to search: AMENT_PREFIX_PATH entries, then sys.prefix."""
-    paths = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    return [Path(p) for p in [*paths, sys.prefix]]
-
-
-def _share_file(type_name: str, suffix: str) -> Path | None:
-    pkg, ns, name = _full_name(type_name).split("/")
-    for prefix in ament_prefixes():
-        candidate = prefix / "share" / pkg / ns / f"{name}{suffix}"
-        if candidate.is_file():
-            return candidate
-    return None
-
-
-def msg_text(type_name: str) -> str:
-    """The .msg file of a type: from an ament prefix when installed there, else the copy above."""
-    found = _share_file(type_name, ".msg")
-    return found.read_text(encoding="utf-8") if found else _MSG_TEXT[_full_name(type_name)]
-
-
-def schema_text(type_name: str) -> str:
-    """ros2msg schema as rosbag2 writes it: the .msg, then every dependency once (depth first)
-    after a line of 80 '=' and 'MSG: pkg/Name'."""
-    seen: set[str] = set()
-
-    def append(name: str) -> str:
-        out = msg_text(name)
-        for dep in _DEPENDENCIES[_full_name(name)]:
-            if dep not in seen:
-                seen.add(dep)
-                out += "\n" + _SEPARATOR + f"MSG: {dep}\n" + append(dep)
-        return out
-
-    return append(type_name)
-
-
-def type_hash(type_name: str) -> str:
-    """RIHS01 hash of a type from rosidl's share/<pkg>/msg/<Name>.json, else TYPE_HASHES."""
-    full = _full_name(type_name)
-    found = _share_file(full, ".json")
-    if found:
-        try:
-            for entry in json.loads(found.read_text(encoding="utf-8")).get("type_hashes", []):
-                if entry.get("type_name") == full:
-                    return str(entry["hash_string"])
-        except (OSError, ValueError, KeyError, TypeError):
-            pass
-    return TYPE_HASHES[full]
-
-
-def parse_fields(text: str) -> dict[str, list[tuple[str, str]]]:
-    """(type, name) field list of every message in a ros2msg schema (constants and comments
-    dropped), keyed by full type name; the first block is keyed ''."""
-    blocks: dict[str, list[tuple[str, str]]] = {}
-    current = ""
-    blocks[current] = []
-    for raw in text.splitlines():
-        line = raw.split("#", 1)[0].strip()
-        if raw.startswith("MSG:"):
-            current = _full_name(raw[4:].strip())
-            blocks[current] = []
-        elif line and not line.startswith("="):
-            words = line.split()
-            if len(words) >= 2 and "=" not in line:
-                blocks[current].append((words[0], words[1]))
-    return blocks
-
-
-# --------------------------------------------------------------------------- columns
-
-
-@dataclass
-class PlotColumns:
-    """The plots of one RadarPlotArray (or one RadarPlot, N = 1) as arrays.
-
-    stamp_ns: (N,) int64 plot header.stamp [ns since the epoch];
-    radar_id, target_id, frame_id: (N,) numpy unicode arrays;
-    range: (N,) float64 [m]; azimuth: (N,) float64 [rad], clockwise from north;
-    header_stamp_ns, header_frame_id: the array's own header.
-    """
-
-    stamp_ns: np.ndarray
-    radar_id: np.ndarray
-    target_id: np.ndarray
-    range: np.ndarray
-    azimuth: np.ndarray
-    frame_id: np.ndarray
-    header_stamp_ns: int = 0
-    header_frame_id: str = ""
-
-    def __len__(self) -> int:
-        return int(self.stamp_ns.shape[0])
-
-    @property
-    def time(self) -> np.ndarray:
-        """(N,) plot times [s] as float (the PlotBatch convention)."""
-        return ns_to_seconds(self.stamp_ns)
-
-    @staticmethod
-    def empty() -> "PlotColumns":
-        s = np.empty(0, dtype="<U1")
-        return PlotColumns(np.empty(0, np.int64), s, s.copy(), np.empty(0), np.empty(0), s.copy())
-
-    @staticmethod
-    def concatenate(parts: "list[PlotColumns]") -> "PlotColumns":
-        if not parts:
-            return PlotColumns.empty()
-        cols = [np.concatenate([getattr(p, f) for p in parts])
-                for f in ("stamp_ns", "radar_id", "target_id", "range", "azimuth", "frame_id")]
-        return PlotColumns(*cols, header_stamp_ns=parts[-1].header_stamp_ns,
-                           header_frame_id=parts[-1].header_frame_id)
-
-
-@dataclass
-class BiasEstimateMsg:
-    """radar_bias_msgs/msg/BiasEstimate as Python values (covariance (M, M) when M² long)."""
-
-    stamp_ns: int = 0
-    frame_id: str = ""
-    radar_ids: list[str] = field(default_factory=list)
-    azimuth_bias: np.ndarray = field(default_factory=lambda: np.empty(0))
-    covariance: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
-    observable: np.ndarray = field(default_factory=lambda: np.empty(0, bool))
-    segment_count: int = 0
-    plot_count: int = 0
-    accuracy: float = float("nan")
-    parameters: list[str] | None = None
-    range_bias: np.ndarray | None = None
-    range_gain: np.ndarray | None = None
-    time_bias: np.ndarray | None = None
-    full_covariance: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        # A message of the paper's model (or of a log written before the fields were appended):
-        # λ only, the new arrays NaN and full_covariance = covariance, as interfaces.md says.
-        m = len(self.radar_ids)
-        if self.parameters is None:
-            self.parameters = [f"{rid}/azimuth_bias" for rid in self.radar_ids]
-            if self.full_covariance is None:
-                self.full_covariance = np.asarray(self.covariance, float)
-        for name in ("range_bias", "range_gain", "time_bias"):
-            if getattr(self, name) is None:
-                setattr(self, name, np.full(m, np.nan))
-        if self.full_covariance is None:
-            self.full_covariance = np.full((len(self.parameters),) * 2, np.nan)
-
-
-def solution_message(solution, newest_time: float | None) -> BiasEstimateMsg:
-    """BiasEstimate (interfaces.md) of a core BiasSolution, stamped at the newest plot used (0 when none).
-
-    The one translation of an estimate into a message: the live node publishes its CDR, the
-    offline tools write it into bags.
-    """
-    stamp = int(seconds_to_ns(np.array([newest_time]))[0]) if newest_time is not None else 0
-    return BiasEstimateMsg(stamp_ns=stamp, radar_ids=list(solution.radar_ids),
-                           azimuth_bias=np.asarray(solution.azimuth_bias, float),
-                           covariance=np.asarray(solution.covariance, float),
-                           observable=np.asarray(solution.observable, bool),
-                           segment_count=int(solution.segment_count), plot_count=int(solution.plot_count),
-                           accuracy=float(solution.accuracy), parameters=list(solution.parameters),
-                           range_bias=np.asarray(solution.range_bias, float),
-                           range_gain=np.asarray(solution.range_gain, float),
-                           time_bias=np.asarray(solution.time_bias, float),
-                           full_covariance=np.asarray(solution.full_covariance, float))
-
-
-INVALID_STAMP = np.iinfo(np.int64).min  # a decoded stamp whose nanosec is not in [0, 1e9)
-
-
-def _stamp(sec, nsec):
-    """sec, nanosec of builtin_interfaces/Time → int64 ns; INVALID_STAMP when nanosec ≥ 1e9."""
-    sec, nsec = np.asarray(sec, np.int64), np.asarray(nsec, np.int64)
-    return np.where(nsec < 1_000_000_000, sec * 1_000_000_000 + nsec, INVALID_STAMP)
-
-
-def ns_to_seconds(stamp_ns: np.ndarray) -> np.ndarray:
-    """int64 ns → float64 s, splitting whole seconds first to keep sub-µs precision.
-
-    INVALID_STAMP becomes NaN, so plot validation rejects it (counted as non_finite).
-    """
-    stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
-    sec = np.floor_divide(stamp_ns, 1_000_000_000)
-    t = sec.astype(np.float64) + (stamp_ns - sec * 1_000_000_000).astype(np.float64) * 1e-9
-    return np.where(stamp_ns == INVALID_STAMP, np.nan, t)
-
-
-def seconds_to_ns(t: np.ndarray) -> np.ndarray:
-    """float64 s → int64 ns (nearest), splitting whole seconds first."""
-    t = np.asarray(t, dtype=np.float64)
-    if not np.all(np.isfinite(t)):
-        raise ValueError("plot times must be finite")
-    sec = np.floor(t)
-    return sec.astype(np.int64) * 1_000_000_000 + np.rint((t - sec) * 1e9).astype(np.int64)
-
-
-def _split_ns(stamp_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """int64 ns → (int32 sec, uint32 nanosec) as builtin_interfaces/Time."""
-    stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
-    sec, nsec = np.divmod(stamp_ns, 1_000_000_000)
-    if np.any(sec > np.iinfo(np.int32).max) or np.any(sec < np.iinfo(np.int32).min):
-        raise ValueError("stamp outside the int32 seconds range of builtin_interfaces/Time")
-    return sec.astype("<i4"), nsec.astype("<u4")
 
 
 # --------------------------------------------------------------------------- encoding helpers
@@ -447,13 +126,30 @@ class _Writer:
 # --------------------------------------------------------------------------- RadarPlotArray encode
 
 
-def _plot_layout(start: np.ndarray, flen: np.ndarray, rlen: np.ndarray, tlen: np.ndarray):
-    """Field offsets of plots starting at payload offsets `start` (string lengths without NUL)."""
+def _plot_layout(start, flen, rlen, tlen):
+    """Field offsets of RadarPlots starting at payload offsets `start` (ints or arrays), from the
+    CDR lengths (with NUL) of their frame_id, radar_id and target_id: the one place of the layout.
+
+    Returns the offsets of the frame_id, radar_id and target_id length fields and of range;
+    azimuth follows range, and the plot ends 16 bytes after it.
+    """
     o_frame = start + 8
-    o_radar = _align(o_frame + 4 + flen + 1, 4)
-    o_target = _align(o_radar + 4 + rlen + 1, 4)
-    o_range = _align(o_target + 4 + tlen + 1, 8)
+    o_radar = _align(o_frame + 4 + flen, 4)
+    o_target = _align(o_radar + 4 + rlen, 4)
+    o_range = _align(o_target + 4 + tlen, 8)
     return o_frame, o_radar, o_target, o_range
+
+
+def _walk_lengths(data, start: int) -> tuple[int, int, int, int]:
+    """CDR lengths (with NUL) of the three strings of the plot at payload offset `start` (4-aligned),
+    and the offset where the plot ends; struct.error when a length field lies past the buffer."""
+    p, lens = start + 8, []
+    for _ in range(3):
+        p += -p % 4
+        n = _U32.unpack_from(data, p)[0]
+        lens.append(n)
+        p += 4 + n
+    return lens[0], lens[1], lens[2], p + (-p % 8) + 16
 
 
 def encode_plot_array(stamp_ns, radar_id, target_id, range_m, azimuth, *, frame_id="",
@@ -484,10 +180,10 @@ def encode_plot_array(stamp_ns, radar_id, target_id, range_m, azimuth, *, frame_
     tch, tlen = _encoded_strings(_as_str_array(target_id, n, "target_id"), "target_id")
     # Every plot after the first starts 8-aligned (it follows a float64), so its size does not
     # depend on where it is; the first one starts where the header left off.
-    size = _align(_plot_layout(np.zeros(n, np.int64), flen, rlen, tlen)[3], 8) + 16
-    size[0] = _plot_layout(np.array([start0]), flen[:1], rlen[:1], tlen[:1])[3][0] + 16 - start0
+    size = _plot_layout(0, flen + 1, rlen + 1, tlen + 1)[3] + 16
+    size[0] = _plot_layout(start0, flen[0] + 1, rlen[0] + 1, tlen[0] + 1)[3] + 16 - start0
     start = start0 + np.concatenate([[0], np.cumsum(size[:-1])])
-    o_frame, o_radar, o_target, o_range = _plot_layout(start, flen, rlen, tlen)
+    o_frame, o_radar, o_target, o_range = _plot_layout(start, flen + 1, rlen + 1, tlen + 1)
     total = int(start[-1] + size[-1])
     buf = np.zeros(4 + _align(total, 4), np.uint8)
     buf[:4] = np.frombuffer(ENCAPSULATION_CDR_LE, np.uint8)
@@ -613,11 +309,9 @@ def _uniform_tail(r: _Reader, first: int, n: int, stride: int, lens: tuple[int, 
     if first + m * stride > r.end:
         return None
     fl, rl, tl = lens  # CDR lengths including NUL
-    o_radar = _align(8 + 4 + fl, 4)
-    o_target = _align(o_radar + 4 + rl, 4)
-    o_range = _align(o_target + 4 + tl, 8)
+    o_frame, o_radar, o_target, o_range = _plot_layout(0, fl, rl, tl)
     data = r.data
-    for off, expect in ((8, fl), (o_radar, rl), (o_target, tl)):
+    for off, expect in ((o_frame, fl), (o_radar, rl), (o_target, tl)):
         if not np.all(_strided(data, first + off, m, stride, "<u4") == expect):
             return None
     if min(lens) < 1:
@@ -638,30 +332,22 @@ def _general_tail(r: _Reader, m: int):
     """Columns of the next m plots for any mix of string lengths (a loop over offsets only)."""
     starts = np.empty(m, np.int64)
     lens = np.empty((m, 3), np.int64)
-    data, unpack = r.data, _U32.unpack_from
+    data = r.data
     pos = r.pos
     try:
         for i in range(m):
             pos += -pos % 4
             starts[i] = pos
-            p = pos + 8
-            for j in range(3):
-                p += -p % 4
-                n = unpack(data, p)[0]
-                if n < 1:
-                    raise CdrError(f"{r.what}: zero-length CDR string at byte {p + 4}")
-                lens[i, j] = n
-                p += 4 + n
-            pos = p + (-p % 8) + 16
+            *lens[i], pos = _walk_lengths(data, pos)
+            if lens[i].min() < 1:
+                raise CdrError(f"{r.what}: zero-length CDR string in plot {i + 1}")
     except struct.error:
         raise CdrError(f"{r.what}: truncated inside plot {i}") from None
     if pos > r.end:
         raise CdrError(f"{r.what}: truncated inside plot {m - 1}")
     r.pos = pos
     raw = np.frombuffer(data, np.uint8)
-    o_radar = _align(starts + 12 + lens[:, 0], 4)
-    o_target = _align(o_radar + 4 + lens[:, 1], 4)
-    o_range = _align(o_target + 4 + lens[:, 2], 8)
+    o_frame, o_radar, o_target, o_range = _plot_layout(starts, lens[:, 0], lens[:, 1], lens[:, 2])
 
     def gather(offsets, dtype):
         size = np.dtype(dtype).itemsize
@@ -679,7 +365,7 @@ def _general_tail(r: _Reader, m: int):
         return out
 
     stamp = _stamp(gather(starts, "<i4"), gather(starts + 4, "<u4"))
-    return (stamp, strings(starts + 12, lens[:, 0]), strings(o_radar + 4, lens[:, 1]),
+    return (stamp, strings(o_frame + 4, lens[:, 0]), strings(o_radar + 4, lens[:, 1]),
             strings(o_target + 4, lens[:, 2]), gather(o_range, "<f8"), gather(o_range + 8, "<f8"))
 
 
@@ -696,29 +382,21 @@ def decode_plot_array(data: bytes) -> PlotColumns:
     tail = None
     if n > 1:
         start = r.pos
-        second_lens = _peek_lengths(r, start)
-        if second_lens is not None:
-            stride = _align(_align(_align(12 + second_lens[0], 4) + 4 + second_lens[1], 4)
-                            + 4 + second_lens[2], 8) + 16
-            tail = _uniform_tail(r, start, n, stride, second_lens)
+        second = _peek_lengths(r, start)
+        if second is not None:
+            tail = _uniform_tail(r, start, n, second[3] - start, second[:3])
         if tail is None:
             tail = _general_tail(r, n - 1)
     return _assemble(first, tail, header_stamp, header_frame)
 
 
-def _peek_lengths(r: _Reader, start: int) -> tuple[int, int, int] | None:
-    """The three CDR string lengths of the plot at `start`, or None when out of bounds."""
+def _peek_lengths(r: _Reader, start: int) -> tuple[int, int, int, int] | None:
+    """_walk_lengths of the plot at `start`, or None when its strings run out of bounds."""
     try:
-        p = start + 8
-        lens = []
-        for _ in range(3):
-            p += -p % 4
-            n = _U32.unpack_from(r.data, p)[0]
-            lens.append(n)
-            p += 4 + n
-        return tuple(lens) if p <= r.end else None
+        walk = _walk_lengths(r.data, start)
     except struct.error:
         return None
+    return walk if walk[3] - 16 <= r.end else None
 
 
 def _assemble(first: tuple, tail, header_stamp: int, header_frame: str) -> PlotColumns:
