@@ -15,11 +15,10 @@ def random_network(rng, m):
                          for k in range(m)))
 
 
-def eq8_literal(net, point, flip_e2=False):
+def eq8_literal(net, point):
     """Eq. 8 exactly as printed: diag(σφ²/N) + R⁻¹ V Σ⁻¹ Vᵀ R⁻¹ / u, u = Σ_{k<l} ... (e2_k·e1_l)²."""
     n = net.plots_per_segment
     r, e1, e2 = directions(net.sites, np.asarray(point)[None, :])
-    e2 = -e2 if flip_e2 else e2
     v = e2 @ e2.T
     sigma_inv = np.diag(n / net.sigma_range**2)
     w = n / net.sigma_range**2
@@ -41,12 +40,30 @@ def test_eq8_equals_general_gls_with_equal_mean_times(m):
         assert np.allclose(cov, eq8_literal(net, p), rtol=1e-9, atol=0)
 
 
-def test_flipping_e2_leaves_covariance_and_accuracy_unchanged():
+def test_flipping_e2_in_the_library_leaves_covariance_and_flips_only_lambda(monkeypatch):
+    """The trap of the method: e2's sign is a convention. The library's GLS (eq. 5) fitted with
+    e2 → −e2 must give the same P_λλ (and so J and eq. 8) and λ̂ of the opposite sign."""
+    from _scenario import batch, leg_times, polar_plots
+
+    from radar_bias_ros.core import gls, information
+
     rng = np.random.default_rng(7)
     net = random_network(rng, 4)
-    p = np.array([5e4, 1.2e5])
-    a, b = eq8_literal(net, p), eq8_literal(net, p, flip_e2=True)
-    assert np.allclose(a, b, rtol=1e-12) and np.isclose(np.trace(a), np.trace(b), rtol=1e-12)
+    time, radar = leg_times(net, 0.0, 120.0)
+    bias = np.array([2e-3, -1e-3, 3e-3, 0.5e-3])
+    plots = batch(time, radar, *polar_plots(net, time, radar, [5e4, 1.2e5], [150.0, -80.0], bias, rng=rng))
+
+    def fit():
+        info = gls.segment_information(net, plots)
+        return information.solve_information(info.information, info.vector, net.radar_ids)
+
+    straight = fit()
+    unit_vectors = gls.unit_vectors
+    monkeypatch.setattr(gls, "unit_vectors", lambda az: (unit_vectors(az)[0], -unit_vectors(az)[1]))
+    flipped = fit()
+    np.testing.assert_allclose(flipped.covariance, straight.covariance, rtol=1e-9)
+    np.testing.assert_allclose(flipped.azimuth_bias, -straight.azimuth_bias, rtol=1e-9)
+    assert np.all(np.abs(straight.azimuth_bias - bias) < 5 * np.sqrt(np.diag(straight.covariance)))
 
 
 def test_unequal_mean_times_make_eq8_optimistic():

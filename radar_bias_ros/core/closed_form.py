@@ -62,11 +62,21 @@ def _structure(dx: np.ndarray, dy: np.ndarray, w: np.ndarray):
     return gx, gy, s11, s12, s22, u, observable
 
 
+def _coupling(gk: tuple, gl: tuple, s11, s12, s22, u):
+    """g_kᵀ S g_l / det S, eq. 8's term between radars k and l: the one place of the formula.
+
+    gk, gl: (gx, gy) pairs that broadcast (the same pair for the diagonal, an outer product
+    for the full matrix); s11, s12, s22, u broadcast with them.
+    """
+    (gkx, gky), (glx, gly) = gk, gl
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (gkx * (s11 * glx + s12 * gly) + gky * (s12 * glx + s22 * gly)) / u
+
+
 def _diagonal(dx, dy, w, var_az):
     """J_k (M, ...) and observable (...) from offsets dx, dy (M, ...); +inf where not observable."""
     gx, gy, s11, s12, s22, u, obs = _structure(dx, dy, w)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        jk = (gx * gx * s11 + 2.0 * gx * gy * s12 + gy * gy * s22) / u
+    jk = _coupling((gx, gy), (gx, gy), s11, s12, s22, u)
     jk += var_az.reshape((-1,) + (1,) * (jk.ndim - 1))
     return np.where(obs, jk, np.inf), obs
 
@@ -92,10 +102,8 @@ def closed_form_covariance(network: Network, points, plots_per_segment=None) -> 
     w, var_az = _weights(network, plots_per_segment)
     dx, dy, lead = _offsets(network, points)
     gx, gy, s11, s12, s22, u, obs = _structure(dx, dy, w)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sgx = s11 * gx + s12 * gy  # S g, (M, P)
-        sgy = s12 * gx + s22 * gy
-        cov = (gx.T[:, :, None] * sgx.T[:, None, :] + gy.T[:, :, None] * sgy.T[:, None, :]) / u[:, None, None]
+    rows, cols = (gx.T[:, :, None], gy.T[:, :, None]), (gx.T[:, None, :], gy.T[:, None, :])  # (P, M, M)
+    cov = _coupling(rows, cols, *(a[:, None, None] for a in (s11, s12, s22, u)))
     cov += np.diag(var_az)
     cov = np.where(obs[:, None, None], cov, np.inf)
     m = len(network)

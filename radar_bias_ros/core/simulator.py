@@ -21,6 +21,7 @@ from typing import Iterator
 import numpy as np
 from scipy.special import ndtr
 
+from .geometry import plane_to_polar
 from .network import Network
 from .plots import PlotBatch
 
@@ -214,12 +215,6 @@ class _Fleet:
         return _leg_positions(rows, tau)[0], rows
 
 
-def _azimuth(site: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """True range [m] and azimuth in [0, 2π) [rad] from site (2,) to points (..., 2)."""
-    d = p - site
-    return np.hypot(d[..., 0], d[..., 1]), np.mod(np.arctan2(d[..., 0], d[..., 1]), TWO_PI)
-
-
 def _wrap(a: np.ndarray) -> np.ndarray:
     """Angle wrapped into [−π, π)."""
     return np.mod(a + np.pi, TWO_PI) - np.pi
@@ -291,7 +286,7 @@ class Simulator:
         n_t, n_m = self.sc.n_targets, len(m)
         tgt = np.repeat(np.arange(n_t), n_m + 1)
         tau = np.tile(np.append(t_m, t_m[-1] + period), n_t)
-        _, a = _azimuth(site, fleet.at(tgt, np.maximum(tau, 0.0))[0])
+        _, a = plane_to_polar(site, fleet.at(tgt, np.maximum(tau, 0.0))[0])
         a = a.reshape(n_t, n_m + 1)
         a_m, d = a[:, :-1], _wrap(a[:, 1:] - a[:, :-1])
         gain = TWO_PI - d
@@ -303,7 +298,7 @@ class Simulator:
             n = n_lo[i, j] + extra
             t = t_m[j] + period * (TWO_PI * n + a_m[i, j]) / gain[i, j]
             for _ in range(2):  # fixed point t = t_m + T (2πn + ã(t)) / 2π
-                _, az = _azimuth(site, fleet.at(i, np.maximum(t, 0.0))[0])
+                _, az = plane_to_polar(site, fleet.at(i, np.maximum(t, 0.0))[0])
                 t = t_m[j] + period * (TWO_PI * n + a_m[i, j] + _wrap(az - a_m[i, j])) / TWO_PI
             targets.append(i)
             taus.append(t)
@@ -318,7 +313,7 @@ class Simulator:
         target, tau = target[order], tau[order]
         w = self.noise[k].standard_normal((len(tau), 6))
         pos, rows = fleet.at(target, tau)
-        r, a = _azimuth(sc.network.sites[k], pos)
+        r, a = plane_to_polar(sc.network.sites[k], pos)
         gross = ndtr(w[:, 3]) < sc.gross_error_probability
         rng_meas = r + radar.sigma_range * (w[:, 0] + gross * sc.gross_error_magnitude * w[:, 4])
         az_meas = a + sc.azimuth_bias[k] + radar.sigma_azimuth * (w[:, 1] + gross * sc.gross_error_magnitude * w[:, 5])

@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .geometry import plane_to_polar as plane_polar  # noqa: F401  (asterix imports it from here)
+
 FOOT = 0.3048
 """International foot [m]."""
 
@@ -100,14 +102,3 @@ def chord_and_elevation(ground: np.ndarray, antenna_height: np.ndarray, target_h
     safe = np.where(chord > 0.0, chord, 1.0)
     sin_el = np.clip((b * np.cos(gamma) - a) / safe, -1.0, 1.0)
     return chord, np.where(chord > 0.0, np.arcsin(sin_el), 0.0)
-
-
-def plane_polar(site: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Range [m] and azimuth [rad, clockwise from +y, in [0, 2π)] of points from sites in Π.
-
-    site, point: (N, 2) [m]. Inverse of point = site + range·(sin az, cos az).
-    """
-    dx = point[:, 0] - site[:, 0]
-    dy = point[:, 1] - site[:, 1]
-    azimuth = np.mod(np.arctan2(dx, dy), 2.0 * np.pi)
-    return np.hypot(dx, dy), np.where(azimuth >= 2.0 * np.pi, 0.0, azimuth)
