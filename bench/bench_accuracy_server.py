@@ -55,7 +55,8 @@ def round_trips(client, executor, x: np.ndarray, y: np.ndarray, runs: int) -> np
 def in_process(n: int) -> tuple[float, float]:
     """Median [s] of the grid look-up and of eq. 8 at n points, without ROS."""
     from radar_bias_ros.core import closed_form
-    from radar_bias_ros.core.accuracy_grid import GridInterpolator, build_grid, default_spec
+    from radar_bias_ros.core.accuracy_grid import build_grid, default_spec
+    from radar_bias_ros.core.grid_interpolator import GridInterpolator
     from radar_bias_ros.io.config import load_network
 
     net = load_network(ROOT / "config" / "novosibirsk.yaml")

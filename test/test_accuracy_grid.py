@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 
 from radar_bias_ros.core import closed_form
-from radar_bias_ros.core.accuracy_grid import (AccuracyGrid, GridInterpolator, GridSpec, build_grid,
-                                               default_spec, grid_key, occupancy_levels)
+from radar_bias_ros.core.accuracy_grid import AccuracyGrid, GridSpec, build_grid, default_spec
+from radar_bias_ros.core.grid_interpolator import GridInterpolator
+from radar_bias_ros.core.grid_key import grid_key
+from radar_bias_ros.core.occupancy import occupancy_levels
 from radar_bias_ros.core.network import Network, Radar
 from radar_bias_ros.io import grid_cache
 

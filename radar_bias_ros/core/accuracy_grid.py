@@ -1,7 +1,8 @@
 """The geometric accuracy map J(x*), J_k(x*) on a grid, and fast look-ups from it (paper eq. 8).
 
 The closed form itself lives in :mod:`radar_bias_ros.core.closed_form`; this module samples it
-on a regular grid and answers point queries by bilinear interpolation of log J_k.
+on a regular grid; grid_interpolator answers point queries from it by bilinear interpolation of
+log J_k, grid_key makes its cache key, occupancy turns J into OccupancyGrid levels.
 
 Why log J_k: near a site J_k grows like 1/r_k² and over the zone it spans decades, so it is far
 from linear; log J_k is much closer to linear, and interpolating it keeps J_k > 0.
@@ -23,20 +24,18 @@ Units: positions [m], J and J_k [rad²].
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from . import closed_form
+from .closed_form import effective_plots_per_segment
 from .network import Network
 
 #: Bump when the meaning of a stored grid changes (the source of this module and of the closed
 #: form are also part of the cache key, so editing either invalidates old caches by itself).
-GRID_FORMAT_VERSION = 1
 MAX_NODES = 4_000_000          # nodes of one grid (the build evaluates ≈ 4× that many points)
 DEFAULT_TOLERANCE = 1e-3       # relative error in J_k accepted from interpolation
 DEFAULT_MARGIN = 100e3         # [m] around the sites for the default bounds
@@ -107,51 +106,6 @@ def default_spec(network: Network, margin: float = DEFAULT_MARGIN,
     return GridSpec(float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]), float(resolution))
 
 
-def effective_plots_per_segment(network: Network, plots_per_segment=None) -> np.ndarray:
-    """(M,) N_k used by eq. 8: the override if given (validated), else the network's own."""
-    if plots_per_segment is None:
-        return network.plots_per_segment
-    n = np.asarray(plots_per_segment, dtype=float).reshape(-1)
-    if n.shape != (len(network),):
-        raise ValueError(f"plots_per_segment needs {len(network)} values (one per radar), got {n.size}")
-    if not np.all(np.isfinite(n) & (n > 0)):
-        raise ValueError(f"plots_per_segment must be finite and > 0, got {n.tolist()}")
-    return n
-
-
-def _code_fingerprint() -> str:
-    """sha256 of the source of this module and of the closed form: editing either changes keys."""
-    h = hashlib.sha256()
-    for mod in (closed_form.__file__, __file__):
-        try:
-            h.update(Path(mod).read_bytes())
-        except OSError:  # e.g. running from a zip: fall back to the format version only
-            h.update(str(mod).encode())
-    return h.hexdigest()
-
-
-def grid_key(network: Network, spec: GridSpec, plots_per_segment=None,
-             tolerance: float = DEFAULT_TOLERANCE) -> str:
-    """sha256 (hex) of every input the grid depends on: the cache key.
-
-    Inputs: radar ids and sites, σ_r, σ_φ, N_k, the grid spec, the tolerance, the format version
-    and the code fingerprint. Floats enter as float.hex so equal inputs hash equally, bit for bit.
-    """
-    hexs = lambda a: [float(v).hex() for v in np.asarray(a, dtype=float).reshape(-1)]  # noqa: E731
-    inputs = {
-        "version": GRID_FORMAT_VERSION,
-        "code": _code_fingerprint(),
-        "radar_ids": network.radar_ids,
-        "sites": hexs(network.sites),
-        "sigma_range": hexs(network.sigma_range),
-        "sigma_azimuth": hexs(network.sigma_azimuth),
-        "plots_per_segment": hexs(effective_plots_per_segment(network, plots_per_segment)),
-        "spec": {k: float(v).hex() for k, v in spec.as_dict().items()},
-        "tolerance": float(tolerance).hex(),
-    }
-    return hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()
-
-
 @dataclass(frozen=True)
 class AccuracyGrid:
     """J_k sampled on a grid, with the cells where interpolation is trusted.
@@ -198,7 +152,7 @@ class AccuracyGrid:
                    float(meta["error_bound"]), float(meta["tolerance"]))
 
 
-def _log(values: np.ndarray) -> np.ndarray:
+def log_accuracy(values: np.ndarray) -> np.ndarray:
     """log J_k with every non-finite or non-positive value as NaN (never interpolated)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         out = np.log(values)
@@ -236,7 +190,7 @@ def build_grid(network: Network, spec: GridSpec, plots_per_segment=None,
     yf = spec.y_min + half * np.arange(2 * spec.ny - 1)
     fine = closed_form.accuracy_grid(network, xf, yf, n_k)[1]  # (2ny−1, 2nx−1, M)
     per_radar = np.ascontiguousarray(fine[::2, ::2])
-    misses = _cell_misses(_log(fine))
+    misses = _cell_misses(log_accuracy(fine))
     exact = ~(misses <= tolerance)  # NaN → exact
     interpolated = misses[~exact]
     bound = float(interpolated.max()) if interpolated.size else 0.0
@@ -246,85 +200,9 @@ def build_grid(network: Network, spec: GridSpec, plots_per_segment=None,
                         float(tolerance))
 
 
-class GridInterpolator:
-    """Answers J, J_k at arbitrary points from an :class:`AccuracyGrid` (paper eq. 8).
-
-    Inside an interpolated cell: bilinear interpolation of log J_k, J = Σ_k J_k (so J and J_k
-    stay consistent and relative errors of J are no larger than those of the J_k). Elsewhere
-    (outside the grid, cells marked exact): eq. 8 evaluated at the point. +inf where not
-    observable.
-    """
-
-    def __init__(self, grid: AccuracyGrid, network: Network, plots_per_segment=None) -> None:
-        if tuple(network.radar_ids) != grid.radar_ids:
-            raise ValueError(f"grid radars {grid.radar_ids} differ from the network's {network.radar_ids}")
-        self.grid = grid
-        self.network = network
-        self._n_k = effective_plots_per_segment(network, plots_per_segment)
-        logc = _log(grid.per_radar).reshape(-1, len(network))  # nodes flat: j·nx + i
-        self._log_flat = np.where(np.isnan(logc), 0.0, logc)     # NaN only at exact cells' nodes
-        self._interpolated_cell = ~grid.exact_cell.reshape(-1)
-
-    def exact(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(J (n,), J_k (n, M)) by eq. 8 at points (n, 2) [m]."""
-        return closed_form.accuracy(self.network, points, self._n_k)
-
-    def locate(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Cell (i, j) and in-cell coordinates (s, t) ∈ [0, 1] of points (n, 2); i = −1 outside."""
-        spec = self.grid.spec
-        fx = (points[:, 0] - spec.x_min) / spec.resolution
-        fy = (points[:, 1] - spec.y_min) / spec.resolution
-        inside = (fx >= 0) & (fx <= spec.nx - 1) & (fy >= 0) & (fy <= spec.ny - 1)
-        i = np.clip(np.floor(fx), 0, spec.nx - 2).astype(np.int64)
-        j = np.clip(np.floor(fy), 0, spec.ny - 2).astype(np.int64)
-        i[~inside] = -1
-        return i, j, fx - i, fy - j
-
-    def __call__(self, points) -> tuple[np.ndarray, np.ndarray]:
-        """(J (n,), J_k (n, M)) [rad²] at points (n, 2) [m]; points must be finite."""
-        pts = np.asarray(points, dtype=float).reshape(-1, 2)
-        acc, per = np.empty(len(pts)), np.empty((len(pts), len(self.network)))
-        i, j, s, t = self.locate(pts)
-        interp = i >= 0
-        interp[interp] = self._interpolated_cell[j[interp] * (self.grid.spec.nx - 1) + i[interp]]
-        if interp.all():  # the common case: no index copies
-            per[:] = self._bilinear(j * self.grid.spec.nx + i, s, t)
-            return per.sum(axis=1), per
-        sel = np.flatnonzero(interp)
-        if sel.size:
-            per[sel] = self._bilinear(j[sel] * self.grid.spec.nx + i[sel], s[sel], t[sel])
-            acc[sel] = per[sel].sum(axis=1)
-        rest = np.flatnonzero(~interp)
-        acc[rest], per[rest] = self.exact(pts[rest])
-        return acc, per
-
-    def _bilinear(self, node: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """(n, M) exp of the bilinear interpolant of log J_k; node: flat index of each cell's lower-left node."""
-        c, nx = self._log_flat, self.grid.spec.nx
-        s, t = s[:, None], t[:, None]
-        c00, c10 = np.take(c, node, axis=0), np.take(c, node + 1, axis=0)
-        c01, c11 = np.take(c, node + nx, axis=0), np.take(c, node + nx + 1, axis=0)
-        lower = c00 + s * (c10 - c00)
-        upper = c01 + s * (c11 - c01)
-        return np.exp(lower + t * (upper - lower))
-
-
-def occupancy_levels(accuracy: np.ndarray, percentile: float = 99.0) -> tuple[np.ndarray, float, float]:
-    """Map J [rad²] to OccupancyGrid levels: int8 0..100 linear in log10 √J, −1 where not observable.
-
-    0 is the best √J of the grid, 100 the ``percentile`` of √J over the observable nodes (worse
-    nodes, e.g. next to a site, clip at 100). Returns (levels, √J at 0, √J at 100) [rad].
-    The percentile keeps the scale readable: √J is flat over most of a zone (near the floor
-    √(Σ σφ_k²/N_k)) and blows up only near the sites.
-    """
-    if not (math.isfinite(percentile) and 0 < percentile <= 100):
-        raise ValueError(f"percentile must be in (0, 100], got {percentile}")
-    finite = np.isfinite(accuracy) & (accuracy > 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        level = 0.5 * np.log10(np.where(finite, accuracy, 1.0))
-    if not finite.any():
-        return np.full(accuracy.shape, -1, dtype=np.int8), math.nan, math.nan
-    lo = float(level[finite].min())
-    hi = max(float(np.percentile(level[finite], percentile)), lo + 1e-6)
-    scaled = np.clip(np.rint((level - lo) / (hi - lo) * 100.0), 0, 100)
-    return np.where(finite, scaled, -1).astype(np.int8), 10.0 ** lo, 10.0 ** hi
+def __getattr__(name: str):
+    """grid_key moved to grid_key.py (it imports this module); io.grid_cache imports it from here."""
+    if name == "grid_key":
+        from .grid_key import grid_key
+        return grid_key
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

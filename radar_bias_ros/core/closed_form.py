@@ -30,14 +30,23 @@ U_RTOL = 1e-12  # x* is collinear when det S <= U_RTOL · (tr S)² (rounding lev
 GRID_CHUNK = 65536  # grid cells per block: keeps the temporaries in cache
 
 
-def _weights(network: Network, plots_per_segment) -> tuple[np.ndarray, np.ndarray]:
+def effective_plots_per_segment(network: Network, override=None) -> np.ndarray:
+    """(M,) N_k of eq. 8: the override if given (validated), else the network's own."""
+    if override is None:
+        return network.plots_per_segment
+    n = np.asarray(override, dtype=float).reshape(-1)
+    if n.shape != (len(network),):
+        raise ValueError(f"plots_per_segment needs {len(network)} values (one per radar), got {n.size}")
+    if not np.all(np.isfinite(n) & (n > 0)):
+        raise ValueError(f"plots_per_segment must be finite and > 0, got {n.tolist()}")
+    return n
+
+
+def _weights(network: Network, override) -> tuple[np.ndarray, np.ndarray]:
     """(w_k = N_k/σr_k² [m⁻²], σφ_k²/N_k [rad²]) after checking the inputs."""
-    n = network.plots_per_segment if plots_per_segment is None else np.asarray(plots_per_segment, float)
-    m = len(network)
-    if m == 0:
+    if len(network) == 0:
         raise ValueError("the network has no radars")
-    if n.shape != (m,) or not np.all(np.isfinite(n)) or np.any(n <= 0):
-        raise ValueError(f"plots_per_segment must be {m} positive numbers")
+    n = effective_plots_per_segment(network, override)
     sr, sf = network.sigma_range, network.sigma_azimuth
     if not (np.all(np.isfinite(sr) & (sr > 0)) and np.all(np.isfinite(sf) & (sf > 0))):
         raise ValueError("sigma_range and sigma_azimuth must be positive and finite")

@@ -39,7 +39,9 @@ from sensor_msgs.msg import Image
 from radar_bias_msgs.srv import GetGeometricAccuracy
 
 from ..core.accuracy_grid import (DEFAULT_MARGIN, DEFAULT_RESOLUTION, DEFAULT_TOLERANCE, AccuracyGrid,
-                                  GridInterpolator, GridSpec, default_spec, occupancy_levels)
+                                  GridSpec, default_spec)
+from ..core.grid_interpolator import GridInterpolator
+from ..core.occupancy import occupancy_levels
 from ..core.network import Network
 from ..io.config import load_config, network_from_parameters, network_parameters
 from ..io.grid_cache import DEFAULT_CACHE_DIR, load_or_build_grid
