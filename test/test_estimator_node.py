@@ -77,8 +77,9 @@ def run_scenario(ros, tmp_path, *, duration, n_targets=30, turn_fraction=0.0, se
 
 
 def reference_sigma(duration, seed, n_targets, turn_fraction, t_from, t_to):
-    """σ_k from the GLS over the true straight legs of the same plots (the yardstick)."""
-    from radar_bias_ros.core.simulator import Scenario, reference_information, simulate
+    """σ_k from the GLS over the true straight legs of the same plots (the yardstick, _oracle)."""
+    from _oracle import true_leg_sigma
+    from radar_bias_ros.core.simulator import Scenario, simulate
     from radar_bias_ros.io.config import load_network
     from radar_bias_ros.nodes.synthetic_radars import CHUNK
 
@@ -86,8 +87,8 @@ def reference_sigma(duration, seed, n_targets, turn_fraction, t_from, t_to):
     scenario = Scenario(net, TRUE_BIAS, n_targets=n_targets, duration=duration, seed=seed,
                         turn_fraction=turn_fraction, t0=START)
     plots, truth = simulate(scenario, chunk_duration=CHUNK)
-    ref = reference_information(net, plots, truth, t_from, t_to)
-    return np.sqrt(np.diag(ref.covariance))
+    # the node has not closed the legs still being flown at t_to: the oracle leaves them out too
+    return true_leg_sigma(net, plots, truth, t_from, t_to, ended_by=t_to)
 
 
 @pytest.mark.parametrize("turn_fraction", [0.0, 0.3])
@@ -100,10 +101,8 @@ def test_converges_within_3_sigma_with_honest_sigma(ros, tmp_path, turn_fraction
         assert np.all(np.abs(lam - TRUE_BIAS) < 3 * sigma), (lam - TRUE_BIAS) / sigma
         ref = reference_sigma(duration, seed, n, turn_fraction, START, stamp(msg) + 1e-6)
         ratio = sigma / ref
-        # below 0.9: plots in turns were taken as straight; above 1.5: good legs were thrown away
-        assert np.all(ratio >= 0.9), ratio
-        if turn_fraction == 0.0:
-            assert np.all(ratio <= 1.5), ratio
+        # below 0.95: plots in turns were taken as straight; above 1.15: good legs were thrown away
+        assert np.all((ratio >= 0.95) & (ratio <= 1.15)), ratio
     finally:
         est.stop()
 
@@ -175,12 +174,16 @@ def test_restarting_the_publisher_does_not_disturb_the_estimator(ros, tmp_path):
 
 
 def test_window_length_changes_at_run_time_and_bad_values_are_refused(ros, tmp_path):
+    """A shorter window takes effect on the running estimate: old segments leave it."""
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
     from launch_utils import NodeProcess, wait_for
 
     est = NodeProcess("bias_estimator", [CONFIG])
+    syn = NodeProcess("synthetic_radars", [CONFIG], params={
+        "time_scale": 60.0, "duration": 1500.0, "start_time": START, "seed": 9, "n_targets": 20,
+        "wait_for_subscribers": 1})
     client = ros.create_client(SetParameters, "/bias_estimator/set_parameters")
     try:
         wait_for(client.service_is_ready, 20, spin(ros), "the parameter service", [est])
@@ -194,8 +197,17 @@ def test_window_length_changes_at_run_time_and_bad_values_are_refused(ros, tmp_p
 
         bad = set_window(-5.0)
         assert not bad.successful and "window_length" in bad.reason
+        wait_for(lambda: ros.estimates and stamp(ros.estimates[-1]) > START + 700, 60, spin(ros),
+                 "700 s of estimates in the default window", [est, syn])
+        before = ros.estimates[-1]
         assert set_window(120.0).successful
+        wait_for(lambda: stamp(ros.estimates[-1]) > stamp(before) + 200, 60, spin(ros),
+                 "estimates after the window change", [est, syn])
+        after = ros.estimates[-1]
+        # 120 s of 20 aircraft's segments (each ≤ a few minutes long) against the 700 s before
+        assert 0 < after.segment_count < 0.5 * before.segment_count, (before.segment_count, after.segment_count)
     finally:
+        syn.stop()
         est.stop()
 
 

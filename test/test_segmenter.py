@@ -1,13 +1,19 @@
-"""Straight-segment detection: accuracy vs truth and vs the true-leg σ, rejections, determinism."""
+"""Straight-segment detection: accuracy vs truth and vs the true-leg σ, rejections, determinism.
+
+The σ yardstick is _oracle.true_leg_sigma: GLS over the simulator's true straight legs, computed
+by the test. The estimator measures 1.02–1.06 of it here; 0.95–1.15 fails an estimator that
+takes turns as straight (σ too good) or throws away half of its good segments (σ × ≈1.4).
+"""
 
 import numpy as np
 import pytest
 
+from _oracle import true_leg_sigma
 from radar_bias_ros.core.network import Network, Radar
 from radar_bias_ros.core.pipeline import estimate
 from radar_bias_ros.core.plots import PlotBatch
 from radar_bias_ros.core.segmenter import Segmenter, SegmenterConfig
-from radar_bias_ros.core.simulator import Scenario, reference_information, scan_batches, simulate
+from radar_bias_ros.core.simulator import Scenario, scan_batches, simulate
 
 SITES_KM = [(0.0, 0.0, 5.0), (1.0, -2.0, 5.0), (225.0, 33.0, 10.0), (25.0, 380.0, 10.0)]
 BIAS = np.radians([0.3, -0.2, 0.25, -0.35])
@@ -31,12 +37,17 @@ def run(net, batches, config=None):
     return seg, out
 
 
+SIGMA_RATIO = (0.95, 1.15)  # reported σ / true-leg σ
+
+
 def check_against_truth(net, plots, truth, solution):
-    ref = reference_information(net, plots, truth, -np.inf, np.inf)
-    sd, sd_ref = np.sqrt(np.diag(solution.covariance)), np.sqrt(np.diag(ref.covariance))
+    """λ̂ within 3σ of the true λ and σ within SIGMA_RATIO of the true-leg oracle."""
+    sd = np.sqrt(np.diag(solution.covariance))
     assert solution.observable.all()
     assert np.all(np.abs(solution.azimuth_bias - BIAS) < 3 * sd)
-    return sd / sd_ref
+    ratio = sd / true_leg_sigma(net, plots, truth)
+    assert np.all((ratio >= SIGMA_RATIO[0]) & (ratio <= SIGMA_RATIO[1])), ratio
+    return ratio
 
 
 @pytest.fixture(scope="module")
@@ -52,16 +63,14 @@ def turning():
 def test_straight_traffic_estimate_and_sigma(straight):
     net, plots, truth, batches = straight
     solution, stats = estimate(net, batches)
-    ratio = check_against_truth(net, plots, truth, solution)
-    assert np.all((ratio >= 0.9) & (ratio <= 1.5)), ratio
+    check_against_truth(net, plots, truth, solution)
     assert stats["accepted"] >= 16 and stats["used"] > 0.8 * len(plots)
 
 
 def test_turns_are_not_taken_as_straight(turning):
     net, plots, truth, batches = turning
     solution, stats = estimate(net, batches)
-    ratio = check_against_truth(net, plots, truth, solution)
-    assert np.all(ratio >= 0.9), ratio  # σ is not optimistic
+    check_against_truth(net, plots, truth, solution)  # σ is not optimistic
     assert stats["manoeuvre"] > 0 and stats["too_short"] > 0
 
 
@@ -125,8 +134,7 @@ def test_gross_errors_are_rejected_as_outliers():
     solution, stats = estimate(net, batches)
     assert stats["outlier"] > 0.5 * truth.gross.sum()
     assert np.all(np.isfinite(solution.azimuth_bias)) and np.all(np.isfinite(solution.covariance))
-    ratio = check_against_truth(net, plots, truth, solution)
-    assert np.all((ratio >= 0.9) & (ratio <= 1.5)), ratio
+    check_against_truth(net, plots, truth, solution)
 
 
 def test_invalid_plots_are_counted(straight):
@@ -170,3 +178,28 @@ def test_reference_bias_is_latched_and_checked(straight):
 def test_config_is_validated(bad):
     with pytest.raises(ValueError):
         SegmenterConfig(**bad)
+
+
+def test_an_estimator_dropping_every_second_segment_fails_the_sigma_check(straight, monkeypatch):
+    """The check above is tight enough to catch a wrong estimator: with every second closed
+    segment silently dropped (here: inside the information window, below the segmenter) λ̂
+    stays near the truth but σ grows by ≈ √2, and check_against_truth must fail."""
+    from radar_bias_ros.core import information
+
+    net, plots, truth, batches = straight
+    add = information.InformationWindow.add
+    calls = []
+
+    def every_second(self, segment, *args, **kwargs):
+        calls.append(None)
+        if len(calls) % 2:
+            return add(self, segment, *args, **kwargs)
+        return None
+
+    monkeypatch.setattr(information.InformationWindow, "add", every_second)
+    solution, _ = estimate(net, batches)
+    assert len(calls) >= 16 and solution.segment_count == (len(calls) + 1) // 2
+    with pytest.raises(AssertionError):
+        check_against_truth(net, plots, truth, solution)
+    ratio = np.sqrt(np.diag(solution.covariance)) / true_leg_sigma(net, plots, truth)
+    assert np.all(ratio > SIGMA_RATIO[1]), ratio
