@@ -37,24 +37,27 @@ def leg_information(network, time, radar, rng, azimuth) -> np.ndarray:
     return ll - ml.T @ np.linalg.pinv(mm, rcond=1e-12, hermitian=True) @ ml
 
 
-def true_leg_covariance(network, plots, truth, t_from=-np.inf, t_to=np.inf, ended_by=None) -> np.ndarray:
+def true_leg_covariance(network, plots, truth, t_from=-np.inf, t_to=np.inf, ended_by=np.inf,
+                        ended_after=-np.inf) -> np.ndarray:
     """(M, M) P_λλ [rad²] of the GLS over the true straight legs, plots with t_from ≤ t < t_to.
 
-    ended_by [s]: only the legs flown to their end by then (a live estimator has not closed
-    the legs still being flown when its estimate is taken).
+    Only the legs whose true end lies in [ended_after, ended_by] [s]: ended_by leaves out the
+    legs still being flown when a live estimate is taken (not closed yet), ended_after the
+    legs a sliding window has dropped (it keeps the segments that end inside it).
     """
     sel = (plots.time >= t_from) & (plots.time < t_to) & (truth.kind == STRAIGHT) & ~truth.gross
     target, leg = plots.target[sel].astype(str), truth.leg[sel]
     m = len(network)
     info = np.zeros((m, m))
     for key in {(a, int(b)) for a, b in zip(target, leg)}:
-        if ended_by is not None and truth.legs[key[0]][key[1]][1] > ended_by:
+        if not ended_after <= truth.legs[key[0]][key[1]][1] <= ended_by:
             continue
         one = np.flatnonzero(sel)[(target == key[0]) & (leg == key[1])]
         info += leg_information(network, plots.time[one], plots.radar[one], plots.range[one], plots.azimuth[one])
     return np.linalg.inv(info)
 
 
-def true_leg_sigma(network, plots, truth, t_from=-np.inf, t_to=np.inf, ended_by=None) -> np.ndarray:
+def true_leg_sigma(network, plots, truth, t_from=-np.inf, t_to=np.inf, ended_by=np.inf,
+                   ended_after=-np.inf) -> np.ndarray:
     """(M,) σ_k [rad] of the GLS over the true straight legs (true_leg_covariance)."""
-    return np.sqrt(np.diag(true_leg_covariance(network, plots, truth, t_from, t_to, ended_by)))
+    return np.sqrt(np.diag(true_leg_covariance(network, plots, truth, t_from, t_to, ended_by, ended_after)))

@@ -1,4 +1,5 @@
-"""Monte Carlo: the empirical error of λ̂ against the GLS covariance tr P_λλ (fixed seeds).
+"""Monte Carlo: the empirical error of λ̂ against the GLS covariance P_λλ (fixed seeds): its
+trace, each radar's variance and the correlations.
 
 A 2-minute straight leg seen by several radars with 4–10 s antenna periods, σr = 70 m,
 σφ = 0.0014 rad, λ of a few tenths of a degree. Plots come either from the small-angle linear
@@ -34,6 +35,15 @@ def solve_runs(net, t, k, r, az, t0, ref=None):
     return lam, wsq - np.sum(vec * y, axis=-1)
 
 
+def check_covariance(err, p):
+    """The empirical covariance of λ̂ − λ (runs, M) against P_λλ: each radar's variance within
+    ±10 %, each correlation within 0.05 (its sampling error is ≈ (1 − ρ²)/√RUNS ≈ 0.016)."""
+    emp = np.cov(err, rowvar=False, bias=True) + np.outer(err.mean(axis=0), err.mean(axis=0))
+    np.testing.assert_array_less(np.abs(np.diag(emp) / np.diag(p) - 1.0), 0.10)
+    corr = lambda c: c / np.sqrt(np.outer(np.diag(c), np.diag(c)))  # noqa: E731
+    np.testing.assert_allclose(corr(emp), corr(p), rtol=0, atol=0.05)
+
+
 def truth_covariance(net, t, k, x0, v, bias):
     r, az = polar_plots(net, t, k, x0, v, bias)
     return normal_equations(net, batch(t, k, r, az), 60.0, bias).solve().bias_covariance
@@ -55,6 +65,7 @@ def test_mse_matches_trace_of_covariance(name, model):
     err = lam - bias
     mse = np.mean(np.sum(err**2, axis=1))
     assert abs(mse / np.trace(p) - 1.0) < 0.10
+    check_covariance(err, p)
     dof = 2 * t.size - 4 - len(net)
     assert abs(np.mean(chi2) / dof - 1.0) < 0.03
     assert np.all(np.abs(err.mean(axis=0)) < 0.3 * np.sqrt(np.diag(p)))  # small-angle bias ≲ 0.2 σ
@@ -71,6 +82,7 @@ def test_one_de_rotation_removes_the_small_angle_bias(name):
     p = truth_covariance(net, t, k, x0, v, bias)
     err = second - bias
     assert abs(np.mean(np.sum(err**2, axis=1)) / np.trace(p) - 1.0) < 0.10
+    check_covariance(err, p)
     assert np.all(np.abs(err.mean(axis=0)) < 0.1 * np.sqrt(np.diag(p)))  # ≈ sampling noise 0.016 σ
 
 
