@@ -120,7 +120,8 @@ def test_latched_maps_and_diagnostics(ros, server, novosibirsk_config):
     from sensor_msgs.msg import Image
 
     node, executor = ros
-    make_client(ros, server)  # the node is up
+    bad = call(ros, make_client(ros, server), [1.0, 2.0, 3.0], [1.0], [server])  # counted in the diagnostics
+    assert not bad.success
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     got: dict = {}
     subs = [node.create_subscription(OccupancyGrid, "/accuracy_map", lambda m: got.setdefault("occ", m), latched),
@@ -129,7 +130,9 @@ def test_latched_maps_and_diagnostics(ros, server, novosibirsk_config):
                                      lambda m: got.__setitem__("diag", m) if any(
                                          s.name.startswith("accuracy_server") for s in m.status) else None, 10)]
     spin = lambda t: executor.spin_once(timeout_sec=t)  # noqa: E731
-    wait_for(lambda: {"occ", "raw", "diag"} <= set(got), 15, spin, "latched maps and diagnostics", [server])
+    diag = lambda: {kv.key: kv.value for s in got["diag"].status for kv in s.values}  # noqa: E731
+    wait_for(lambda: {"occ", "raw", "diag"} <= set(got) and "(3 vs 1)" in diag()["last_rejection"], 15, spin,
+             "latched maps and diagnostics after the bad request", [server])
     occ, raw = got["occ"], got["raw"]
     assert occ.header.frame_id == "map" and raw.header.frame_id == "map" and raw.encoding == "32FC1"
     res = occ.info.resolution
@@ -141,8 +144,9 @@ def test_latched_maps_and_diagnostics(ros, server, novosibirsk_config):
     levels = np.asarray(occ.data, dtype=np.int8).reshape(occ.info.height, occ.info.width)
     assert ((levels == -1) == ~np.isfinite(j_exact)).all() and (levels == -1).sum() >= 1  # a site on a node
     assert levels.max() == 100 and levels[levels >= 0].min() == 0
-    values = {kv.key: kv.value for s in got["diag"].status for kv in s.values}
-    assert values["grid_ready"] == "True" and int(values["requests_rejected"]) >= 0
+    values = diag()
+    assert values["grid_ready"] == "True" and int(values["requests_rejected"]) >= 1
+    assert "differ in length" in values["last_rejection"]
     for s in subs:
         node.destroy_subscription(s)
 

@@ -322,10 +322,12 @@ def test_gross_errors_are_counted_as_outliers_and_the_estimate_stays_within_3_si
         est.stop()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "DDS layer (rmw_fastrtps_cpp, Fast DDS 2.14.5, Jazzy): publishing a zero-length serialized "
-    "message stalls that writer's reliable stream to a subscriber in another process; nothing it "
-    "publishes afterwards is delivered (a new writer still is). The node never sees the bytes."))
+@pytest.mark.skip(reason=(
+    "known DDS-layer fault, not ours (rmw_fastrtps_cpp, Fast DDS 2.14.5, Jazzy): publishing a "
+    "zero-length serialized message stalls that writer's reliable stream to a subscriber in another "
+    "process; nothing it publishes afterwards is delivered (a new writer still is), so the node "
+    "never sees the bytes. Kept as a skip, not a strict xfail, so that a fixed DDS does not fail "
+    "the suite; run it by hand (remove the mark) after a DDS upgrade: it should then pass."))
 def test_empty_payload_stalls_the_stream_in_dds(ros, tmp_path):
     clean, _, _ = clean_messages(duration=120.0, n_targets=10, seed=2)
     want = reference(clean)

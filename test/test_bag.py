@@ -13,11 +13,12 @@ import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from conftest import SHARED
 from radar_bias_ros.core.network import Network, Radar
 from radar_bias_ros.io import cdr
 from radar_bias_ros.io.bag import BagError, BagWarning, BagWriter, open_bag, read_metadata
 
-DATA = Path("/work/shared/data/rosbag2-recorded")
+DATA = SHARED / "data" / "rosbag2-recorded"
 T0 = 1_700_000_000 * 10**9
 
 
