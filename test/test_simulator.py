@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from _oracle import true_leg_covariance
 from radar_bias_ros.core.geometry import directions, polar_to_plane
 from radar_bias_ros.core.network import Network, Radar
 from radar_bias_ros.core.simulator import (STRAIGHT, TURN, Scenario, Simulator, reference_information,
@@ -37,7 +38,7 @@ def test_sorted_ids_and_counts(run):
     assert np.all(np.diff(plots.time) >= 0)
     assert plots.time[0] >= sc.t0 and plots.time[-1] < sc.t0 + sc.duration
     ids = np.unique(plots.target)
-    assert len(ids) == 12 and all(len(t) == 6 and int(t, 16) >= 0 for t in ids)
+    assert len(ids) == 12 and all(len(t) == 6 and set(t) <= set("0123456789ABCDEF") for t in ids)
     # one plot per revolution per radar and target (P_D = 1, unlimited range)
     for k, period in enumerate(sc.network.rotation_period):
         n = np.sum(plots.radar == k)
@@ -148,6 +149,8 @@ def test_reference_information_uses_straight_legs(run):
     assert ref.plot_count == int(np.sum(truth.kind == STRAIGHT))
     err = (ref.azimuth_bias - BIAS) / np.sqrt(np.diag(ref.covariance))
     assert np.all(np.abs(err) < 3.5)
+    # an independent route: the tests' own GLS over the true legs (no core code)
+    np.testing.assert_allclose(ref.covariance, true_leg_covariance(sc.network, plots, truth), rtol=1e-9)
 
 
 def test_bad_scenarios_are_refused():

@@ -65,7 +65,16 @@ def msg_text(type_name: str) -> str:
         found = SOURCE_MSG_DIR / f"{full_name(type_name).rsplit('/', 1)[1]}.msg"
     if found is not None and found.is_file():
         return found.read_text(encoding="utf-8")
-    return _typestore().generate_msgdef(full_name(type_name), ros_version=2)[0].split(_SEPARATOR)[0]
+    return _typestore().generate_msgdef(_known(type_name), ros_version=2)[0].split(_SEPARATOR)[0]
+
+
+def _known(type_name: str) -> str:
+    """The full name of a type the typestore holds, else a one-line error saying where to look."""
+    full = full_name(type_name)
+    if full not in _typestore().fielddefs:
+        raise LookupError(f"no definition of {full}: neither installed under an ament prefix "
+                          f"({os.pathsep.join(map(str, ament_prefixes()))}) nor in {SOURCE_MSG_DIR}")
+    return full
 
 
 def _field_types(type_name: str) -> list:
@@ -128,7 +137,7 @@ def type_hash(type_name: str) -> str:
                     return str(entry["hash_string"])
         except (OSError, ValueError, KeyError, TypeError):
             pass
-    return _typestore().hash_rihs01(full)
+    return _typestore().hash_rihs01(_known(full))
 
 
 def parse_fields(text: str) -> dict[str, list[tuple[str, str]]]:
