@@ -140,16 +140,22 @@ def _plot_layout(start, flen, rlen, tlen):
     return o_frame, o_radar, o_target, o_range
 
 
-def _walk_lengths(data, start: int) -> tuple[int, int, int, int]:
+def _walk_lengths(data, start: int, _u32=_U32.unpack_from) -> tuple[int, int, int, int]:
     """CDR lengths (with NUL) of the three strings of the plot at payload offset `start` (4-aligned),
-    and the offset where the plot ends; struct.error when a length field lies past the buffer."""
-    p, lens = start + 8, []
-    for _ in range(3):
-        p += -p % 4
-        n = _U32.unpack_from(data, p)[0]
-        lens.append(n)
-        p += 4 + n
-    return lens[0], lens[1], lens[2], p + (-p % 8) + 16
+    and the offset where the plot ends; struct.error when a length field lies past the buffer.
+
+    Unrolled: the general decode path calls it once per plot.
+    """
+    p = start + 8  # frame_id's length field (4-aligned, after the stamp)
+    fl = _u32(data, p)[0]
+    p += 4 + fl
+    p += -p % 4
+    rl = _u32(data, p)[0]
+    p += 4 + rl
+    p += -p % 4
+    tl = _u32(data, p)[0]
+    p += 4 + tl
+    return fl, rl, tl, p + (-p % 8) + 16
 
 
 def encode_plot_array(stamp_ns, radar_id, target_id, range_m, azimuth, *, frame_id="",
@@ -330,22 +336,24 @@ def _uniform_tail(r: _Reader, first: int, n: int, stride: int, lens: tuple[int, 
 
 def _general_tail(r: _Reader, m: int):
     """Columns of the next m plots for any mix of string lengths (a loop over offsets only)."""
-    starts = np.empty(m, np.int64)
-    lens = np.empty((m, 3), np.int64)
+    walks = []  # (start, three string lengths) per plot, as Python ints: numpy per element is slow
     data = r.data
     pos = r.pos
     try:
         for i in range(m):
             pos += -pos % 4
-            starts[i] = pos
-            *lens[i], pos = _walk_lengths(data, pos)
-            if lens[i].min() < 1:
+            fl, rl, tl, end = _walk_lengths(data, pos)
+            if not (fl and rl and tl):
                 raise CdrError(f"{r.what}: zero-length CDR string in plot {i + 1}")
+            walks.append((pos, fl, rl, tl))
+            pos = end
     except struct.error:
         raise CdrError(f"{r.what}: truncated inside plot {i}") from None
     if pos > r.end:
         raise CdrError(f"{r.what}: truncated inside plot {m - 1}")
     r.pos = pos
+    table = np.array(walks, np.int64).reshape(m, 4)
+    starts, lens = table[:, 0], table[:, 1:]
     raw = np.frombuffer(data, np.uint8)
     o_frame, o_radar, o_target, o_range = _plot_layout(starts, lens[:, 0], lens[:, 1], lens[:, 2])
 
