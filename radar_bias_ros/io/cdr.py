@@ -19,6 +19,7 @@ time conversions in stamps.py; their names are re-exported here, where callers i
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass  # noqa: F401  (for the ReferencePlotArray codec merging in; its columns move to messages.py)
 
 import numpy as np
 
@@ -392,19 +393,19 @@ def decode_plot_array(data: bytes) -> PlotColumns:
         start = r.pos
         second = _peek_lengths(r, start)
         if second is not None:
-            tail = _uniform_tail(r, start, n, second[3] - start, second[:3])
+            tail = _uniform_tail(r, start, n, _plot_layout(0, *second)[3] + 16, second)
         if tail is None:
             tail = _general_tail(r, n - 1)
     return _assemble(first, tail, header_stamp, header_frame)
 
 
-def _peek_lengths(r: _Reader, start: int) -> tuple[int, int, int, int] | None:
-    """_walk_lengths of the plot at `start`, or None when its strings run out of bounds."""
+def _peek_lengths(r: _Reader, start: int) -> tuple[int, int, int] | None:
+    """The three CDR string lengths of the plot at `start` (8-aligned), or None when out of bounds."""
     try:
-        walk = _walk_lengths(r.data, start)
+        *lens, end = _walk_lengths(r.data, start)
     except struct.error:
         return None
-    return walk if walk[3] - 16 <= r.end else None
+    return tuple(lens) if end - 16 <= r.end else None
 
 
 def _assemble(first: tuple, tail, header_stamp: int, header_frame: str) -> PlotColumns:
