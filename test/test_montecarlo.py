@@ -21,6 +21,10 @@ SCENARIOS = {
                      [6e4, 1e5], [230.0, -60.0], [0.004, -0.005, 0.006]),
     "two radars": (network([(0, 0), (120, 40)], periods=[5.0, 8.0]),
                    [2e4, 9e4], [-150.0, -200.0], [-0.006, 0.003]),
+    # nearly in line with both sites: the two λ strongly correlated (ρ ≈ 0.85); λ of 1 mrad, since
+    # in this weak geometry a few mrad already bias the small-angle model (MSE +20 % at 6 mrad)
+    "two radars in line": (network([(0, 0), (120, 40)], periods=[5.0, 8.0]),
+                           [1.8e5, 9e4], [150.0, 60.0], [-0.001, 0.0005]),
 }
 
 
