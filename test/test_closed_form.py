@@ -63,7 +63,7 @@ def test_flipping_e2_in_the_library_leaves_covariance_and_flips_only_lambda(monk
     flipped = fit()
     np.testing.assert_allclose(flipped.covariance, straight.covariance, rtol=1e-9)
     np.testing.assert_allclose(flipped.azimuth_bias, -straight.azimuth_bias, rtol=1e-9)
-    assert np.all(np.abs(straight.azimuth_bias - bias) < 5 * np.sqrt(np.diag(straight.covariance)))
+    assert np.all(np.abs(straight.azimuth_bias - bias) < 3 * np.sqrt(np.diag(straight.covariance)))
 
 
 def test_unequal_mean_times_make_eq8_optimistic():
