@@ -1,0 +1,188 @@
+"""Whole-process `radar-bias estimate` throughput on real-shaped logs (issue 12).
+
+A simulated 4-radar log (config/novosibirsk.yaml, --targets aircraft, --duration s, 20 % of the
+time in turns, gross errors) written three ways from the same plots:
+  - real: one topic per radar, each radar's plots cut into messages of 4–25 plots (uniform);
+  - 77 and 100: the same topics, 77 and 100 plots per message (the shape of the older benches).
+The bags are generated once into build/bench_cache/ (ignored by git; delete it to regenerate).
+Each run is a fresh `radar-bias estimate BAG --config F --json --quiet [--jobs N]` process:
+wall time from start to exit (interpreter start-up included), peak RSS of the process tree
+(sampled from /proc every 20 ms: with --jobs the workers' memory adds up) and plots/s.
+--profile prints where the time goes (cProfile of estimate_bag in this process, by own time),
+--venv runs another checkout's radar-bias (e.g. a branch's .venv) on the same bags.
+
+Run: .venv/bin/python bench/bench_estimate_real_shape.py [--targets 600] [--duration 14400]
+     [--jobs 1,2] [--variants real,77,100] [--profile] [--venv PATH/.venv]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import os
+import pstats
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+CONFIG = ROOT / "config" / "novosibirsk.yaml"
+CACHE = ROOT / "build" / "bench_cache"
+CACHE_VERSION = 1  # bump when the bag layout below changes
+TARGET_RATE = 500_000.0  # plots/s whole process, one core (issue 12)
+SIZES = {"real": (4, 25), "77": (77, 77), "100": (100, 100)}  # plots per message, inclusive range
+
+
+def _topic(radar_id: str) -> str:
+    return f"/{radar_id.lower()}/radar_plots"
+
+
+def _cuts(n: int, lo: int, hi: int, rng: np.random.Generator) -> np.ndarray:
+    """Message boundaries cutting n plots into pieces of lo..hi plots (the last may be shorter)."""
+    sizes = rng.integers(lo, hi + 1, size=n // lo + 2)
+    ends = np.cumsum(sizes)
+    return np.r_[0, ends[ends < n], n]
+
+
+def make_bags(targets: int, duration: float, variants: list[str]) -> dict[str, Path]:
+    """Simulate once, write one bag per variant (skipped when cached); returns variant → bag dir."""
+    from radar_bias_ros.commands import simulate as sim
+    from radar_bias_ros.core.simulator import Simulator
+    from radar_bias_ros.io import cdr
+    from radar_bias_ros.io.bag import BagWriter
+
+    key = f"v{CACHE_VERSION}_t{targets}_d{duration:g}"
+    bags = {v: CACHE / f"{key}_{v}" for v in variants}
+    todo = [v for v in variants if not (bags[v] / "done.json").is_file()]
+    if not todo:
+        return bags
+    args = argparse.Namespace(config=CONFIG, duration=duration, seed=7, targets=targets, turn_fraction=0.2,
+                              true_bias="0.1,-0.2,0.3,-0.05", detection_probability=0.95,
+                              gross_error_probability=0.001, start_time=None, sectors=None)
+    cfg, scenario, _ = sim.build_scenario(args)
+    ids = list(cfg.network.radar_ids)
+    t0 = time.perf_counter()
+    writers = {v: BagWriter(bags[v], overwrite=True, custom_data={"source": "bench_estimate_real_shape"})
+               for v in todo}
+    rngs = {v: np.random.default_rng(11) for v in todo}
+    counts = {v: [0, 0] for v in todo}
+    for batch, _truth in Simulator(scenario).chunks(300.0, until=duration):
+        order = np.argsort(batch.time, kind="stable")
+        batch = batch[order]
+        for v in todo:
+            lo, hi = SIZES[v]
+            out = []  # (log time ns, topic, data)
+            for k, rid in enumerate(ids):
+                b = batch[batch.radar == k]
+                stamps = cdr.seconds_to_ns(b.time)
+                cuts = _cuts(len(b), lo, hi, rngs[v])
+                for a, e in zip(cuts[:-1], cuts[1:]):
+                    data = cdr.encode_plot_array(stamps[a:e], np.full(e - a, rid), b.target[a:e], b.range[a:e],
+                                                 b.azimuth[a:e])
+                    out.append((int(stamps[e - 1]), _topic(rid), data))
+                    counts[v][0] += 1
+                counts[v][1] += len(b)
+            out.sort(key=lambda x: x[0])
+            for t, topic, data in out:
+                writers[v].write(topic, t, data, cdr.PLOT_ARRAY)
+    for v in todo:
+        writers[v].close()
+        (bags[v] / "done.json").write_text(json.dumps({"messages": counts[v][0], "plots": counts[v][1]}))
+    print(f"generated {', '.join(todo)} in {time.perf_counter() - t0:.0f} s into {CACHE}")
+    return bags
+
+
+def _tree_rss(pid: int) -> int:
+    """Resident set size [bytes] of pid and all its descendants (from /proc)."""
+    total, stack = 0, [pid]
+    while stack:
+        p = stack.pop()
+        try:
+            with open(f"/proc/{p}/statm") as f:
+                total += int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    stack += [int(c) for c in f.read().split()]
+        except (OSError, ValueError):
+            pass
+    return total
+
+
+def run_process(exe: Path, bag: Path, jobs: int | None) -> tuple[float, int, dict]:
+    """(wall s, peak tree RSS bytes, JSON result) of one `radar-bias estimate` process."""
+    cmd = [str(exe), "estimate", str(bag), "--config", str(CONFIG), "--json", "--quiet"]
+    if jobs is not None:
+        cmd += ["--jobs", str(jobs)]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    peak = 0
+    while proc.poll() is None:
+        peak = max(peak, _tree_rss(proc.pid))
+        time.sleep(0.02)
+    wall = time.perf_counter() - t0
+    out, err = proc.communicate()
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {err.decode()[-2000:]}")
+    return wall, peak, json.loads(out)
+
+
+def profile(bag: Path, top: int = 25) -> None:
+    from radar_bias_ros.commands.estimate import estimate_bag, estimator_settings
+    from radar_bias_ros.io.config import load_config
+
+    cfg = load_config(CONFIG, node_name="bias_estimator")
+    prof = cProfile.Profile()
+    prof.enable()
+    res = estimate_bag(bag, cfg.network, estimator_settings(cfg.parameters), progress=False)
+    prof.disable()
+    s = io.StringIO()
+    st = pstats.Stats(prof, stream=s)
+    print(f"profile of estimate_bag on {bag.name}: {res.plots:,} plots, total {st.total_tt:.2f} s "
+          f"(decode {res.decode_s:.2f} s, estimator {res.estimate_s:.2f} s); by own time:")
+    st.sort_stats("tottime").print_stats(top)
+    print("\n".join(s.getvalue().splitlines()[6:]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--targets", type=int, default=600, help="aircraft in the air [600]")
+    ap.add_argument("--duration", type=float, default=14400.0, help="simulated seconds [14400]")
+    ap.add_argument("--variants", default="real,77,100", help="bag shapes to run [real,77,100]")
+    ap.add_argument("--jobs", default="1", help="comma list of --jobs values; 0 = no --jobs option [1]")
+    ap.add_argument("--venv", type=Path, default=Path(sys.executable).parent.parent,
+                    help="venv whose bin/radar-bias is run [this one]")
+    ap.add_argument("--profile", action="store_true", help="also cProfile estimate_bag on the first variant")
+    args = ap.parse_args()
+    variants = args.variants.split(",")
+    bags = make_bags(args.targets, args.duration, variants)
+    exe = args.venv / "bin" / "radar-bias"
+    print(f"radar-bias: {exe}")
+    for v in variants:
+        meta = json.loads((bags[v] / "done.json").read_text())
+        size = sum(f.stat().st_size for f in bags[v].glob("*.mcap"))
+        print(f"[{v}] {meta['plots']:,} plots in {meta['messages']:,} messages "
+              f"({meta['plots'] / meta['messages']:.1f} plots/message, {SIZES[v][0]}–{SIZES[v][1]}), "
+              f"{size / 1e6:.0f} MB")
+        base = None
+        for j in [int(x) for x in args.jobs.split(",")]:
+            wall, peak, doc = run_process(exe, bags[v], j or None)
+            rate = meta["plots"] / wall
+            base = base or wall
+            note = "" if j <= 1 else f", {base / wall:.2f}× the first"
+            verdict = "meets" if rate >= TARGET_RATE else "misses"
+            print(f"  --jobs {j or '-'}: {wall:6.2f} s = {rate:9,.0f} plots/s ({verdict} {TARGET_RATE:,.0f}), "
+                  f"peak RSS {peak / 2**20:4.0f} MB{note}; λ̂ [mrad] "
+                  f"{', '.join(f'{x * 1e3:+.4f}' for x in doc['azimuth_bias'])}, {doc.get('segment_count')} segments")
+    if args.profile:
+        profile(bags[variants[0]])
+
+
+if __name__ == "__main__":
+    main()
