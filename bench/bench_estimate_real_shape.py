@@ -12,7 +12,7 @@ wall time from start to exit (interpreter start-up included), peak RSS of the pr
 --venv runs another checkout's radar-bias (e.g. a branch's .venv) on the same bags.
 
 Run: .venv/bin/python bench/bench_estimate_real_shape.py [--targets 600] [--duration 14400]
-     [--jobs 1,2] [--variants real,77,100] [--profile] [--venv PATH/.venv]
+     [--jobs 1,2] [--variants real,77,100] [--profile] [--venv PATH/.venv] [--src CHECKOUT]
 """
 
 from __future__ import annotations
@@ -115,9 +115,9 @@ def _tree_rss(pid: int) -> int:
     return total
 
 
-def run_process(exe: Path, bag: Path, jobs: int | None) -> tuple[float, int, dict]:
+def run_process(exe: list[str], bag: Path, jobs: int | None) -> tuple[float, int, dict]:
     """(wall s, peak tree RSS bytes, JSON result) of one `radar-bias estimate` process."""
-    cmd = [str(exe), "estimate", str(bag), "--config", str(CONFIG), "--json", "--quiet"]
+    cmd = exe + ["estimate", str(bag), "--config", str(CONFIG), "--json", "--quiet"]
     if jobs is not None:
         cmd += ["--jobs", str(jobs)]
     t0 = time.perf_counter()
@@ -158,12 +158,18 @@ def main() -> None:
     ap.add_argument("--jobs", default="1", help="comma list of --jobs values; 0 = no --jobs option [1]")
     ap.add_argument("--venv", type=Path, default=Path(sys.executable).parent.parent,
                     help="venv whose bin/radar-bias is run [this one]")
+    ap.add_argument("--src", type=Path, default=None,
+                    help="run the radar_bias_ros package of this checkout (e.g. a worktree of main) with the venv")
     ap.add_argument("--profile", action="store_true", help="also cProfile estimate_bag on the first variant")
     args = ap.parse_args()
     variants = args.variants.split(",")
     bags = make_bags(args.targets, args.duration, variants)
-    exe = args.venv / "bin" / "radar-bias"
-    print(f"radar-bias: {exe}")
+    exe = [str(args.venv / "bin" / "radar-bias")]
+    if args.src is not None:
+        exe = [str(args.venv / "bin" / "python"), "-c", "import sys; sys.path.insert(0, sys.argv.pop(1)); "
+               "from radar_bias_ros.cli import main; sys.exit(main())", str(args.src.resolve())]
+        sys.path.insert(0, str(args.src.resolve()))  # --profile profiles that checkout too
+    print(f"radar-bias: {' '.join(exe[:1] + exe[-1:])}")
     for v in variants:
         meta = json.loads((bags[v] / "done.json").read_text())
         size = sum(f.stat().st_size for f in bags[v].glob("*.mcap"))

@@ -31,12 +31,14 @@ import yaml
 from radar_bias_ros.core.network import Network
 from radar_bias_ros.core.plots import PlotBatch
 from radar_bias_ros.io import cdr
+from radar_bias_ros.io.cdr_batch import decode_plot_arrays
 from radar_bias_ros.io.progress import Progress
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PLOT_TYPES = (cdr.PLOT_ARRAY, cdr.PLOT)
 METADATA_VERSION = 9
 ROS_DISTRO = "jazzy"
+DECODE_BATCH = 1024  # plot messages decoded together (bounded memory: a few MB)
 INFINITE = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE as rosbag2 stores it
 
 
@@ -543,6 +545,7 @@ class BagReader:
         self.metadata: dict[str, Any] | None = None
         self.warnings: list[str] = []
         self.stats = ReadStats()
+        self._first_error = ""  # the first undecodable plot message's error
         self.files = self._resolve()
 
     def _resolve(self) -> list[Path]:
@@ -618,7 +621,7 @@ class BagReader:
         meter = Progress("plots") if progress else None
         seen_plot_channel = False
         all_channels: list[Channel] = []
-        first_error = ""
+        pending: list = []  # raw plot messages waiting to be decoded together (_decoded)
         for f in self.files:
             scan = _FileScan(f)
             checked: dict[int, str | None] = {}
@@ -636,17 +639,12 @@ class BagReader:
                     checked[cid] = kind
                 if kind is None:
                     continue
-                try:
-                    cols = cdr.decode_plot_array(data) if kind == cdr.PLOT_ARRAY else cdr.decode_plot(data)
-                except cdr.CdrError as exc:
-                    self.stats.rejected_messages += 1
-                    first_error = first_error or str(exc)
-                    continue
-                self.stats.messages += 1
-                self.stats.plots += len(cols)
-                if meter:
-                    meter.update(len(cols))
-                yield PlotMessage(scan.channels[cid].topic, log_time, cols)
+                pending.append((log_time, scan.channels[cid].topic, kind, data))
+                if len(pending) >= DECODE_BATCH or kind != cdr.PLOT_ARRAY:
+                    yield from self._decoded(pending, meter)
+                    pending = []
+            yield from self._decoded(pending, meter)
+            pending = []
             all_channels += list(scan.channels.values())
             if scan.damage is not None:
                 d = scan.damage
@@ -656,9 +654,36 @@ class BagReader:
             meter.close()
         if self.stats.rejected_messages:
             self._warn(f"{self.path}: {self.stats.rejected_messages} plot messages could not be decoded "
-                       f"(first: {first_error})")
+                       f"(first: {self._first_error})")
         if not seen_plot_channel and not any(c.type_name in PLOT_TYPES for c in all_channels):
             raise self._no_plots(all_channels)
+
+    def _decoded(self, pending: list, meter) -> Iterator[PlotMessage]:
+        """Decode raw plot messages [(log time, topic, type, CDR)]: RadarPlotArrays in one pass
+        (io.cdr_batch), a RadarPlot alone; undecodable ones are counted, the others yielded."""
+        arrays = [m[3] for m in pending if m[2] == cdr.PLOT_ARRAY]
+        batch = decode_plot_arrays(arrays) if arrays else None
+        if batch is not None and batch.errors:
+            self.stats.rejected_messages += len(batch.errors)
+            self._first_error = self._first_error or batch.errors[0][1]
+        i = 0
+        for log_time, topic, kind, data in pending:
+            if kind == cdr.PLOT_ARRAY:
+                cols, i = batch.message(i), i + 1
+                if cols is None:
+                    continue
+            else:
+                try:
+                    cols = cdr.decode_plot(data)
+                except cdr.CdrError as exc:
+                    self.stats.rejected_messages += 1
+                    self._first_error = self._first_error or str(exc)
+                    continue
+            self.stats.messages += 1
+            self.stats.plots += len(cols)
+            if meter:
+                meter.update(len(cols))
+            yield PlotMessage(topic, log_time, cols)
 
     @staticmethod
     def _merged(scan: _FileScan) -> Iterator[tuple[int, int, bytes]]:

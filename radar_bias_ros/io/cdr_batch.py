@@ -1,0 +1,222 @@
+"""Many RadarPlotArray CDR buffers decoded in one pass (the offline reader's bulk path).
+
+cdr.decode_plot_array costs tens of µs of Python per message whatever its size; a real log
+has 4–25 plots per message, so per-message decoding dominated offline runs. Here the
+messages of a batch are joined into one byte array and walked together: step j reads the
+j-th plot of every message still having one, so the Python cost is per plot *index* (≤ the
+largest plot count), not per message; the columns are then gathered once for all plots.
+
+Exactness: the walk checks every length field against its message's end, every string's NUL
+terminator and non-zero length, and that every string byte is ASCII. A message failing any
+check (or with a non-ASCII string) is handed to cdr.decode_plot_array alone, which decodes it
+or raises CdrError as it always did; so the result equals per-message decoding message for
+message, and a malformed message is rejected alone without losing the rest of the batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from . import cdr
+from .messages import PlotColumns
+from .stamps import stamp_from_parts
+
+_PAD = 64  # zero bytes after the joined buffers: reads past a message's end stay in the array
+
+
+@dataclass
+class DecodedBatch:
+    """Plots of a batch of messages, one PlotColumns for all (message order kept).
+
+    columns: the decoded messages' plots concatenated (header fields: the last message's);
+    counts (K,): plots of each message, -1 where the message was rejected;
+    header_stamp_ns (K,), header_frame_id (K,): each message's own header ("" / 0 if rejected);
+    errors: (message index, CdrError text) of the rejected messages.
+    """
+
+    columns: PlotColumns
+    counts: np.ndarray
+    header_stamp_ns: np.ndarray
+    header_frame_id: list
+    errors: list = field(default_factory=list)
+
+    def message(self, i: int) -> PlotColumns | None:
+        """The PlotColumns of message i alone (None when it was rejected)."""
+        if self.counts[i] < 0:
+            return None
+        ends = np.cumsum(np.maximum(self.counts, 0))
+        a, e = int(ends[i] - self.counts[i]), int(ends[i])
+        c = self.columns
+        return PlotColumns(c.stamp_ns[a:e], c.radar_id[a:e], c.target_id[a:e], c.range[a:e], c.azimuth[a:e],
+                           c.frame_id[a:e], header_stamp_ns=int(self.header_stamp_ns[i]),
+                           header_frame_id=self.header_frame_id[i])
+
+
+class _Walk:
+    """Joined buffers and per-message cursors (payload-relative, as CDR alignment counts).
+
+    bad (K,) marks messages the bulk route refuses (left to the per-message decoder)."""
+
+    def __init__(self, buffers: Sequence[bytes]) -> None:
+        sizes = np.fromiter((len(b) for b in buffers), np.int64, len(buffers))
+        self.raw = np.frombuffer(b"".join(buffers) + bytes(_PAD), np.uint8)
+        self.limit = len(self.raw) - _PAD
+        start = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
+        self.base = start + 4  # absolute offset of each payload
+        self.end = sizes - 4  # payload length [bytes]
+        self.bad = sizes < 4
+        ok = ~self.bad
+        self.bad[ok] |= (self.raw[start[ok]] != 0) | (self.raw[start[ok] + 1] != 1)
+
+    def u32(self, rows: np.ndarray, rel: np.ndarray) -> np.ndarray:
+        """uint32 at payload offsets rel of messages rows; a read past the end marks it bad."""
+        self.bad[rows[rel + 4 > self.end[rows]]] = True
+        at = np.minimum(self.base[rows] + rel, self.limit)
+        return self.gather(at, 4).view("<u4").reshape(-1).astype(np.int64)
+
+    def string(self, rows: np.ndarray, rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(CDR length n incl. NUL, offset after) of the strings whose length field is at rel
+        (aligned to 4 here); past the end or empty (n = 0, no NUL) marks the message bad."""
+        rel = rel + (-rel % 4)
+        n = self.u32(rows, rel)
+        after = rel + 4 + n
+        self.bad[rows[(after > self.end[rows]) | (n == 0)]] = True
+        return n, after
+
+    def text(self, msg: np.ndarray, body: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """Unicode column of the strings of CDR length n whose bodies are at payload offsets body
+        of messages msg. Refused (message marked bad, value ""): no NUL terminator, a body byte
+        NUL or not ASCII (cdr.decode_plot_array's UTF-8 decoding then decides)."""
+        width = max(int(n.max(initial=1)) - 1, 1)
+        out = np.empty(len(msg), dtype=f"<U{width}")
+        ok = ~self.bad[msg]
+        for size in np.unique(n[ok]).tolist():
+            sel = np.flatnonzero(ok & (n == size))
+            chars = self.gather(self.base[msg[sel]] + body[sel], size)
+            body_chars = chars[:, :-1]
+            clean = (chars[:, -1] == 0) & np.all((body_chars > 0) & (body_chars < 128), axis=1)
+            self.bad[msg[sel[~clean]]] = True
+            if size > 1:
+                out[sel[clean]] = body_chars[clean].view(f"S{size - 1}").reshape(-1).astype(out.dtype)
+            else:
+                out[sel] = ""
+        return out
+
+    def gather(self, at: np.ndarray, size: int) -> np.ndarray:
+        """(P, size) bytes at absolute offsets at (rows of a sliding window: one index per row)."""
+        return np.lib.stride_tricks.sliding_window_view(self.raw, size)[at]
+
+
+def _stamps(raw8: np.ndarray) -> np.ndarray:
+    """(P, 8) bytes of builtin_interfaces/Time → int64 ns (INVALID_STAMP for a bad nanosec)."""
+    parts = np.ascontiguousarray(raw8).view("<i4")
+    return np.asarray(stamp_from_parts(parts[:, 0], parts[:, 1].view("<u4")), np.int64)
+
+
+def decode_plot_arrays(buffers: Sequence[bytes]) -> DecodedBatch:
+    """RadarPlotArray CDR buffers → DecodedBatch (equal to cdr.decode_plot_array per message)."""
+    k = len(buffers)
+    w = _Walk(buffers)
+    rows = np.flatnonzero(~w.bad)
+    frame_n, rel = w.string(rows, np.full(len(rows), 8, np.int64))  # after the header stamp
+    rel = rel + (-rel % 4)
+    n = w.u32(rows, rel)
+    rel = rel + 4
+    w.bad[rows[n * 24 > w.end[rows] - rel]] = True  # as _Reader.count(24)
+    count, cursor = np.zeros(k, np.int64), np.zeros(k, np.int64)
+    count[rows], cursor[rows] = n, rel
+    steps = []  # per plot index j, every message having a plot j: msg, start, 3 string lengths, range
+    for j in range(int(count[~w.bad].max(initial=0))):
+        act = np.flatnonzero((count > j) & ~w.bad)
+        if not act.size:
+            break
+        start = cursor[act] + (-cursor[act] % 4)
+        fl, r = w.string(act, start + 8)
+        rl, r = w.string(act, r)
+        tl, r = w.string(act, r)
+        o_range = r + (-r % 8)
+        w.bad[act[o_range + 16 > w.end[act]]] = True
+        cursor[act] = o_range + 16
+        steps.append(np.stack([act, start, fl, rl, tl, o_range]))
+    t = np.concatenate(steps, axis=1) if steps else np.zeros((6, 0), np.int64)
+    t = t[:, ~w.bad[t[0]]]
+    t = t[:, np.argsort(t[0], kind="stable")]  # plot-index order → message order, plots in order
+    msg, start, fl, rl, tl, o_range = t
+    o_frame = start + 12  # body; its length field is at start + 8
+    o_radar = _next_field(start + 8, fl)
+    o_target = _next_field(o_radar, rl)
+    strings = [w.text(msg, o, ln) for o, ln in ((o_frame, fl), (o_radar + 4, rl), (o_target + 4, tl))]
+    hdr = rows[~w.bad[rows]]
+    frames_of = w.text(hdr, np.full(len(hdr), 12, np.int64), frame_n[~w.bad[rows]])
+    good = ~w.bad
+    keep = good[msg]
+    base = w.base[msg[keep]]
+    stamp = _stamps(w.gather(base + start[keep], 8))
+    values = np.ascontiguousarray(w.gather(base + o_range[keep], 16)).view("<f8").astype(float)
+    frame, radar, target = (s[keep] for s in strings)
+    cols = PlotColumns(stamp, radar, target, values[:, 0].copy(), values[:, 1].copy(), frame)
+    counts = np.where(good, count, -1)
+    header_stamp = np.zeros(k, np.int64)
+    frames = [""] * k
+    g = np.flatnonzero(good)
+    if g.size:
+        header_stamp[g] = _stamps(w.gather(w.base[g], 8))
+        for i, f in zip(g.tolist(), frames_of[good[hdr]].tolist()):
+            frames[i] = f
+        cols.header_stamp_ns, cols.header_frame_id = int(header_stamp[g[-1]]), frames[g[-1]]
+    return _with_fallback(buffers, DecodedBatch(cols, counts, header_stamp, frames))
+
+
+def _next_field(length_field: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Payload offset of the (4-aligned) length field after a string of CDR length n whose own
+    length field is at length_field."""
+    e = length_field + 4 + n
+    return e + (-e % 4)
+
+
+def _with_fallback(buffers: Sequence[bytes], batch: DecodedBatch) -> DecodedBatch:
+    """Decode the messages the bulk walk refused one by one (cdr.decode_plot_array decides)."""
+    refused = np.flatnonzero(batch.counts < 0).tolist()
+    if not refused:
+        return batch
+    parts, counts = [], batch.counts.copy()
+    ends = np.cumsum(np.maximum(batch.counts, 0))
+    prev = 0
+    for i in range(len(buffers)):
+        if counts[i] >= 0:
+            continue
+        try:
+            single = cdr.decode_plot_array(buffers[i])
+        except cdr.CdrError as exc:
+            batch.errors.append((i, str(exc)))
+            continue
+        except UnicodeDecodeError:  # a non-ASCII id where the per-message decoder reads ASCII only
+            batch.errors.append((i, "RadarPlotArray: string is not ASCII"))
+            continue
+        counts[i] = len(single)
+        batch.header_stamp_ns[i] = single.header_stamp_ns
+        batch.header_frame_id[i] = single.header_frame_id
+        parts.append((i, single))
+    if not parts:
+        return batch
+    # splice the singly decoded messages in at their places
+    pieces, c = [], batch.columns
+    for i, single in parts:
+        cut = int(ends[i])
+        pieces.append(_slice(c, prev, cut))
+        pieces.append(single)
+        prev = cut
+    pieces.append(_slice(c, prev, len(c)))
+    cols = PlotColumns.concatenate(pieces)
+    last = int(np.flatnonzero(counts >= 0)[-1])
+    cols.header_stamp_ns, cols.header_frame_id = int(batch.header_stamp_ns[last]), batch.header_frame_id[last]
+    batch.columns, batch.counts = cols, counts
+    return batch
+
+
+def _slice(c: PlotColumns, a: int, e: int) -> PlotColumns:
+    return PlotColumns(c.stamp_ns[a:e], c.radar_id[a:e], c.target_id[a:e], c.range[a:e], c.azimuth[a:e],
+                       c.frame_id[a:e])
