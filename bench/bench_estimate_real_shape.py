@@ -7,7 +7,9 @@ time in turns, gross errors) written three ways from the same plots:
 The bags are generated once into build/bench_cache/ (ignored by git; delete it to regenerate).
 Each run is a fresh `radar-bias estimate BAG --config F --json --quiet [--jobs N]` process:
 wall time from start to exit (interpreter start-up included), peak RSS of the process tree
-(sampled from /proc every 20 ms: with --jobs the workers' memory adds up) and plots/s.
+(sampled from /proc every 20 ms: with --jobs the workers' memory adds up), plots/s of wall
+time and plots per CPU-second (user + sys of the tree: the fair figure when the machine is
+shared; wall-time speed-ups of --jobs need idle cores).
 --profile prints where the time goes (cProfile of estimate_bag in this process, by own time),
 --venv runs another checkout's radar-bias (e.g. a branch's .venv) on the same bags.
 
@@ -25,6 +27,7 @@ import os
 import pstats
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -115,22 +118,29 @@ def _tree_rss(pid: int) -> int:
     return total
 
 
-def run_process(exe: list[str], bag: Path, jobs: int | None) -> tuple[float, int, dict]:
-    """(wall s, peak tree RSS bytes, JSON result) of one `radar-bias estimate` process."""
+def run_process(exe: list[str], bag: Path, jobs: int | None) -> tuple[float, float, int, dict]:
+    """(wall s, CPU s of the process tree, peak tree RSS bytes, JSON result) of one
+    `radar-bias estimate` process. CPU time (user + sys, the workers' included: wait4 of a
+    process counts its waited-for children) is the fair figure on a shared machine."""
     cmd = exe + ["estimate", str(bag), "--config", str(CONFIG), "--json", "--quiet"]
     if jobs is not None:
         cmd += ["--jobs", str(jobs)]
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    peak = 0
-    while proc.poll() is None:
-        peak = max(peak, _tree_rss(proc.pid))
-        time.sleep(0.02)
-    wall = time.perf_counter() - t0
-    out, err = proc.communicate()
-    if proc.returncode != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {err.decode()[-2000:]}")
-    return wall, peak, json.loads(out)
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err)
+        peak = 0
+        while True:
+            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                break
+            peak = max(peak, _tree_rss(proc.pid))
+            time.sleep(0.02)
+        wall = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0), err.seek(0)
+        if proc.returncode != 0:
+            raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {err.read().decode()[-2000:]}")
+        return wall, usage.ru_utime + usage.ru_stime, peak, json.loads(out.read())
 
 
 def profile(bag: Path, top: int = 25) -> None:
@@ -175,17 +185,18 @@ def main() -> None:
         size = sum(f.stat().st_size for f in bags[v].glob("*.mcap"))
         print(f"[{v}] {meta['plots']:,} plots in {meta['messages']:,} messages "
               f"({meta['plots'] / meta['messages']:.1f} plots/message, {SIZES[v][0]}–{SIZES[v][1]}), "
-              f"{size / 1e6:.0f} MB")
+              f"{size / 1e6:.0f} MB", flush=True)
         base = None
         for j in [int(x) for x in args.jobs.split(",")]:
-            wall, peak, doc = run_process(exe, bags[v], j or None)
+            wall, cpu, peak, doc = run_process(exe, bags[v], j or None)
             rate = meta["plots"] / wall
             base = base or wall
-            note = "" if j <= 1 else f", {base / wall:.2f}× the first"
+            note = "" if j <= 1 else f", {base / wall:.2f}× the first in wall time"
             verdict = "meets" if rate >= TARGET_RATE else "misses"
-            print(f"  --jobs {j or '-'}: {wall:6.2f} s = {rate:9,.0f} plots/s ({verdict} {TARGET_RATE:,.0f}), "
-                  f"peak RSS {peak / 2**20:4.0f} MB{note}; λ̂ [mrad] "
-                  f"{', '.join(f'{x * 1e3:+.4f}' for x in doc['azimuth_bias'])}, {doc.get('segment_count')} segments")
+            print(f"  --jobs {j or '-'}: {wall:6.2f} s wall = {rate:9,.0f} plots/s ({verdict} {TARGET_RATE:,.0f}); "
+                  f"CPU {cpu:6.2f} s = {meta['plots'] / cpu:9,.0f} plots per CPU-s; peak RSS {peak / 2**20:4.0f} MB"
+                  f"{note}; λ̂ [mrad] {', '.join(f'{x * 1e3:+.4f}' for x in doc['azimuth_bias'])}, "
+                  f"{doc.get('segment_count')} segments", flush=True)
     if args.profile:
         profile(bags[variants[0]])
 

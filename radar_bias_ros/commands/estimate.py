@@ -10,7 +10,8 @@ result equals the live node's for the same plots.
 
 --out writes the sequence of estimates into a bag: a BiasEstimate on /bias_estimate after
 every message that closed segments (and after the final flush), stamped and logged at the
-newest plot time. A damaged or truncated file gives a one-line warning on stderr; everything
+newest plot time. --jobs N partitions the aircraft over N processes (commands/estimate_jobs.py:
+same result for any N, segments linearised about a fixed λ_ref). A damaged or truncated file gives a one-line warning on stderr; everything
 before the damage is used and the result is still printed.
 """
 
@@ -43,6 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-flush", action="store_true",
                    help="do not close the open segments at the end of the log (as a live node still running)")
     p.add_argument("--quiet", action="store_true", help="no progress line (shown only on a terminal, > 2 s)")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="partition the aircraft over N processes, every segment linearised about one "
+                        "fixed λ_ref (commands/estimate_jobs.py); the result is the same for any N")
 
 
 @dataclass
@@ -187,8 +191,15 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, node_name="bias_estimator")
     settings = estimator_settings(cfg.parameters, args.window)
-    result = estimate_bag(args.bag, cfg.network, settings, out=args.out, overwrite=args.overwrite,
-                          flush=not args.no_flush, progress=not args.quiet)
+    if args.jobs is not None:
+        from .estimate_jobs import estimate_bag_jobs
+
+        if args.out is not None:
+            raise ValueError("--out (the sequence of estimates) needs the streaming estimate: drop --jobs")
+        result = estimate_bag_jobs(args.bag, cfg.network, settings, args.jobs, flush=not args.no_flush)
+    else:
+        result = estimate_bag(args.bag, cfg.network, settings, out=args.out, overwrite=args.overwrite,
+                              flush=not args.no_flush, progress=not args.quiet)
     for w in result.warnings:
         print(f"radar-bias estimate: warning: {w}", file=sys.stderr)
     if result.unknown_radars and args.json:

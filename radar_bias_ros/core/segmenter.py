@@ -215,14 +215,19 @@ class Segmenter:
         return int(sum(len(p) for p in self._pending))
 
     # ----------------------------------------------------------------------------- input
-    def add(self, plots: PlotBatch, reference_bias=None) -> list[ClosedSegment]:
-        """Take a batch of plots (any radars and aircraft); returns the segments it closed."""
+    def add(self, plots: PlotBatch, reference_bias=None, clock: float | None = None) -> list[ClosedSegment]:
+        """Take a batch of plots (any radars and aircraft); returns the segments it closed.
+
+        clock [s]: the newest plot time of the whole stream, when this segmenter is fed only
+        some aircraft of it (core.partition): releases then follow the stream, not the share."""
         if reference_bias is not None:
             self.reference = self._checked_reference(reference_bias)
         plots = self._valid(plots)
         if len(plots):
             self._pending.append(plots)
             self._newest = max(self._newest, float(plots.time.max()))
+        if clock is not None:
+            self._newest = max(self._newest, float(clock))
         step = self.config.release_step
         boundary = np.floor((self._newest - self.config.reorder_window) / step) * step
         if not boundary > self._released:

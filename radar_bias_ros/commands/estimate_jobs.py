@@ -1,0 +1,107 @@
+"""`radar-bias estimate BAG --jobs N`: the offline estimate partitioned over aircraft, N processes.
+
+Each process reads the whole log (streamed: memory does not grow with its length) and
+segments one share of the aircraft (core.partition: the partition is exact); the parent adds
+the shares' segments with correctly rounded sums. So the result is the same for every N, to
+rounding of the per-segment arithmetic (tests: within 1e-9 relative of --jobs 1).
+
+Linearisation point (decided here): the live estimator linearises each new run about the
+running λ̂, which couples all aircraft. A partitioned run instead linearises every segment
+about one fixed λ_ref, the λ̂ of a first (also partitioned) pass over the log's first
+FIRST_PASS_SPAN (30 min of plot time) linearised about 0; unobservable radars keep 0. So
+λ_ref is within a few σ of the final λ̂ (the linearisation error goes as (λ − λ_ref)²) at the
+cost of reading 30 min twice, and it is the same for every N. Linearising about 0 instead
+moved λ̂ by up to 0.4 σ at λ = 0.3° (test bag, against linearising about the truth), mostly
+through which plots the χ² tests keep. With derotate off in the config, λ_ref = 0 and there
+is one pass, as the live node does. Plots are fed in log order, message by message, as the
+estimator does without --jobs (no arrival-time reordering).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .estimate import OfflineResult, _unknown_ids
+
+FIRST_PASS_SPAN = 1800.0  # plot time [s] of the first pass that fixes the linearisation point
+
+
+def run_share(bag: Path, network, settings, reference: np.ndarray, share: int, jobs: int, flush: bool,
+              span: float = math.inf) -> dict:
+    """One share of the aircraft over the log (its first `span` seconds of plot time); returns
+    ShareEstimator.share_result() and the reader's counts (messages, plots, warnings, unknown ids)."""
+    from ..core.partition import ShareEstimator, fixed_settings
+    from ..io.bag import BagWarning, open_bag
+
+    reader = open_bag(bag)
+    core = ShareEstimator(network, fixed_settings(settings, reference), share, jobs)
+    messages = plots = 0
+    unknown: dict = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BagWarning)  # the parent reports share 0's, once
+        start = None  # newest plot time after the first message with accepted plots
+        for m in reader.plot_messages():
+            if start is None:
+                start = core.newest_time
+            elif span < math.inf and len(m.plots) and float(np.nanmin(m.plots.time)) > start + span:
+                break
+            before = core.rejected["unknown_radar"]
+            core.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range, m.plots.azimuth)
+            if core.rejected["unknown_radar"] != before:
+                _unknown_ids(network, m.plots.radar_id, unknown)
+            messages += 1
+            plots += len(m.plots)
+    if flush:
+        core.flush()
+    return {**core.share_result(), "messages": messages, "plots": plots, "warnings": list(reader.warnings),
+            "unknown_radars": unknown}
+
+
+def _run_share_args(args: tuple) -> dict:
+    return run_share(*args)
+
+
+def _pass(pool, bag: Path, network, settings, reference: np.ndarray, jobs: int, flush: bool,
+          span: float = math.inf) -> list[dict]:
+    tasks = [(bag, network, settings, reference, j, jobs, flush, span) for j in range(jobs)]
+    if pool is None:
+        return [run_share(*t) for t in tasks]
+    return pool.map(_run_share_args, tasks, chunksize=1)
+
+
+def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = True):
+    """commands.estimate.OfflineResult of the partitioned estimate (see module doc); its
+    statistics gain "passes" (1 or 2) and "linearised_about" (λ_ref [rad] of the reported pass)."""
+    from ..core.partition import combine
+
+    if jobs < 1:
+        raise ValueError(f"--jobs must be at least 1, got {jobs}")
+    start = time.perf_counter()
+    # spawn: fresh workers (fork of a process with BLAS threads may deadlock); one pool, both passes
+    pool = multiprocessing.get_context("spawn").Pool(jobs) if jobs > 1 else None
+    try:
+        reference = np.zeros(len(network))
+        passes = 1
+        if settings.derotate:  # the linearisation point: λ̂ of the log's first FIRST_PASS_SPAN about 0
+            first, _, _ = combine(network, settings, _pass(pool, Path(bag), network, settings, reference, jobs,
+                                                           True, FIRST_PASS_SPAN))
+            reference = np.where(first.observable, first.azimuth_bias, 0.0)
+            passes = 2
+        shares = _pass(pool, Path(bag), network, settings, reference, jobs, flush)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    solution, stats, newest = combine(network, settings, shares)
+    stats["passes"], stats["linearised_about"] = passes, reference.tolist()
+    first = shares[0]
+    result = OfflineResult(solution, newest, stats, messages=first["messages"], plots=first["plots"],
+                           unknown_radars=first["unknown_radars"], warnings=first["warnings"])
+    result.estimate_s = time.perf_counter() - start
+    return result
