@@ -13,8 +13,14 @@ FIRST_PASS_SPAN (30 min of plot time) linearised about 0; unobservable radars ke
 cost of reading 30 min twice, and it is the same for every N. Linearising about 0 instead
 moved λ̂ by up to 0.4 σ at λ = 0.3° (test bag, against linearising about the truth), mostly
 through which plots the χ² tests keep. With derotate off in the config, λ_ref = 0 and there
-is one pass, as the live node does. Plots are fed in log order, message by message, as the
-estimator does without --jobs (no arrival-time reordering).
+is one pass, as the live node does.
+
+Feeding: in log order (no arrival-time reordering), consecutive messages whose plots span at
+most GROUP_SPAN (5 s, the segmenter's release step) of plot time in one add: the per-call
+cost of the estimator is paid per group, not per 4–25-plot message. The segmenter sorts what
+it releases, so this only differs from message-by-message feeding for plots that would have
+been late by less than 5 s; a message with a bogus future stamp still comes alone (its span
+exceeds 5 s), so the time-jump guard sees it as before.
 """
 
 from __future__ import annotations
@@ -27,9 +33,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.messages import PlotColumns
+from ..io.stamps import INVALID_STAMP
 from .estimate import OfflineResult, _unknown_ids
 
 FIRST_PASS_SPAN = 1800.0  # plot time [s] of the first pass that fixes the linearisation point
+GROUP_SPAN = 5.0  # consecutive messages within this much plot time [s] go to the estimator together
 
 
 def run_share(bag: Path, network, settings, reference: np.ndarray, share: int, jobs: int, flush: bool,
@@ -41,26 +50,42 @@ def run_share(bag: Path, network, settings, reference: np.ndarray, share: int, j
 
     reader = open_bag(bag)
     core = ShareEstimator(network, fixed_settings(settings, reference), share, jobs)
-    messages = plots = 0
+    counts = {"messages": 0, "plots": 0}
     unknown: dict = {}
+    group: list = []  # consecutive messages spanning at most GROUP_SPAN of plot time, fed as one
+
+    def feed() -> None:
+        cols = group[0] if len(group) == 1 else PlotColumns.concatenate(group)
+        group.clear()
+        before = core.rejected["unknown_radar"]
+        core.add_columns(cols.time, cols.radar_id, cols.target_id, cols.range, cols.azimuth)
+        if core.rejected["unknown_radar"] != before:
+            _unknown_ids(network, cols.radar_id, unknown)
+
+    lo = hi = None  # plot-time span of the group [ns]
+    first_end = None  # newest stamp of the first message with plots [ns]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BagWarning)  # the parent reports share 0's, once
-        start = None  # newest plot time after the first message with accepted plots
         for m in reader.plot_messages():
-            if start is None:
-                start = core.newest_time
-            elif span < math.inf and len(m.plots) and float(np.nanmin(m.plots.time)) > start + span:
-                break
-            before = core.rejected["unknown_radar"]
-            core.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range, m.plots.azimuth)
-            if core.rejected["unknown_radar"] != before:
-                _unknown_ids(network, m.plots.radar_id, unknown)
-            messages += 1
-            plots += len(m.plots)
+            stamps = m.plots.stamp_ns[m.plots.stamp_ns != INVALID_STAMP]
+            if stamps.size:
+                a, b = int(stamps.min()), int(stamps.max())
+                if first_end is None:
+                    first_end = b
+                elif a > first_end + span * 1e9:
+                    break
+                if group and lo is not None and max(hi, b) - min(lo, a) > GROUP_SPAN * 1e9:
+                    feed()
+                    lo = hi = None
+                lo, hi = (a, b) if lo is None else (min(lo, a), max(hi, b))
+            group.append(m.plots)
+            counts["messages"] += 1
+            counts["plots"] += len(m.plots)
+        if group:
+            feed()
     if flush:
         core.flush()
-    return {**core.share_result(), "messages": messages, "plots": plots, "warnings": list(reader.warnings),
-            "unknown_radars": unknown}
+    return {**core.share_result(), **counts, "warnings": list(reader.warnings), "unknown_radars": unknown}
 
 
 def _run_share_args(args: tuple) -> dict:

@@ -73,9 +73,11 @@ class ShareEstimator(OnlineEstimator):
             newest = float(np.max(plots.time))
             self.newest_time = newest if self.newest_time is None else max(self.newest_time, newest)
             np.maximum.at(self.last_plot_time, plots.radar, plots.time)
-        mine = share_of(plots.target, self.jobs, self._shares) == self.share if len(plots) else np.zeros(0, bool)
-        self.accepted += int(np.count_nonzero(mine))
-        return self._take(self.segmenter.add(plots[mine] if not mine.all() else plots, clock=self.newest_time))
+        if self.jobs > 1 and len(plots):
+            mine = share_of(plots.target, self.jobs, self._shares) == self.share
+            plots = plots[mine]
+        self.accepted += len(plots)
+        return self._take(self.segmenter.add(plots, clock=self.newest_time))
 
     def share_result(self) -> dict:
         """What the combination needs (picklable): segments in the window, counters, clock."""

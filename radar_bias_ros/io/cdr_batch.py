@@ -42,13 +42,16 @@ class DecodedBatch:
     header_stamp_ns: np.ndarray
     header_frame_id: list
     errors: list = field(default_factory=list)
+    _ends: list | None = field(default=None, repr=False)  # cumulative plot counts, built on first use
 
     def message(self, i: int) -> PlotColumns | None:
         """The PlotColumns of message i alone (None when it was rejected)."""
         if self.counts[i] < 0:
             return None
-        ends = np.cumsum(np.maximum(self.counts, 0))
-        a, e = int(ends[i] - self.counts[i]), int(ends[i])
+        if self._ends is None or len(self._ends) != len(self.counts):
+            self._ends = np.cumsum(np.maximum(self.counts, 0)).tolist()
+        e = self._ends[i]
+        a = e - int(self.counts[i])
         c = self.columns
         return PlotColumns(c.stamp_ns[a:e], c.radar_id[a:e], c.target_id[a:e], c.range[a:e], c.azimuth[a:e],
                            c.frame_id[a:e], header_stamp_ns=int(self.header_stamp_ns[i]),
