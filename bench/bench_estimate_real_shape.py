@@ -13,7 +13,7 @@ shared; wall-time speed-ups of --jobs need idle cores).
 --profile prints where the time goes (cProfile of estimate_bag in this process, by own time),
 --venv runs another checkout's radar-bias (e.g. a branch's .venv) on the same bags.
 
-Run: .venv/bin/python bench/bench_estimate_real_shape.py [--targets 600] [--duration 14400]
+Run: .venv/bin/python bench/bench_estimate_real_shape.py [--targets 600] [--duration 7200]
      [--jobs 1,2] [--variants real,77,100] [--profile] [--venv PATH/.venv] [--src CHECKOUT]
 """
 
@@ -163,9 +163,9 @@ def profile(bag: Path, top: int = 25) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--targets", type=int, default=600, help="aircraft in the air [600]")
-    ap.add_argument("--duration", type=float, default=14400.0, help="simulated seconds [14400]")
+    ap.add_argument("--duration", type=float, default=7200.0, help="simulated seconds [7200: ≈ 2.5 M plots]")
     ap.add_argument("--variants", default="real,77,100", help="bag shapes to run [real,77,100]")
-    ap.add_argument("--jobs", default="1", help="comma list of --jobs values; 0 = no --jobs option [1]")
+    ap.add_argument("--jobs", default="0,1,2", help="comma list of --jobs values; 0 = no --jobs option [0,1,2]")
     ap.add_argument("--venv", type=Path, default=Path(sys.executable).parent.parent,
                     help="venv whose bin/radar-bias is run [this one]")
     ap.add_argument("--src", type=Path, default=None,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+from collections import Counter
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -69,14 +70,15 @@ def test_any_number_of_jobs_gives_the_result_of_one(bag, cfg, one):
     assert np.all(np.abs(sol.azimuth_bias - _truth(bag)) < 3 * sigma)
     assert one.statistics["passes"] == 2
     # the linearisation point is the first pass's λ̂: within a few of its σ of the final one
-    assert np.all(np.abs(np.array(one.statistics["linearised_about"]) - sol.azimuth_bias) < 1e-4)
+    assert np.all(np.abs(np.array(one.statistics["linearised_about"]["reference_bias"]) - sol.azimuth_bias) < 1e-4)
 
 
 def test_shares_together_are_the_single_estimator(bag, cfg):
     """The partition machinery alone changes nothing: a plain OnlineEstimator (de-rotation off,
     the same fixed λ_ref), fed message by message, holds exactly the shares' segments."""
-    ref = np.radians([0.1, -0.2, 0.3, -0.05])
-    settings = fixed_settings(estimator_settings(cfg.parameters), ref)
+    base = estimator_settings(cfg.parameters)
+    settings = fixed_settings(replace(base, segmenter=replace(base.segmenter,
+                                                              reference_bias=np.radians([0.1, -0.2, 0.3, -0.05]))))
     plain = OnlineEstimator(cfg.network, settings)
     shares = [ShareEstimator(cfg.network, settings, j, 3) for j in range(3)]
     for m in open_bag(bag).plot_messages():
@@ -93,8 +95,8 @@ def test_shares_together_are_the_single_estimator(bag, cfg):
 
     ours = sorted(key(g) for s in shares for g in s.window.segments)
     assert ours == sorted(key(g) for g in plain.window.segments) and len(ours) > 100
-    assert sum(s.accepted for s in shares) == plain.accepted
-    assert all(s.rejected == plain.rejected for s in shares)
+    assert all(s.accepted == plain.accepted and s.rejected == plain.rejected for s in shares)
+    assert sum((Counter(s.segmenter.stats) for s in shares), Counter()) == plain.segmenter.stats
 
 
 def test_share_of_is_stable_and_covers_every_share():

@@ -41,7 +41,7 @@ FIRST_PASS_SPAN = 1800.0  # plot time [s] of the first pass that fixes the linea
 GROUP_SPAN = 5.0  # consecutive messages within this much plot time [s] go to the estimator together
 
 
-def run_share(bag: Path, network, settings, reference: np.ndarray, share: int, jobs: int, flush: bool,
+def run_share(bag: Path, network, settings, fixed: dict, share: int, jobs: int, flush: bool,
               span: float = math.inf) -> dict:
     """One share of the aircraft over the log (its first `span` seconds of plot time); returns
     ShareEstimator.share_result() and the reader's counts (messages, plots, warnings, unknown ids)."""
@@ -49,7 +49,7 @@ def run_share(bag: Path, network, settings, reference: np.ndarray, share: int, j
     from ..io.bag import BagWarning, open_bag
 
     reader = open_bag(bag)
-    core = ShareEstimator(network, fixed_settings(settings, reference), share, jobs)
+    core = ShareEstimator(network, fixed_settings(settings), share, jobs, fixed)
     counts = {"messages": 0, "plots": 0}
     unknown: dict = {}
     group: list = []  # consecutive messages spanning at most GROUP_SPAN of plot time, fed as one
@@ -92,9 +92,9 @@ def _run_share_args(args: tuple) -> dict:
     return run_share(*args)
 
 
-def _pass(pool, bag: Path, network, settings, reference: np.ndarray, jobs: int, flush: bool,
+def _pass(pool, bag: Path, network, settings, fixed: dict, jobs: int, flush: bool,
           span: float = math.inf) -> list[dict]:
-    tasks = [(bag, network, settings, reference, j, jobs, flush, span) for j in range(jobs)]
+    tasks = [(bag, network, settings, fixed, j, jobs, flush, span) for j in range(jobs)]
     if pool is None:
         return [run_share(*t) for t in tasks]
     return pool.map(_run_share_args, tasks, chunksize=1)
@@ -102,8 +102,9 @@ def _pass(pool, bag: Path, network, settings, reference: np.ndarray, jobs: int, 
 
 def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = True):
     """commands.estimate.OfflineResult of the partitioned estimate (see module doc); its
-    statistics gain "passes" (1 or 2) and "linearised_about" (λ_ref [rad] of the reported pass)."""
-    from ..core.partition import combine
+    statistics gain "passes" (1 or 2) and "linearised_about" (the reported pass's fixed
+    linearisation point: {"reference_bias": λ_ref [rad]}, {} when about the segmenter's own)."""
+    from ..core.partition import combine, linearisation_point
 
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
@@ -111,20 +112,22 @@ def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = 
     # spawn: fresh workers (fork of a process with BLAS threads may deadlock); one pool, both passes
     pool = multiprocessing.get_context("spawn").Pool(jobs) if jobs > 1 else None
     try:
-        reference = np.zeros(len(network))
+        fixed: dict = {}  # the segmenter's own reference (none: about λ = 0, the paper's model)
         passes = 1
         if settings.derotate:  # the linearisation point: λ̂ of the log's first FIRST_PASS_SPAN about 0
-            first, _, _ = combine(network, settings, _pass(pool, Path(bag), network, settings, reference, jobs,
-                                                           True, FIRST_PASS_SPAN))
-            reference = np.where(first.observable, first.azimuth_bias, 0.0)
+            first, _ = combine(network, settings, _pass(pool, Path(bag), network, settings, fixed, jobs, True,
+                                                        FIRST_PASS_SPAN))
+            fixed = linearisation_point(first)
             passes = 2
-        shares = _pass(pool, Path(bag), network, settings, reference, jobs, flush)
+        shares = _pass(pool, Path(bag), network, settings, fixed, jobs, flush)
     finally:
         if pool is not None:
             pool.close()
             pool.join()
-    solution, stats, newest = combine(network, settings, shares)
-    stats["passes"], stats["linearised_about"] = passes, reference.tolist()
+    est, stats = combine(network, settings, shares)
+    stats["passes"] = passes
+    stats["linearised_about"] = {k: np.asarray(v).tolist() for k, v in fixed.items()}
+    solution, newest = est.solve(), est.newest_time
     first = shares[0]
     result = OfflineResult(solution, newest, stats, messages=first["messages"], plots=first["plots"],
                            unknown_radars=first["unknown_radars"], warnings=first["warnings"])

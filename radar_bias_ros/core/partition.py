@@ -26,7 +26,6 @@ from dataclasses import replace
 import numpy as np
 
 from .estimator import EstimatorSettings, OnlineEstimator, PLOT_REJECTIONS
-from .information import InformationWindow
 from .network import Network
 from .plots import PlotBatch
 from .segmenter import ClosedSegment
@@ -45,39 +44,53 @@ def share_of(targets: np.ndarray, jobs: int, cache: dict | None = None) -> np.nd
     return out[inverse.reshape(-1)]
 
 
-def fixed_settings(settings: EstimatorSettings, reference: np.ndarray) -> EstimatorSettings:
-    """settings with the linearisation point fixed at reference (M,) [rad] (no de-rotation)."""
-    seg = replace(settings.segmenter, reference_bias=np.asarray(reference, float).copy())
-    return replace(settings, segmenter=seg, derotate=False)
+def fixed_settings(settings: EstimatorSettings) -> EstimatorSettings:
+    """settings with de-rotation off: the estimator does not move the linearisation point."""
+    return replace(settings, derotate=False)
+
+
+def linearisation_point(estimator: OnlineEstimator) -> dict:
+    """The fixed linearisation of a partitioned pass from an estimator's current solution:
+    Segmenter.add keyword arguments (λ_ref: λ̂ where observable, else 0)."""
+    sol = estimator.solve()
+    return {"reference_bias": np.where(sol.observable, sol.azimuth_bias, 0.0)}
+
+
+class _ShareSegmenter:
+    """A Segmenter seen through a filter: add() passes on only the share's aircraft, with the
+    whole batch's clock and the fixed linearisation point; everything else is the segmenter's."""
+
+    def __init__(self, segmenter, share: int, jobs: int, fixed: dict) -> None:
+        self._segmenter, self._share, self._jobs, self._fixed = segmenter, share, jobs, dict(fixed)
+        self._shares: dict = {}
+
+    def add(self, plots: PlotBatch, *args, **kwargs) -> list[ClosedSegment]:
+        clock = float(np.max(plots.time)) if len(plots) else None
+        if self._jobs > 1 and len(plots):
+            plots = plots[share_of(plots.target, self._jobs, self._shares) == self._share]
+        kwargs.update({k: v for k, v in self._fixed.items()})
+        return self._segmenter.add(plots, *args, clock=clock, **kwargs)
+
+    def __getattr__(self, name: str):
+        return getattr(self._segmenter, name)
 
 
 class ShareEstimator(OnlineEstimator):
-    """OnlineEstimator whose segmenter sees only the aircraft of share `share` of `jobs`.
+    """OnlineEstimator whose segmenter sees only the aircraft of share `share` of `jobs`,
+    linearised about `fixed` (linearisation_point(); {} = the segmenter's reference_bias).
 
-    settings must have derotate off (fixed_settings). accepted counts this share's plots;
-    rejected (validation, time jumps) counts the whole stream's, as every share sees it.
+    Everything before the segmenter (validation, time-jump guard, newest time, accepted and
+    rejected counts) is the whole stream's, the same in every share.
     """
 
-    def __init__(self, network: Network, settings: EstimatorSettings, share: int, jobs: int) -> None:
+    def __init__(self, network: Network, settings: EstimatorSettings, share: int, jobs: int,
+                 fixed: dict | None = None) -> None:
         if settings.derotate:
             raise ValueError("a share of a partitioned estimate needs a fixed linearisation point (derotate off)")
         if not 0 <= share < jobs:
             raise ValueError(f"share {share} not in [0, {jobs})")
         super().__init__(network, settings)
-        self.share, self.jobs = share, jobs
-        self._shares: dict = {}
-
-    def add(self, plots: PlotBatch) -> list[ClosedSegment]:
-        plots = self._guard_time_jumps(plots)
-        if len(plots):
-            newest = float(np.max(plots.time))
-            self.newest_time = newest if self.newest_time is None else max(self.newest_time, newest)
-            np.maximum.at(self.last_plot_time, plots.radar, plots.time)
-        if self.jobs > 1 and len(plots):
-            mine = share_of(plots.target, self.jobs, self._shares) == self.share
-            plots = plots[mine]
-        self.accepted += len(plots)
-        return self._take(self.segmenter.add(plots, clock=self.newest_time))
+        self.segmenter = _ShareSegmenter(self.segmenter, share, jobs, fixed or {})
 
     def share_result(self) -> dict:
         """What the combination needs (picklable): segments in the window, counters, clock."""
@@ -86,21 +99,23 @@ class ShareEstimator(OnlineEstimator):
                 "newest_time": self.newest_time, "open_segments": self.segmenter.open_count}
 
 
-def combine(network: Network, settings: EstimatorSettings, shares: list[dict]):
-    """(BiasSolution, statistics dict as OnlineEstimator.statistics()) of the shares together."""
-    window = InformationWindow(network.radar_ids, settings.window_length)
+def combine(network: Network, settings: EstimatorSettings, shares: list[dict]) -> tuple[OnlineEstimator, dict]:
+    """An estimator holding the shares' segments together (its window summed exactly), and the
+    statistics of OnlineEstimator.statistics() for the whole stream."""
+    est = OnlineEstimator(network, fixed_settings(settings))
     for part in shares:
         for seg in part["segments"]:
-            window.add(seg)
+            est.window.add(seg)
     newest = max((p["newest_time"] for p in shares if p["newest_time"] is not None), default=None)
-    if newest is not None:
-        window.expire(newest)
-    window.resum()  # correctly rounded: independent of the shares' number and order
+    est.newest_time = newest
+    est.expire()
+    est.window.resum()  # correctly rounded: independent of the shares' number and order
     seg = sum((p["segmenter"] for p in shares), Counter())
     rejected = shares[0]["rejected"] + Counter({k: seg[k] for k in PLOT_REJECTIONS if seg.get(k)})
-    accepted = sum(p["accepted"] for p in shares) - sum(seg.get(k, 0) for k in PLOT_REJECTIONS)
+    accepted = shares[0]["accepted"] - sum(seg.get(k, 0) for k in PLOT_REJECTIONS)
     stats = {"accepted": accepted, "rejected": rejected,
              "open_segments": sum(p["open_segments"] for p in shares),
              "segments": Counter({"accepted": seg.get("accepted", 0), "too_short": seg.get("too_short", 0),
                                   "manoeuvre": seg.get("manoeuvre", 0)})}
-    return window.solve(), stats, newest
+    est.closed = sum((p["closed"] for p in shares), Counter())
+    return est, stats
