@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+from pathlib import Path
 
 COMMANDS = {
     "simulate": "simulate",
@@ -22,8 +24,38 @@ COMMANDS = {
 }
 
 
+# Arguments naming what a command reads, and the commands whose output is a bag directory
+# (whose old *.mcap and metadata.yaml --overwrite removes).
+INPUT_ARGS = ("bag", "config", "file")
+BAG_OUTPUTS = ("estimate", "simulate", "record", "import-asterix")
+
+
 class UserError(Exception):
     """A problem with the user's input: reported as one line, never a traceback."""
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return a.resolve() == b.resolve()
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """UserError when the output path is an input (or, for a bag directory, holds one or lies in
+    one): nothing the user gave as input is ever written over or removed."""
+    out = getattr(args, "out", None)
+    if not isinstance(out, Path):
+        return
+    for name in INPUT_ARGS:
+        inp = getattr(args, name, None)
+        if not isinstance(inp, Path):
+            continue
+        o, i = out.resolve(), inp.resolve()
+        nested = args.command in BAG_OUTPUTS and (o in i.parents or i in o.parents)
+        if _same(out, inp) or nested:
+            raise UserError(f"the output {out} {'is' if _same(out, inp) else 'overlaps'} the input {inp}; "
+                            "choose another output path")
 
 
 def _load(module: str):
@@ -51,12 +83,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_outputs(args)
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         return 130
-    except (UserError, OSError, ValueError, KeyError) as exc:
+    except (UserError, OSError, ValueError, KeyError, OverflowError, RecursionError, MemoryError) as exc:
+        # the last three: a safety net for sizes nothing upstream bounded (a bug, but one line)
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"radar-bias {args.command}: error: {msg}", file=sys.stderr)
+        if isinstance(exc, (RecursionError, MemoryError)):
+            msg = f"input too large or too deeply nested ({type(exc).__name__})"
+        text = " ".join(str(msg).split())
+        print(f"radar-bias {args.command}: error: {text[:240]}", file=sys.stderr)
         return 2
 
 

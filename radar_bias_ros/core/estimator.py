@@ -185,9 +185,18 @@ class OnlineEstimator:
                 "closed": dict(self.closed)}
 
     def restore(self, state: dict) -> None:
-        """Resume from snapshot(); ValueError (state untouched) when it does not fit this network."""
+        """Resume from snapshot(); ValueError (state untouched) when it does not fit this network
+        or holds content of the wrong shape (whatever the checksum says)."""
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise ValueError("not an estimator state")
+        try:
+            self._restore(state)
+        except ValueError:
+            raise
+        except (TypeError, KeyError, AttributeError, IndexError, OverflowError, RecursionError) as exc:
+            raise ValueError(f"estimator state malformed ({type(exc).__name__}: {str(exc)[:80]})") from None
+
+    def _restore(self, state: dict) -> None:
         window = InformationWindow.from_state(state.get("window"), self.network.radar_ids,
                                               self.settings.window_length)
         old_ids = state.get("radar_ids") or []
@@ -196,11 +205,18 @@ class OnlineEstimator:
         if old_ref.shape != (len(old_ids),) or not np.all(np.isfinite(old_ref)):
             raise ValueError("state reference bias malformed")
         for rid, value in zip(old_ids, old_ref):
+            if not isinstance(rid, str) or rid not in self.network.radar_ids:
+                raise ValueError(f"state radar id {str(rid)[:40]!r} not in this network")
             ref[self.network.index(rid)] = value
         newest = state.get("newest_time")
-        if newest is not None and not math.isfinite(float(newest)):
+        if newest is not None and (isinstance(newest, bool) or not isinstance(newest, (int, float))
+                                   or not math.isfinite(float(newest))):
             raise ValueError("state newest_time malformed")
+        closed = state.get("closed") or {}
+        if not isinstance(closed, dict) or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0
+                                                   for v in closed.values()):
+            raise ValueError("state closed counters malformed")
         self.window, self.reference = window, ref
         self.newest_time = None if newest is None else float(newest)
-        self.closed = Counter({str(k): int(v) for k, v in (state.get("closed") or {}).items()})
+        self.closed = Counter({str(k): int(v) for k, v in closed.items()})
         self._solution = None

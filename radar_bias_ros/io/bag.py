@@ -17,6 +17,7 @@ the damage, followed by a BagWarning saying how many messages were read and wher
 from __future__ import annotations
 
 import heapq
+import io
 import re
 import struct
 import warnings
@@ -249,19 +250,35 @@ class BagWriter:
 
 # --------------------------------------------------------------------------- MCAP records
 
-_REC = struct.Struct("<BQ")
-_MSG = struct.Struct("<HIQQ")
-_CHUNK = struct.Struct("<QQQI")
-_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_DATA_END = 1, 2, 3, 4, 5, 6, 15
+# A chunk may not unpack to more than this [bytes] (writers use ~1 MiB chunks; rosbag2 at most a
+# few MiB): a few KB of zstd claiming gigabytes is a decompression bomb, not a log.
+MAX_CHUNK_BYTES = 64 << 20
+LOOSE_BATCH = 1000  # messages outside chunks are handed on in runs of this many
+_U64 = struct.Struct("<Q")
+OP_FOOTER, OP_CHUNK = 2, 6
 
 
-def _string(buf, pos: int) -> tuple[str, int]:
-    (n,) = _U32.unpack_from(buf, pos)
-    end = pos + 4 + n
-    if end > len(buf):
-        raise struct.error("string past the end of its record")
-    return bytes(buf[pos + 4:end]).decode("utf-8"), end
+class _Short(Exception):
+    """A read past the end of the data, or a negative length: the record is damaged."""
+
+
+class _Bounded:
+    """A read-only stream that never reads past its end, whatever length a record claims
+    (so a bogus length can neither allocate gigabytes nor overflow), and remembers where it is
+    and whether a read came up short."""
+
+    def __init__(self, f: BinaryIO, size: int, pos: int = 0) -> None:
+        self._f, self.size, self.pos, self.short = f, size, pos, False
+
+    def read(self, n: int = -1) -> bytes:
+        if n is None or n < 0:
+            raise _Short("negative length")
+        want = min(n, self.size - self.pos)
+        data = self._f.read(want)
+        self.pos += len(data)
+        if len(data) < n:
+            self.short = True
+        return data
 
 
 @dataclass
@@ -277,53 +294,79 @@ class Channel:
     metadata: dict[str, str] = field(default_factory=dict)
 
 
-def _parse_schema(body) -> tuple[int, str, str, bytes]:
-    (sid,) = _U16.unpack_from(body, 0)
-    name, pos = _string(body, 2)
-    encoding, pos = _string(body, pos)
-    (n,) = _U32.unpack_from(body, pos)
-    return sid, name, encoding, bytes(body[pos + 4:pos + 4 + n])
-
-
-def _parse_channel(body) -> tuple[int, int, str, str, dict[str, str]]:
-    cid, sid = struct.unpack_from("<HH", body, 0)
-    topic, pos = _string(body, 4)
-    encoding, pos = _string(body, pos)
-    (n,) = _U32.unpack_from(body, pos)
-    pos += 4
-    end, meta = pos + n, {}
-    while pos < end:
-        key, pos = _string(body, pos)
-        meta[key], pos = _string(body, pos)
-    return cid, sid, topic, encoding, meta
-
-
 class _Damage(Exception):
     def __init__(self, offset: int, reason: str) -> None:
         super().__init__(reason)
         self.offset, self.reason = offset, reason
 
 
+def _read_limited(reader, limit: int, partial: bool) -> bytes:
+    """Up to limit + 1 bytes from a decompressing reader (a truncated stream: what came out)."""
+    pieces, total = [], 0
+    try:
+        while total <= limit:
+            piece = reader.read(min(1 << 20, limit + 1 - total))
+            if not piece:
+                break
+            pieces.append(piece)
+            total += len(piece)
+    except Exception:  # zstd/lz4 errors: damaged or, when partial, truncated data
+        if not partial:
+            raise
+    return b"".join(pieces)
+
+
 def _decompress(compression: str, data: bytes, size: int, partial: bool) -> bytes:
+    """A chunk's records, never more than MAX_CHUNK_BYTES nor more than it declares (size)."""
     if compression == "":
         return data
+    if size > MAX_CHUNK_BYTES:
+        raise ValueError(f"chunk declares {size} bytes uncompressed, more than the {MAX_CHUNK_BYTES} allowed")
     if compression == "zstd":
         import zstandard
 
-        if partial:
-            return zstandard.ZstdDecompressor().decompressobj().decompress(data)
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
+        out = _read_limited(zstandard.ZstdDecompressor().stream_reader(data), size, partial)
+    elif compression == "lz4":
         import lz4.frame
 
-        if partial:
-            return lz4.frame.LZ4FrameDecompressor().decompress(data)
-        return lz4.frame.decompress(data)
-    raise ValueError(f"unsupported chunk compression {compression!r}")
+        out = _read_limited(lz4.frame.LZ4FrameFile(__import__("io").BytesIO(data)), size, partial)
+    else:
+        raise ValueError(f"unsupported chunk compression {compression[:40]!r}")
+    if len(out) > size:
+        raise ValueError(f"chunk unpacks to more than the {size} bytes it declares")
+    return out
+
+
+def _records(stream: _Bounded, base: int, skip_magic: bool) -> Iterator[tuple[int, object]]:
+    """(offset, record) of the mcap library's StreamReader over a bounded stream; _Damage (with
+    the offset of the record that broke) on anything malformed or cut short."""
+    from mcap.exceptions import EndOfFile, McapError
+    from mcap.stream_reader import StreamReader
+
+    reader = StreamReader(stream, skip_magic=skip_magic, emit_chunks=True, record_size_limit=None)
+    offset = base + stream.pos
+    cut = "record runs past the end of its chunk" if skip_magic else "file ends inside a record"
+    try:
+        for record in reader.records:
+            if stream.short:
+                raise _Damage(offset, cut)
+            yield offset, record
+            offset = base + stream.pos
+    except EndOfFile:
+        if base + stream.pos != offset:
+            raise _Damage(offset, cut) from None
+        if not skip_magic:
+            raise _Damage(offset, "file ends without a footer") from None
+    except _Damage:
+        raise
+    except (McapError, _Short, struct.error, UnicodeDecodeError, ValueError, OverflowError) as exc:
+        raise _Damage(offset, cut if stream.short else f"malformed record ({type(exc).__name__})") from None
 
 
 class _FileScan:
-    """One streaming pass over an MCAP file: schemas, channels and raw messages in file order."""
+    """One streaming pass over an MCAP file: schemas, channels and raw messages in file order,
+    records read by the mcap library's StreamReader; a damaged record ends the pass (damage),
+    after everything before it."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -331,98 +374,98 @@ class _FileScan:
         self.channels: dict[int, Channel] = {}
         self.damage: _Damage | None = None
 
-    def _record(self, op: int, body, offset: int, out: list) -> None:
-        if op == OP_MESSAGE:
-            cid, _seq, log_time, _pub = _MSG.unpack_from(body, 0)
-            out.append((log_time, cid, bytes(body[_MSG.size:])))
-        elif op == OP_SCHEMA:
-            sid, name, enc, data = _parse_schema(body)
-            self.schemas[sid] = (name, enc, data)
-        elif op == OP_CHANNEL:
-            cid, sid, topic, enc, meta = _parse_channel(body)
-            name, senc, sdata = self.schemas.get(sid, ("", "", b""))
-            self.channels.setdefault(cid, Channel(cid, topic, name, enc, senc, sdata, meta))
+    def _record(self, record, out: list) -> None:
+        from mcap.records import Channel as McapChannel, Message, Schema
 
-    def _inner(self, records: bytes, base: int, out: list, partial: bool) -> None:
-        pos, end = 0, len(records)
-        while pos < end:
-            if pos + 9 > end:
-                raise _Damage(base, "chunk ends inside a record")
-            op, n = _REC.unpack_from(records, pos)
-            if pos + 9 + n > end:
-                if partial:
-                    return
-                raise _Damage(base, "record runs past the end of its chunk")
-            self._record(op, memoryview(records)[pos + 9:pos + 9 + n], base, out)
-            pos += 9 + n
+        if isinstance(record, Message):
+            out.append((record.log_time, record.channel_id, record.data))
+        elif isinstance(record, Schema):
+            self.schemas[record.id] = (record.name, record.encoding, bytes(record.data))
+        elif isinstance(record, McapChannel):
+            name, senc, sdata = self.schemas.get(record.schema_id, ("", "", b""))
+            self.channels.setdefault(record.id, Channel(record.id, record.topic, name, record.message_encoding,
+                                                        senc, sdata, dict(record.metadata)))
 
-    def _chunk(self, body, offset: int, out: list, partial: bool) -> None:
-        start, _end, size, crc = _CHUNK.unpack_from(body, 0)
-        compression, pos = _string(body, _CHUNK.size)
-        (n,) = _U64.unpack_from(body, pos)
-        data = bytes(body[pos + 8:pos + 8 + n])
+    def _chunk(self, chunk, offset: int, out: list, partial: bool) -> None:
         try:
-            records = _decompress(compression, data, size, partial)
+            records = _decompress(chunk.compression, chunk.data, chunk.uncompressed_size, partial)
         except ValueError as exc:
             raise _Damage(offset, str(exc)) from None
         except Exception as exc:  # zstd/lz4 errors on damaged data
-            raise _Damage(offset, f"chunk does not decompress ({exc})") from None
-        if not partial and crc and zlib.crc32(records) != crc:
+            raise _Damage(offset, f"chunk does not decompress ({str(exc)[:80]})") from None
+        if not partial and chunk.uncompressed_crc and zlib.crc32(records) != chunk.uncompressed_crc:
             raise _Damage(offset, "chunk CRC mismatch")
-        self._inner(records, offset, out, partial)
+        try:
+            for _, record in _records(_Bounded(io.BytesIO(records), len(records)), 0, skip_magic=True):
+                self._record(record, out)
+        except _Damage as exc:
+            if not partial:
+                raise _Damage(offset, exc.reason) from None
 
     def batches(self) -> Iterator[tuple[int, list]]:
         """(chunk start time, [(log_time, channel_id, data), …]) per chunk or loose message run."""
+        from mcap.records import Chunk, DataEnd, Footer
+
         with open(self.path, "rb") as f:
             if f.read(8) != MCAP_MAGIC:
                 raise BagError(f"{self.path}: not an MCAP file")
-            offset = 8
+            f.seek(0, 2)
+            size = f.tell()
+            f.seek(0)
+            stream = _Bounded(f, size)
             loose: list = []
-            while True:
-                head = f.read(9)
-                if len(head) == 0:
-                    self.damage = _Damage(offset, "file ends without a footer")
-                    break
-                if len(head) < 9:
-                    self.damage = _Damage(offset, "file ends inside a record header")
-                    break
-                op, n = _REC.unpack(head)
-                body = f.read(n)
-                truncated = len(body) < n
-                try:
-                    if op == OP_CHUNK:
+            try:
+                for offset, record in _records(stream, 0, skip_magic=False):
+                    if isinstance(record, (DataEnd, Footer)):
+                        break
+                    if isinstance(record, Chunk):
                         out: list = []
                         try:
-                            self._chunk(body, offset, out, partial=truncated)
+                            self._chunk(record, offset, out, partial=False)
                         except _Damage as exc:
                             self.damage = exc
                         if out:
                             yield min(m[0] for m in out), out
                         if self.damage is not None:
                             break
-                    elif op in (OP_DATA_END, OP_FOOTER):
-                        break
-                    elif not truncated:
-                        self._record(op, memoryview(body), offset, loose)
-                        if len(loose) >= 1000:
-                            yield min(m[0] for m in loose), loose
-                            loose = []
-                except _Damage as exc:
-                    self.damage = exc
-                    break
-                except (struct.error, UnicodeDecodeError):
-                    self.damage = _Damage(offset, "malformed record")
-                    break
-                if truncated:
-                    self.damage = _Damage(offset, "file ends inside a record")
-                    break
-                offset += 9 + n
+                        continue
+                    self._record(record, loose)
+                    if len(loose) >= LOOSE_BATCH:
+                        yield min(m[0] for m in loose), loose
+                        loose = []
+            except _Damage as exc:
+                self.damage = exc
+                partial = self._truncated_chunk(f, exc.offset, size)
+                if partial:
+                    yield min(m[0] for m in partial), partial
             if loose:
                 yield min(m[0] for m in loose), loose
+
+    def _truncated_chunk(self, f: BinaryIO, offset: int, size: int) -> list:
+        """The messages of a chunk cut off by the end of the file (what decompresses of it)."""
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Chunk
+
+        f.seek(offset)
+        head = f.read(9)
+        if len(head) < 9 or head[0] != OP_CHUNK:
+            return []
+        try:
+            chunk = Chunk.read(ReadDataStream(_Bounded(f, size, offset + 9)))
+        except Exception:
+            return []
+        out: list = []
+        try:
+            self._chunk(chunk, offset, out, partial=True)
+        except _Damage:
+            return []
+        return out
 
 
 def _summary_channels(path: Path) -> list[Channel] | None:
     """Channels from the summary section (None when the file has no readable summary)."""
+    from mcap.records import Footer
+
     try:
         with open(path, "rb") as f:
             f.seek(0, 2)
@@ -434,19 +477,16 @@ def _summary_channels(path: Path) -> list[Channel] | None:
             if tail[-8:] != MCAP_MAGIC or tail[0] != OP_FOOTER:
                 return None
             summary_start = _U64.unpack_from(tail, 9)[0]
-            if summary_start == 0:
+            if not 8 <= summary_start < size - 8 - 29:
                 return None
             f.seek(summary_start)
-            data = f.read(size - 8 - 29 - summary_start)
-        scan = _FileScan(path)
-        pos = 0
-        while pos + 9 <= len(data):
-            op, n = _REC.unpack_from(data, pos)
-            if op in (OP_SCHEMA, OP_CHANNEL):
-                scan._record(op, memoryview(data)[pos + 9:pos + 9 + n], pos, [])
-            pos += 9 + n
+            scan = _FileScan(path)
+            for _, record in _records(_Bounded(f, size - 8, summary_start), 0, skip_magic=True):
+                if isinstance(record, Footer):
+                    break
+                scan._record(record, [])
         return list(scan.channels.values())
-    except (OSError, struct.error, UnicodeDecodeError):
+    except (OSError, struct.error, _Damage):
         return None
 
 

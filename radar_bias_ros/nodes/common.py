@@ -33,11 +33,14 @@ def describe(text: str, read_only: bool = False, **kwargs) -> ParameterDescripto
     return ParameterDescriptor(description=text, read_only=read_only, **kwargs)
 
 
-def checked_number(name: str, value, kind: type, minimum: float | None = None):
+def checked_number(name: str, value, kind: type, minimum: float | None = None, maximum: float | None = None):
     """`value` as `kind` (int or float), or a ValueError naming the parameter: not a number,
-    not finite, not whole (for int), or not above `minimum`. At start-up and at run time alike."""
+    not finite, not whole (for int), not above `minimum` or above `maximum`. At start-up and at
+    run time alike."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"parameter {name} must be a number, got {value!r}")
+        raise ValueError(f"parameter {name} must be a number, got {str(value)[:40]!r}")
+    if isinstance(value, int) and abs(value) >= 2 ** 63:
+        raise ValueError(f"parameter {name} is out of range, got {str(value)[:20]}...")
     if not math.isfinite(value):
         raise ValueError(f"parameter {name} must be finite, got {value!r}")
     if kind is int and float(value) != int(value):
@@ -45,10 +48,13 @@ def checked_number(name: str, value, kind: type, minimum: float | None = None):
     value = kind(value)
     if minimum is not None and not value > minimum:
         raise ValueError(f"parameter {name} must be greater than {minimum:g}, got {value!r}")
+    if maximum is not None and not value <= maximum:
+        raise ValueError(f"parameter {name} must be at most {maximum:g}, got {value:g}")
     return value
 
 
-def declare(node: Node, name: str, default, text: str, read_only: bool = True, minimum: float | None = None):
+def declare(node: Node, name: str, default, text: str, read_only: bool = True, minimum: float | None = None,
+            maximum: float | None = None):
     """Declare a parameter and return its value as the type of `default`.
 
     Numbers are declared with dynamic typing, so `100` and `100.0` both work in a YAML file,
@@ -56,7 +62,7 @@ def declare(node: Node, name: str, default, text: str, read_only: bool = True, m
     """
     number = isinstance(default, (int, float)) and not isinstance(default, bool)
     value = node.declare_parameter(name, default, describe(text, read_only, dynamic_typing=number)).value
-    return checked_number(name, value, type(default), minimum) if number else value
+    return checked_number(name, value, type(default), minimum, maximum) if number else value
 
 
 def declare_network(node: Node) -> NetworkConfig:

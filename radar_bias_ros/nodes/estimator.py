@@ -20,7 +20,7 @@ from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
 
 from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
 from ..io import cdr
-from ..io.state import StateFile
+from ..io.state import NotAStateFile, StateFile
 from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, checked_number, declare, declare_network, describe,
                      diagnostic, diagnostic_array, spin_node)
 
@@ -40,6 +40,11 @@ SEGMENT_HELP = {
     "manoeuvre_window": "The chi-square increment of the last this-many seconds is tested on every plot [s]",
     "window_significance": "False-alarm probability of that window test (a turn's onset)",
 }
+
+# Timer periods [s]: above a day is no period (and beyond ~9e9 s rclpy's timer overflows); below
+# a millisecond the node would spin a core while idle.
+TIMER_RANGE = {"publish_period": {"minimum": 1e-3, "maximum": 86400.0},
+               "min_publish_interval": {"minimum": 0.0, "maximum": 86400.0}}
 
 
 class BiasEstimatorNode(Node):
@@ -80,9 +85,10 @@ class BiasEstimatorNode(Node):
         window = declare(self, "window_length", d.window_length,
                          "Sliding window [s, plot time]: segments that ended longer ago than this behind the "
                          "newest plot are removed", read_only=False, minimum=0.0)
-        declare(self, "publish_period", 1.0, "Period of bias_estimate publication [s]", read_only=False, minimum=0.0)
+        declare(self, "publish_period", 1.0, "Period of bias_estimate publication [s]", read_only=False,
+                **TIMER_RANGE["publish_period"])
         declare(self, "min_publish_interval", 0.05, "Closed segments publish at once, but not more often "
-                "than this [s]", read_only=False, minimum=0.0)
+                "than this [s]", read_only=False, **TIMER_RANGE["min_publish_interval"])
         derotate = declare(self, "derotate", d.derotate, "Linearise new segments about the current estimate "
                            "(needed for biases of a degree or more)")
         jump = declare(self, "max_time_jump", d.max_time_jump, "Plots stamped this far [s] ahead of the newest "
@@ -103,9 +109,10 @@ class BiasEstimatorNode(Node):
     def _on_set_parameters(self, params) -> SetParametersResult:
         values = {}
         for prm in params:
-            if prm.name in ("window_length", "publish_period", "min_publish_interval"):
+            if prm.name in ("window_length", *TIMER_RANGE):
                 try:
-                    values[prm.name] = checked_number(prm.name, prm.value, float, minimum=0.0)
+                    values[prm.name] = checked_number(prm.name, prm.value, float,
+                                                      **TIMER_RANGE.get(prm.name, {"minimum": 0.0}))
                 except ValueError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
         if "window_length" in values:
@@ -162,22 +169,22 @@ class BiasEstimatorNode(Node):
 
     # -- state ------------------------------------------------------------------------------
     def _resume(self) -> None:
+        """Resume from the state file. A path that is not a state file of ours stops the node
+        (NotAStateFile, one line, exit 2: it is never moved); a state file of ours that cannot be
+        trusted (checksum, or content that does not fit) is set aside and the node starts empty."""
         try:
             state = self.state_file.load()
+            if state is not None:
+                self.core.restore(state)
+        except NotAStateFile:
+            raise
         except ValueError as exc:
             moved = self.state_file.set_aside()
-            self.get_logger().error(f"state file not trusted ({exc}); moved to {moved}, starting empty")
-            return
-        if state is None:
-            return
-        try:
-            self.core.restore(state)
-        except ValueError as exc:
-            moved = self.state_file.set_aside()
-            self.get_logger().error(f"state file not trusted ({exc}); moved to {moved}, starting empty")
+            self.get_logger().error(f"state file not trusted ({str(exc)[:200]}); moved to {moved}, starting empty")
             self.core = OnlineEstimator(self.network, self.settings)
             return
-        self.get_logger().info(f"resumed {self.core.segment_count} segments from {self.state_file.path}")
+        if state is not None:
+            self.get_logger().info(f"resumed {self.core.segment_count} segments from {self.state_file.path}")
 
     def _save(self) -> None:
         if self.state_file.path is None:  # no state file: do not build the snapshot at all
