@@ -60,9 +60,17 @@ def call(ros, client, x, y, procs=(), timeout=10.0):
     req = GetGeometricAccuracy.Request()
     req.x = [float(v) for v in x]
     req.y = [float(v) for v in y]
-    future = client.call_async(req)
-    wait_for(future.done, timeout, lambda t: executor.spin_once(timeout_sec=t), "service response", list(procs))
-    return future.result()
+    return _call(executor, client, req, timeout, procs)
+
+
+def _call(executor, client, req, timeout, procs):
+    """call_service (resends across DDS's first-call race), failing with the servers' logs."""
+    from radar_bias_ros.nodes.service import call_service
+
+    try:
+        return call_service(None, client, req, timeout, spin=lambda t: executor.spin_once(timeout_sec=t))
+    except TimeoutError as exc:
+        raise AssertionError(f"{exc}\n" + "\n".join(p.output()[-3000:] for p in procs)) from None
 
 
 def make_client(ros, proc, name="/get_geometric_accuracy", timeout=30.0):
@@ -155,11 +163,10 @@ def _set(ros, proc, params: dict, timeout=10.0, node_name=FOLLOW + "/accuracy_se
     client = node.create_client(SetParameters, node_name + "/set_parameters")
     spin = lambda t: executor.spin_once(timeout_sec=t)  # noqa: E731
     wait_for(client.service_is_ready, timeout, spin, "set_parameters", [proc])
-    future = client.call_async(SetParameters.Request(
-        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in params.items()]))
-    wait_for(future.done, timeout, spin, "set_parameters response", [proc])
+    result = _call(executor, client, SetParameters.Request(
+        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in params.items()]), timeout, [proc])
     node.destroy_client(client)
-    return future.result().results
+    return result.results
 
 
 def test_follow_parameters_recomputes_in_background(ros, server, novosibirsk_config, tmp_path):

@@ -188,9 +188,9 @@ def test_window_length_changes_at_run_time_and_bad_values_are_refused(ros, tmp_p
         def set_window(value: float):
             req = SetParameters.Request(parameters=[Parameter(name="window_length", value=ParameterValue(
                 type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
-            future = client.call_async(req)
-            wait_for(future.done, 10, spin(ros), "set_parameters", [est])
-            return future.result().results[0]
+            from radar_bias_ros.nodes.service import call_service
+
+            return call_service(ros, client, req, timeout=30.0).results[0]
 
         bad = set_window(-5.0)
         assert not bad.successful and "window_length" in bad.reason

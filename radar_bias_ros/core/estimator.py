@@ -20,7 +20,7 @@ from .segmenter import ClosedSegment, Segmenter, SegmenterConfig
 from .validation import validate_plots
 
 SEGMENT_KEYS = tuple(f.name for f in fields(SegmenterConfig) if f.name != "reference_bias")
-PLOT_REJECTIONS = ("invalid", "duplicate", "out_of_order", "outlier")  # Segmenter counters of plots
+PLOT_REJECTIONS = ("invalid", "duplicate", "out_of_order", "outlier", "aircraft_limit")  # Segmenter counters of plots
 STATE_FORMAT = "radar_bias_ros.online_estimator"
 
 
@@ -175,7 +175,8 @@ class OnlineEstimator:
         return {"accepted": self.accepted - sum(seg.get(k, 0) for k in PLOT_REJECTIONS),
                 "rejected": rejected, "open_segments": self.segmenter.open_count,
                 "segments": Counter({"accepted": seg.get("accepted", 0), "too_short": seg.get("too_short", 0),
-                                     "manoeuvre": seg.get("manoeuvre", 0)})}
+                                     "manoeuvre": seg.get("manoeuvre", 0),
+                                     "evicted": seg.get("evicted", 0)})}
 
     # -- persistence ------------------------------------------------------------------------
     def snapshot(self) -> dict:

@@ -69,6 +69,9 @@ class SegmenterConfig:
     reorder_window: plots are held this long [s] behind the newest plot seen, so interleaved
         batches of different radars are put in time order; later arrivals are out of order.
     release_step: held plots are processed in steps of this length [s] (fixed time grid).
+    max_aircraft: most aircraft followed at once (memory bound): a new aircraft beyond it evicts
+        the one heard longest ago (its run closes, reason "evicted"); when one step brings more
+        new aircraft than that, the plots of the excess are rejected ("aircraft_limit").
     reference_bias: (M,) λ_ref [rad] the plots are de-rotated by (None: 0); add() may update it.
     """
 
@@ -86,6 +89,7 @@ class SegmenterConfig:
     outlier_lookahead: int = 3
     reorder_window: float = 15.0
     release_step: float = 5.0
+    max_aircraft: int = 10000
     reference_bias: np.ndarray | None = None
 
     def __post_init__(self) -> None:
@@ -101,6 +105,8 @@ class SegmenterConfig:
         for name in ("significance", "window_significance", "outlier_gate"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise ValueError(f"segmenter {name} must be in (0, 1), got {getattr(self, name)}")
+        if not 1 <= self.max_aircraft <= 10_000_000:
+            raise ValueError(f"segmenter max_aircraft must be in [1, 1e7], got {self.max_aircraft}")
         if self.min_plots_per_radar < 1 or self.min_radars < 1 or self.outlier_lookahead < 1:
             raise ValueError("segmenter min_plots_per_radar, min_radars, outlier_lookahead must be >= 1")
 
@@ -270,11 +276,37 @@ class Segmenter:
             self._pending = [held[~now]] if not now.all() else []
             plots = held[now]
             if len(plots):
+                plots = self._limit_aircraft(plots)
                 slot = self._slots_of(plots.target)
                 order = np.lexsort((plots.radar, plots.time, slot))
                 self._process(plots[order], slot[order])
         if idle:
             self._close_idle(boundary)
+
+    def _limit_aircraft(self, plots: PlotBatch) -> PlotBatch:
+        """Keep at most max_aircraft aircraft: evict those heard longest ago (plot time) to make
+        room for the new ones of this step; reject the plots of new ones beyond that."""
+        cap = self.config.max_aircraft
+        uniq = np.unique(plots.target)
+        new = [t for t in uniq.tolist() if t not in self._slots]
+        excess = len(self._slots) + len(new) - cap
+        if excess <= 0:
+            return plots
+        seen = set(uniq.tolist())
+        old = [s for s, t in self._target_of.items() if t not in seen]
+        old.sort(key=lambda s: (self._t_last[s], self._target_of[s]))
+        for s in old[:excess]:
+            if self._run[s] >= 0:
+                self._close(s, "evicted")
+            else:
+                self.stats["evicted"] += 1
+            self._forget(s)
+        room = cap - len(self._slots)
+        if room >= len(new):
+            return plots
+        refused = np.isin(plots.target, np.array(new[room:], dtype=plots.target.dtype))
+        self.stats["aircraft_limit"] += int(refused.sum())
+        return plots[~refused]
 
     def _slots_of(self, targets: np.ndarray) -> np.ndarray:
         uniq, inverse = np.unique(targets, return_inverse=True)

@@ -39,6 +39,8 @@ SEGMENT_HELP = {
     "min_duration": "Segments shorter than this [s] are dropped (pieces between manoeuvre cuts in turns)",
     "manoeuvre_window": "The chi-square increment of the last this-many seconds is tested on every plot [s]",
     "window_significance": "False-alarm probability of that window test (a turn's onset)",
+    "max_aircraft": "Most aircraft followed at once (memory bound); beyond it the one heard longest ago is "
+                    "evicted (counted: closed.evicted on /diagnostics)",
 }
 
 # Timer periods [s]: above a day is no period (and beyond ~9e9 s rclpy's timer overflows); below

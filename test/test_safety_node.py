@@ -1,0 +1,212 @@
+"""The live estimator never destroys what the user owns and no input brings it down (issue 14):
+real bias_estimator processes given hostile state files and parameters."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT, requires_ros
+
+pytestmark = requires_ros
+
+CONFIG = ROOT / "config" / "novosibirsk.yaml"
+BIN = Path(sys.prefix) / "bin"
+
+
+def start(*ros_args: str, seconds: float = 5.0) -> tuple[int | None, str]:
+    """Run bias_estimator for a few seconds; (exit code, or None if still running; output)."""
+    proc = subprocess.Popen([str(BIN / "bias_estimator"), "--ros-args", "--params-file", str(CONFIG), *ros_args],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "RCUTILS_LOGGING_BUFFERED_STREAM": "0"})
+    try:
+        out, _ = proc.communicate(timeout=seconds)
+        return proc.returncode, out
+    except subprocess.TimeoutExpired:
+        proc.send_signal(2)
+        out, _ = proc.communicate(timeout=20)
+        return None, out
+
+
+def tree(path: Path) -> dict:
+    """Every entry under path with its bytes (files) or None (directories)."""
+    return {str(p.relative_to(path)): (p.read_bytes() if p.is_file() else None) for p in sorted(path.rglob("*"))}
+
+
+# --------------------------------------------------------------------------- item 1
+
+
+@pytest.mark.parametrize("kind", ["directory", "config", "other_file", "empty_file", "symlink"])
+def test_a_state_file_path_that_is_not_ours_is_refused_and_never_moved(tmp_path, kind):
+    user = tmp_path / "user"
+    user.mkdir()
+    (user / "keep.txt").write_text("the user's")
+    target = {"directory": user, "config": user / "config.yaml", "other_file": user / "notes.json",
+              "empty_file": user / "state.json", "symlink": user / "link.json"}[kind]
+    if kind == "config":
+        target.write_bytes(CONFIG.read_bytes())
+    elif kind == "other_file":
+        target.write_text('{"format": "something else"}')
+    elif kind == "empty_file":
+        target.write_text("")
+    elif kind == "symlink":
+        target.symlink_to(user / "keep.txt")
+    before = tree(tmp_path)
+    code, out = start("-p", f"state_file:={target}")
+    assert code == 2, out
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "state_file" in lines[0] and len(lines[0]) < 300, out
+    assert "Traceback" not in out
+    assert tree(tmp_path) == before, "nothing under the user's directory moved or changed"
+
+
+# --------------------------------------------------------------------------- item 5
+
+
+def _checksummed(path: Path, payload_text: str) -> None:
+    """A state file whose checksum matches its (bad) payload, as our writer would lay it out."""
+    payload = json.loads(payload_text)
+    digest = hashlib.sha256(json.dumps(payload, sort_keys=True, allow_nan=True).encode()).hexdigest()
+    path.write_text(json.dumps({"format": "radar_bias_ros.state", "version": 1, "sha256": digest,
+                                "payload": payload}))
+
+
+def _good_payload() -> dict:
+    from radar_bias_ros.core.estimator import EstimatorSettings, OnlineEstimator
+    from radar_bias_ros.io.config import load_config
+
+    cfg = load_config(CONFIG, node_name="bias_estimator")
+    return OnlineEstimator(cfg.network, EstimatorSettings.from_parameters(cfg.parameters)).snapshot()
+
+
+BAD_CONTENT = {
+    "unknown_radar": lambda p: {**p, "radar_ids": ["NOWHERE", *p["radar_ids"][1:]]},
+    "newest_time_list": lambda p: {**p, "newest_time": [1, 2]},
+    "closed_list": lambda p: {**p, "closed": ["a"]},
+    "reference_strings": lambda p: {**p, "reference": ["x"] * len(p["reference"])},
+    "window_none": lambda p: {**p, "window": None},
+}
+
+
+@pytest.mark.parametrize("name", [*BAD_CONTENT, "deeply_nested"])
+def test_a_checksummed_state_file_with_bad_content_is_set_aside_not_a_crash(tmp_path, name):
+    state = tmp_path / "state.json"
+    if name == "deeply_nested":
+        depth = 200_000
+        nested = "[" * depth + "]" * depth
+        digest = hashlib.sha256(('{"x": ' + nested + "}").encode()).hexdigest()
+        state.write_text('{"format": "radar_bias_ros.state", "version": 1, "sha256": "' + digest
+                         + '", "payload": {"x": ' + nested + "}}")
+    else:
+        _checksummed(state, json.dumps(BAD_CONTENT[name](_good_payload())))
+    code, out = start("-p", f"state_file:={state}", seconds=6.0)
+    assert code is None, f"the node must stay up, exited {code}:\n{out[-2000:]}"
+    assert "Traceback" not in out and "not trusted" in out, out
+    assert list(tmp_path.glob("state.json.corrupt-*")), "the bad state file is kept aside for inspection"
+
+
+# --------------------------------------------------------------------------- item 4
+
+
+@pytest.mark.parametrize("name, value", [("min_publish_interval", "1e308"), ("publish_period", "1e308"),
+                                         ("publish_period", "1e-9")])
+def test_absurd_timer_periods_are_refused_at_start(name, value):
+    code, out = start("-p", f"{name}:={value}")
+    assert code == 2 and f"parameter {name} must be" in out and "Traceback" not in out, out
+
+
+def test_absurd_timer_periods_are_refused_at_run_time():
+    import rclpy
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    from launch_utils import NodeProcess
+    from radar_bias_ros.nodes.service import call_service
+
+    est = NodeProcess("bias_estimator", [CONFIG])
+    rclpy.init()
+    node = rclpy.create_node("safety_param_client")
+    try:
+        client = node.create_client(SetParameters, "/bias_estimator/set_parameters")
+        for name, value in (("publish_period", 1e308), ("min_publish_interval", 1e308),
+                            ("publish_period", float("nan"))):
+            req = SetParameters.Request(parameters=[Parameter(name=name, value=ParameterValue(
+                type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
+            res = call_service(node, client, req, timeout=30.0)
+            assert not res.results[0].successful and name in res.results[0].reason
+        time.sleep(1.5)
+        assert est.alive(), est.output()
+        req = SetParameters.Request(parameters=[Parameter(name="publish_period", value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=0.5))])
+        assert call_service(node, client, req, timeout=30.0).results[0].successful
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        est.stop()
+    assert "Traceback" not in est.output()
+
+
+# --------------------------------------------------------------------------- item 16
+
+LOSSY_SERVER = r"""
+import rclpy
+from std_srvs.srv import Trigger
+rclpy.init()
+node = rclpy.create_node("lossy_server")
+count = [0]
+def answer(req, res):
+    count[0] += 1
+    res.success, res.message = True, f"answer {count[0]}"
+    return res
+srv = node.create_service(Trigger, "lossy", answer)
+send = srv.send_response
+def first_lost(response, header):  # the first response is lost, as in DDS's first-call race
+    if count[0] > 1:
+        send(response, header)
+srv.send_response = first_lost
+print("ready", flush=True)
+try:
+    rclpy.spin(node)
+except KeyboardInterrupt:
+    pass
+"""
+
+
+def test_a_lost_first_response_is_recovered_by_resending(tmp_path):
+    """The race of a first call (request before the response reader is matched) loses the first
+    response: a plain call_async then waits for ever; call_service sends again and is answered."""
+    import rclpy
+    from std_srvs.srv import Trigger
+
+    from radar_bias_ros.nodes.service import call_service
+
+    server = subprocess.Popen([sys.executable, "-c", LOSSY_SERVER], stdout=subprocess.PIPE, text=True)
+    rclpy.init()
+    node = rclpy.create_node("lossy_client")
+    try:
+        assert server.stdout.readline().strip() == "ready"
+        plain = node.create_client(Trigger, "lossy")
+        assert plain.wait_for_service(timeout_sec=20.0)
+        future = plain.call_async(Trigger.Request())
+        rclpy.spin_until_future_complete(node, future, timeout_sec=4.0)
+        assert not future.done(), "the first response was lost: the plain call is left waiting"
+        node.destroy_client(plain)
+        server.send_signal(2)
+        server.wait(10)
+        server = subprocess.Popen([sys.executable, "-c", LOSSY_SERVER], stdout=subprocess.PIPE, text=True)
+        assert server.stdout.readline().strip() == "ready"
+        client = node.create_client(Trigger, "lossy")
+        res = call_service(node, client, Trigger.Request(), timeout=30.0, first_wait=1.0)
+        assert res.success and res.message == "answer 2"
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        server.send_signal(2)
+        server.wait(10)
