@@ -1,0 +1,207 @@
+"""The command line never destroys what the user owns, and hostile files give one line, not a
+traceback nor gigabytes (issue 14)."""
+
+from __future__ import annotations
+
+import io
+import struct
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+
+EXE = str(Path(sys.prefix) / "bin" / "radar-bias")
+CONFIG = ROOT / "config" / "novosibirsk.yaml"
+
+
+def cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run([EXE, *map(str, args)], capture_output=True, text=True, timeout=timeout)
+
+
+def one_line_error(r: subprocess.CompletedProcess, says: str = "") -> None:
+    assert r.returncode == 2, (r.returncode, r.stdout[-500:], r.stderr[-2000:])
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and len(lines[0]) < 300 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert says in lines[0], lines[0]
+
+
+def snapshot(path: Path) -> dict:
+    return {str(p.relative_to(path)): (p.read_bytes() if p.is_file() else None) for p in sorted(path.rglob("*"))}
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sim") / "bag"
+    r = cli("simulate", "--config", CONFIG, "--duration", "300", "--targets", "4", "--out", out)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+# --------------------------------------------------------------------------- item 2
+
+
+@pytest.mark.parametrize("which", ["bag", "mcap", "config", "parent"])
+def test_estimate_never_writes_over_its_input(tmp_path, bag, which):
+    work = tmp_path / "work"
+    work.mkdir()
+    data = work / "bag"
+    data.mkdir()
+    for f in bag.iterdir():
+        (data / f.name).write_bytes(f.read_bytes())
+    config = work / "config.yaml"
+    config.write_bytes(CONFIG.read_bytes())
+    before = snapshot(work)
+    out = {"bag": data, "mcap": data, "config": config, "parent": work}[which]
+    source = next(data.glob("*.mcap")) if which == "mcap" else data
+    r = cli("estimate", source, "--config", config, "--out", out, "--overwrite")
+    one_line_error(r, "input")
+    assert snapshot(work) == before
+
+
+@pytest.mark.parametrize("command", ["simulate", "accuracy-map"])
+def test_other_outputs_never_overwrite_the_config(tmp_path, command):
+    config = tmp_path / "config.yaml"
+    config.write_bytes(CONFIG.read_bytes())
+    args = ["--duration", "60"] if command == "simulate" else []
+    r = cli(command, "--config", config, "--out", config if command == "accuracy-map" else tmp_path, *args,
+            "--overwrite" if command == "simulate" else "--units=mrad")
+    one_line_error(r, "input")
+    assert config.read_bytes() == CONFIG.read_bytes()
+
+
+# --------------------------------------------------------------------------- item 6
+
+
+BOGUS = {
+    "header_length_01": b"\x89MCAP0\r\n" + b"\x01" * 40,
+    "header_length_ff": b"\x89MCAP0\r\n" + b"\x01" + b"\xff" * 8 + b"\x00" * 40,
+    "chunk_length_ff": b"\x89MCAP0\r\n" + b"\x06" + b"\xff" * 8 + b"\x00" * 40,
+    "message_short": b"\x89MCAP0\r\n" + b"\x05" + struct.pack("<Q", 3) + b"\x00" * 40,
+}
+
+
+@pytest.mark.parametrize("name", sorted(BOGUS))
+@pytest.mark.parametrize("command", ["estimate", "replay"])
+def test_bogus_record_lengths_give_one_line(tmp_path, name, command):
+    f = tmp_path / "bad.mcap"
+    f.write_bytes(BOGUS[name])
+    args = ["--config", CONFIG] if command == "estimate" else ["--wait-subscribers", "0", "--fast"]
+    one_line_error(cli(command, f, *args, timeout=60))
+
+
+def test_damage_after_good_messages_keeps_them_and_warns(tmp_path):
+    """Everything before a bogus record length is used, then one warning; exit 0."""
+    from radar_bias_ros.io.bag import BagWriter, open_bag
+
+    with BagWriter(tmp_path / "good", chunk_size=20_000) as w:
+        for k in range(300):
+            t = 1.8e9 + k + np.arange(4) * 0.01
+            w.write_plots("/radar_plots", int(t[-1] * 1e9), t, np.array(["TOLMACHEVO_1", "EAST_225"] * 2),
+                          np.full(4, "T1"), np.full(4, 5e4), np.full(4, 1.0))
+    mcap = next((tmp_path / "good").glob("*.mcap"))
+    data = mcap.read_bytes()
+    # cut at the start of a chunk in the middle, then append a chunk claiming 2^64-1 bytes
+    offsets, pos = [], 8
+    stream = io.BytesIO(data)
+    stream.seek(8)
+    while True:
+        op, n = struct.unpack("<BQ", stream.read(9))
+        if op == 6:
+            offsets.append(pos)
+        if op in (15, 2):
+            break
+        stream.seek(n, 1)
+        pos += 9 + n
+    assert len(offsets) >= 2
+    cut = offsets[len(offsets) // 2]
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(data[:cut] + b"\x06" + b"\xff" * 8 + b"\x00" * 64)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        got = sum(len(m.plots) for m in open_bag(bad).plot_messages())
+    full = sum(len(m.plots) for m in open_bag(mcap).plot_messages())
+    assert 0 < got < full and len(caught) == 1 and f"at byte {cut}" in str(caught[0].message)
+    r = cli("estimate", bad, "--config", CONFIG)
+    assert r.returncode == 0 and "warning" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert len([ln for ln in r.stderr.splitlines() if ln.strip()]) == 1
+
+
+# --------------------------------------------------------------------------- item 9 (bag part)
+
+
+def _bomb_mcap(path: Path, declared: int, unpacked: int) -> None:
+    """An mcap whose one zstd chunk declares `declared` bytes and unpacks to `unpacked` zeros."""
+    import zstandard
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Chunk, Header
+
+    c = zstandard.ZstdCompressor(level=3).compressobj()
+    zeros = b"\x00" * (16 << 20)
+    payload = b"".join(c.compress(zeros) for _ in range(unpacked // len(zeros))) + c.flush()
+    rb = RecordBuilder()
+    Header(profile="ros2", library="bomb").write(rb)
+    Chunk(compression="zstd", data=payload, message_start_time=0, message_end_time=0,
+          uncompressed_crc=0, uncompressed_size=declared).write(rb)
+    path.write_bytes(b"\x89MCAP0\r\n" + rb.end())
+
+
+@pytest.mark.parametrize("declared, unpacked", [(2 << 30, 2 << 30), (1 << 20, 2 << 30)])
+def test_a_zstd_bomb_is_refused_without_the_gigabytes(tmp_path, declared, unpacked):
+    f = tmp_path / "bomb.mcap"
+    _bomb_mcap(f, declared, unpacked)
+    assert f.stat().st_size < 100_000
+    r = subprocess.run([sys.executable, "-c", RSS_OF, EXE, "estimate", str(f), "--config", str(CONFIG)],
+                       capture_output=True, text=True, timeout=120)
+    rss = int(r.stdout.split()[-1]) / 1e3
+    r.stdout = ""
+    one_line_error(r)
+    assert rss < 400, f"peak RSS {rss:.0f} MB"
+
+
+# runs argv[1:], passes its exit code and stderr through, prints its peak RSS [kB]
+RSS_OF = """import resource, subprocess, sys
+r = subprocess.run(sys.argv[1:], stderr=subprocess.PIPE, text=True)
+sys.stderr.write(r.stderr)
+print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+sys.exit(r.returncode)"""
+
+
+# --------------------------------------------------------------------------- item 3
+
+
+def test_distinct_target_ids_cannot_grow_memory_without_bound():
+    """Every message brings 1000 new aircraft: at most max_aircraft are followed; the ones heard
+    longest ago are evicted (counted), and memory stays flat."""
+    import tracemalloc
+
+    from radar_bias_ros.core.estimator import EstimatorSettings, OnlineEstimator
+    from radar_bias_ros.io.config import load_config
+
+    cfg = load_config(CONFIG, node_name="bias_estimator")
+    settings = EstimatorSettings.from_parameters({**cfg.parameters, "segment.max_aircraft": 2000})
+    est = OnlineEstimator(cfg.network, settings)
+    rid = cfg.network.radar_ids
+
+    def feed(k0: int, k1: int) -> None:
+        for k in range(k0, k1):
+            est.add_columns(np.full(1000, 1.8e9 + 0.2 * k), np.full(1000, rid[k % len(rid)]),
+                            np.char.add(f"T{k}_", np.arange(1000).astype(str)), np.full(1000, 5e4),
+                            np.full(1000, 1.0))
+            assert est.segmenter.open_count <= 2000
+    feed(0, 100)  # past the reorder window and the gap: a steady state
+    tracemalloc.start()
+    feed(100, 200)
+    first = tracemalloc.get_traced_memory()[1]
+    tracemalloc.reset_peak()
+    feed(200, 400)
+    later = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    stats = est.statistics()
+    # beyond the cap: the aircraft heard longest ago are evicted; new ones beyond it in one step refused
+    assert stats["segments"]["evicted"] >= 2000 and stats["rejected"]["aircraft_limit"] >= 50_000, stats
+    assert later < 1.5 * first + 5e6, (first, later)
