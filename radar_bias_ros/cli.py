@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(exc, (RecursionError, MemoryError)):
             msg = f"input too large or too deeply nested ({type(exc).__name__})"
         text = " ".join(str(msg).split())
-        print(f"radar-bias {args.command}: error: {text[:240]}", file=sys.stderr)
+        print(f"radar-bias {args.command}: error: {text[:600]}", file=sys.stderr)
         return 2
 
 

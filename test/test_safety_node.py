@@ -210,3 +210,34 @@ def test_a_lost_first_response_is_recovered_by_resending(tmp_path):
         rclpy.try_shutdown()
         server.send_signal(2)
         server.wait(10)
+
+
+# --------------------------------------------------------------------------- item 10
+
+@pytest.mark.parametrize("arg", ["window_length:=abc", "jump_confirm:=2.5", "derotate:=maybe",
+                                 "radars.EAST_225.x:=abc", "plot_topics:=[]", "radar_ids:=[]", "windw_length:=5"])
+def test_a_p_override_the_node_does_not_apply_stops_it(arg):
+    code, out = start("-p", arg)
+    assert code == 2 and f"-p {arg.split(':=')[0]}" in out and "Traceback" not in out, out
+
+
+BAD_SETTINGS = [("max_time_jump", "-5.0", "max_time_jump"), ("max_time_jump", ".nan", "max_time_jump"),
+                ("jump_confirm", "-1", "jump_confirm"), ("derotate", '"false"', "derotate"),
+                ("jump_confirm", ".inf", "jump_confirm"), ("window_length", "[1, 2]", "window_length"),
+                ("segment", "{min_duration: 400.0, max_duration: 300.0}", "min_duration")]
+
+
+@pytest.mark.parametrize("key, value, says", BAD_SETTINGS)
+def test_the_command_line_and_the_node_refuse_the_same_settings(tmp_path, key, value, says):
+    text = CONFIG.read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text + f"\n/**/bias_estimator:\n  ros__parameters:\n    {key}: {value}\n")
+    code, out = start("--params-file", str(bad))
+    assert code == 2 and says in out and "Traceback" not in out, out
+    sim = tmp_path / "bag"
+    r = subprocess.run([str(BIN / "radar-bias"), "simulate", "--config", str(CONFIG), "--duration", "60",
+                        "--targets", "2", "--out", str(sim)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([str(BIN / "radar-bias"), "estimate", str(sim), "--config", str(bad)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr

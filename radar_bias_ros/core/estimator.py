@@ -17,7 +17,7 @@ from .information import BiasSolution, InformationWindow
 from .network import Network
 from .plots import PlotBatch
 from .segmenter import ClosedSegment, Segmenter, SegmenterConfig
-from .validation import validate_plots
+from .validation import checked_number, validate_plots
 
 SEGMENT_KEYS = tuple(f.name for f in fields(SegmenterConfig) if f.name != "reference_bias")
 PLOT_REJECTIONS = ("invalid", "duplicate", "out_of_order", "outlier", "aircraft_limit")  # Segmenter counters of plots
@@ -48,17 +48,52 @@ class EstimatorSettings:
 
     @classmethod
     def from_parameters(cls, params: dict) -> "EstimatorSettings":
-        """From ROS-style parameters: window_length, derotate, segment: {epsilon, ...} (or segment.epsilon)."""
+        """From ROS-style parameters: window_length, derotate, segment: {epsilon, ...} (or segment.epsilon).
+
+        The one check of these settings, for the node and the command line alike (check_parameters):
+        ValueError naming the parameter on a wrong type, a value out of range or a typo."""
+        params = check_parameters(params)
         seg = dict(params.get("segment") or {})
         seg.update({k.split(".", 1)[1]: v for k, v in params.items() if k.startswith("segment.")})
-        unknown = sorted(set(seg) - set(SEGMENT_KEYS))
-        if unknown:
-            raise ValueError(f"unknown segment parameters {unknown} (known: {', '.join(SEGMENT_KEYS)})")
         base = cls()
         for name in ("max_time_jump", "jump_confirm"):
             if params.get(name) is not None:
-                base = replace(base, **{name: type(getattr(base, name))(params[name])})
+                base = replace(base, **{name: params[name]})
         return base.with_updates(params.get("window_length"), seg, params.get("derotate"))
+
+
+# name: (type, exclusive minimum) of the estimator's own parameters
+NUMBERS = {"window_length": (float, 0.0), "max_time_jump": (float, 0.0), "jump_confirm": (int, 0)}
+
+
+def check_parameters(params: dict) -> dict:
+    """The estimator parameters checked and typed (a copy): numbers finite, of their type (a
+    whole number for an int; 5 for 5.0 is fine) and in range, derotate a boolean, segment keys
+    known and of their SegmenterConfig type, min_duration <= max_duration."""
+    out = dict(params)
+    for name, (kind, low) in NUMBERS.items():
+        if out.get(name) is not None:
+            out[name] = checked_number(name, out[name], kind, minimum=low)
+    if out.get("derotate") is not None and not isinstance(out["derotate"], bool):
+        raise ValueError(f"parameter derotate must be true or false, got {str(out['derotate'])[:40]!r}")
+    seg = out.get("segment")
+    if seg is not None and not isinstance(seg, dict):
+        raise ValueError(f"parameter segment must be a mapping of {', '.join(SEGMENT_KEYS)}")
+    flat = {f"segment.{k}": v for k, v in (seg or {}).items()}
+    flat.update({k: v for k, v in out.items() if k.startswith("segment.")})
+    unknown = sorted(k.split(".", 1)[1] for k in flat if k.split(".", 1)[1] not in SEGMENT_KEYS)
+    if unknown:
+        raise ValueError(f"unknown segment parameters {unknown} (known: {', '.join(SEGMENT_KEYS)})")
+    kinds = {f.name: f.type for f in fields(SegmenterConfig)}
+    typed = {k.split(".", 1)[1]: checked_number(k, v, int if kinds[k.split(".", 1)[1]] in (int, "int") else float)
+             for k, v in flat.items()}
+    lo = typed.get("min_duration", SegmenterConfig.min_duration)
+    hi = typed.get("max_duration", SegmenterConfig.max_duration)
+    if lo > hi:
+        raise ValueError(f"parameter segment.min_duration ({lo:g} s) must not exceed segment.max_duration ({hi:g} s)")
+    out = {k: v for k, v in out.items() if not k.startswith("segment")}
+    out["segment"] = typed
+    return out
 
 
 def _typed(values: dict) -> dict:

@@ -5,6 +5,7 @@ The same function guards the live node and the offline tools, so both see the sa
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 
 import numpy as np
@@ -50,3 +51,23 @@ def validate_plots(network: Network, time: np.ndarray, radar_id: np.ndarray, tar
         bad |= mask
     keep = ~bad
     return PlotBatch(time[keep], radar[keep], target[keep], range_[keep], azimuth[keep]), rejected
+
+
+def checked_number(name: str, value, kind: type, minimum: float | None = None, maximum: float | None = None):
+    """`value` as `kind` (int or float), or a ValueError naming the parameter: not a number,
+    not finite, not whole (for int), not above `minimum` or above `maximum`. At start-up and at
+    run time alike."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"parameter {name} must be a number, got {str(value)[:40]!r}")
+    if isinstance(value, int) and abs(value) >= 2 ** 63:
+        raise ValueError(f"parameter {name} is out of range, got {str(value)[:20]}...")
+    if not math.isfinite(value):
+        raise ValueError(f"parameter {name} must be finite, got {value!r}")
+    if kind is int and float(value) != int(value):
+        raise ValueError(f"parameter {name} must be a whole number, got {value!r}")
+    value = kind(value)
+    if minimum is not None and not value > minimum:
+        raise ValueError(f"parameter {name} must be greater than {minimum:g}, got {value!r}")
+    if maximum is not None and not value <= maximum:
+        raise ValueError(f"parameter {name} must be at most {maximum:g}, got {value:g}")
+    return value

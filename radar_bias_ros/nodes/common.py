@@ -7,6 +7,7 @@ import sys
 from typing import Callable
 
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
@@ -14,6 +15,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..core.validation import checked_number  # noqa: F401  (one number check, shared with the CLI)
 from ..io.config import NetworkConfig, network_config_from_parameters
 
 # Plots: reliable with a deep queue, so a paced feed loses nothing while the estimator works
@@ -31,26 +33,6 @@ RADAR_KEYS = ("x", "y", "latitude", "longitude", "altitude", "sigma_range", "sig
 
 def describe(text: str, read_only: bool = False, **kwargs) -> ParameterDescriptor:
     return ParameterDescriptor(description=text, read_only=read_only, **kwargs)
-
-
-def checked_number(name: str, value, kind: type, minimum: float | None = None, maximum: float | None = None):
-    """`value` as `kind` (int or float), or a ValueError naming the parameter: not a number,
-    not finite, not whole (for int), not above `minimum` or above `maximum`. At start-up and at
-    run time alike."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"parameter {name} must be a number, got {str(value)[:40]!r}")
-    if isinstance(value, int) and abs(value) >= 2 ** 63:
-        raise ValueError(f"parameter {name} is out of range, got {str(value)[:20]}...")
-    if not math.isfinite(value):
-        raise ValueError(f"parameter {name} must be finite, got {value!r}")
-    if kind is int and float(value) != int(value):
-        raise ValueError(f"parameter {name} must be a whole number, got {value!r}")
-    value = kind(value)
-    if minimum is not None and not value > minimum:
-        raise ValueError(f"parameter {name} must be greater than {minimum:g}, got {value!r}")
-    if maximum is not None and not value <= maximum:
-        raise ValueError(f"parameter {name} must be at most {maximum:g}, got {value:g}")
-    return value
 
 
 def declare(node: Node, name: str, default, text: str, read_only: bool = True, minimum: float | None = None,
@@ -100,6 +82,63 @@ def diagnostic_array(node: Node, statuses: list[DiagnosticStatus]) -> Diagnostic
     return msg
 
 
+BOOL_WORDS = {"true": True, "yes": True, "on": True, "false": False, "no": False, "off": False}
+
+
+def command_line_overrides(argv: list[str]) -> list[tuple[str, str]]:
+    """(name, value text) of every `-p name:=value` / `--param name:=value` after --ros-args."""
+    out, ros, i = [], False, 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--ros-args":
+            ros = True
+        elif a == "--":
+            ros = False
+        elif ros and a in ("-p", "--param") and i + 1 < len(argv) and ":=" in argv[i + 1]:
+            name, text = argv[i + 1].split(":=", 1)
+            out.append((name, text))
+            i += 1
+        i += 1
+    return out
+
+
+def _applied(text: str, value) -> bool:
+    """Whether the node's value is what `-p name:=text` says (rcl silently keeps the file's value
+    when the -p value has another type, and drops an empty list)."""
+    if isinstance(value, bool):
+        return BOOL_WORDS.get(text.strip().lower()) is value
+    if isinstance(value, (int, float)):
+        try:
+            want = float(text)
+        except ValueError:
+            return False
+        return want == value or (math.isnan(want) and math.isnan(value))
+    if isinstance(value, str):
+        return value == text
+    try:
+        want = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return False
+    return isinstance(want, list) and list(want) == list(value)
+
+
+def check_command_line(node: Node, argv: list[str]) -> None:
+    """ValueError for a `-p` the node did not apply: an unknown name, or a value of the wrong type
+    (which rcl ignores without a word when a parameter file sets the same parameter)."""
+    for name, text in command_line_overrides(argv):
+        if ":" in name:  # node-specific rule (node:name:=value)
+            target, name = name.rsplit(":", 1)
+            if target.split("/")[-1] != node.get_name():
+                continue
+        if not node.has_parameter(name):
+            raise ValueError(f"-p {name}: {node.get_name()} has no such parameter")
+        value = node.get_parameter(name).value
+        if not _applied(text, value):
+            raise ValueError(f"-p {name}:={text[:40]} not applied: the value must be of the parameter's type "
+                             f"({type(value).__name__}, now {str(value)[:40]})"
+                             + (" and not empty" if isinstance(value, (list, tuple)) else ""))
+
+
 def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """rclpy.init, build the node, spin; quiet exit on Ctrl-C or external shutdown.
 
@@ -113,6 +152,7 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> int
     node = None
     try:
         node = factory()
+        check_command_line(node, list(sys.argv if args is None else args))
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -99,8 +98,9 @@ class BiasEstimatorNode(Node):
                           "feed's clock really moved on", minimum=0)
         seg = {n: declare(self, f"segment.{n}", getattr(d.segmenter, n), SEGMENT_HELP[n]) for n in SEGMENT_KEYS}
         self._refuse_unknown("segment.", {f"segment.{n}" for n in SEGMENT_KEYS})
-        return replace(d, max_time_jump=jump, jump_confirm=confirm).with_updates(
-            window_length=window, derotate=derotate, segmenter=seg)
+        return EstimatorSettings.from_parameters({  # the check the command line makes too
+            "window_length": window, "derotate": derotate, "max_time_jump": jump, "jump_confirm": confirm,
+            **{f"segment.{n}": v for n, v in seg.items()}})
 
     def _refuse_unknown(self, prefix: str, known: set[str]) -> None:
         """A misspelt key under our own prefix must not be ignored silently."""
