@@ -83,12 +83,72 @@ def _construct_mapping(loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: b
     for key_node, _ in node.value:
         key = loader.construct_object(key_node, deep=deep)
         if key in seen:
-            raise ConfigError(f"duplicate key {key!r} (line {key_node.start_mark.line + 1})")
+            raise ConfigError(f"duplicate key {_short(key)} (line {key_node.start_mark.line + 1})")
         seen.add(key)
     return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
 
 
 _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+MAX_YAML_NODES = 200_000  # a configuration, its aliases expanded, has at most this many YAML nodes
+MAX_YAML_DEPTH = 64       # ... nested at most this deep
+
+
+def _expanded_size(root: yaml.Node) -> tuple[int, int]:
+    """(nodes, depth) of a composed document with every alias expanded, counted without
+    expanding (each node once, memoised): an alias bomb is refused before it is built."""
+    size: dict[int, int] = {}
+    depth: dict[int, int] = {}
+    visiting: set[int] = set()
+    stack = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        if id(node) in size:
+            continue
+        kids = [] if isinstance(node, yaml.ScalarNode) else \
+            [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else list(node.value)
+        if not done:
+            if id(node) in visiting:
+                raise ConfigError("recursive YAML alias")
+            visiting.add(id(node))
+            stack.append((node, True))
+            for k in kids:
+                if id(k) in visiting and id(k) not in size:
+                    raise ConfigError("recursive YAML alias")
+                if id(k) not in size:
+                    stack.append((k, False))
+            continue
+        visiting.discard(id(node))
+        size[id(node)] = min(1 + sum(size[id(k)] for k in kids), 1 << 62)
+        depth[id(node)] = 1 + max((depth[id(k)] for k in kids), default=0)
+    return size[id(root)], depth[id(root)]
+
+
+def _load_bounded(text: str):
+    """The YAML document, refusing alias bombs and absurd nesting (one line, not gigabytes)."""
+    loader = _UniqueKeyLoader(text)
+    try:
+        root = loader.get_single_node()
+        if root is None:
+            return None
+        nodes, depth = _expanded_size(root)
+        if nodes > MAX_YAML_NODES:
+            raise ConfigError(f"too large: {nodes} YAML nodes with its aliases expanded (at most {MAX_YAML_NODES})")
+        if depth > MAX_YAML_DEPTH:
+            raise ConfigError(f"nested too deeply ({depth} levels, at most {MAX_YAML_DEPTH})")
+        return loader.construct_document(root)
+    except RecursionError:
+        raise ConfigError(f"nested too deeply (at most {MAX_YAML_DEPTH} levels)") from None
+    finally:
+        loader.dispose()
+
+
+def _short(value: Any, n: int = 60) -> str:
+    """repr(value) cut to n characters: an error message stays one short line."""
+    text = repr(value) if not isinstance(value, (list, dict)) or len(value) < 100 else \
+        f"<{type(value).__name__} of {len(value)}>"
+    return text if len(text) <= n else text[:n - 3] + "..."
 
 
 def _read_yaml(path: Path) -> dict:
@@ -99,7 +159,7 @@ def _read_yaml(path: Path) -> dict:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read: {exc}") from None
     try:
-        doc = yaml.load(text, Loader=_UniqueKeyLoader)
+        doc = _load_bounded(text)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
     except yaml.YAMLError as exc:
@@ -136,7 +196,7 @@ def _merged_parameters(doc: dict, path: Path, node_name: str | None) -> dict:
     merged: dict = {}
     for key, section in doc.items():
         if not isinstance(key, str):
-            raise ConfigError(f"{path}: section name {key!r} is not a node name")
+            raise ConfigError(f"{path}: section name {_short(key)} is not a node name")
         applies = key.strip("/") in ("**", "") if fq is None else bool(_node_pattern(key).match(fq))
         if not applies:
             continue
@@ -149,23 +209,44 @@ def _merged_parameters(doc: dict, path: Path, node_name: str | None) -> dict:
 # --------------------------------------------------------------------------- validation
 
 
+# Plausible ranges of the physical quantities of a radar (README "Bad input"): a value outside
+# is a typo or a unit mistake (degrees for radians), refused rather than computed with.
+LIMITS = {"x": (-2e6, 2e6), "y": (-2e6, 2e6), "latitude": (-90.0, 90.0), "longitude": (-180.0, 180.0),
+          "altitude": (-500.0, 2e4), "sigma_range": (0.0, 5e3), "sigma_azimuth": (0.0, 0.05),
+          "rotation_period": (0.5, 120.0), "max_range": (0.0, 2e6)}
+MAX_INTEGER = 100_000  # plots_per_segment and any other count of a radar
+MAX_RADARS = 64
+RADAR_ID = re.compile(r"[!-~]{1,64}$")  # printable ASCII without spaces, at most 64 characters
+
+
+def _limited(src: str, key: str, v: float) -> float:
+    lo, hi = LIMITS[key.rsplit(".", 1)[-1]]
+    if math.isfinite(v) and not lo <= v <= hi:
+        raise ConfigError(f"{src}: {key}: {v:g} is outside the plausible range [{lo:g}, {hi:g}]")
+    return v
+
+
 def _number(src: str, key: str, value: Any, *, positive: bool, allow_inf: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{src}: {key}: expected a number, got {value!r}")
+        raise ConfigError(f"{src}: {key}: expected a number, got {_short(value)}")
+    if isinstance(value, int) and abs(value) > 1e300:
+        raise ConfigError(f"{src}: {key}: out of range, got {_short(value)}")
     v = float(value)
     if math.isnan(v) or (math.isinf(v) and not allow_inf):
-        raise ConfigError(f"{src}: {key}: must be finite, got {value!r}")
+        raise ConfigError(f"{src}: {key}: must be finite, got {_short(value)}")
     if positive and not v > 0:
-        raise ConfigError(f"{src}: {key}: must be positive, got {value!r}")
-    return v
+        raise ConfigError(f"{src}: {key}: must be positive, got {_short(value)}")
+    return _limited(src, key, v) if key.rsplit(".", 1)[-1] in LIMITS else v
 
 
 def _integer(src: str, key: str, value: Any, lo: int, hi: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"{src}: {key}: expected an integer, got {value!r}")
+        raise ConfigError(f"{src}: {key}: expected an integer, got {_short(value)}")
+    if hi is None and value > MAX_INTEGER:
+        raise ConfigError(f"{src}: {key}: must be at most {MAX_INTEGER}, got {_short(value, 30)}")
     if value < lo or (hi is not None and value > hi):
         bound = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
-        raise ConfigError(f"{src}: {key}: must be {bound}, got {value!r}")
+        raise ConfigError(f"{src}: {key}: must be {bound}, got {_short(value)}")
     return value
 
 
@@ -174,7 +255,13 @@ def _radar_ids(src: str, params: dict) -> list[str]:
     if ids is None:
         raise ConfigError(f"{src}: radar_ids: missing (the list of configured radars)")
     if not isinstance(ids, list) or not ids or not all(isinstance(i, str) and i for i in ids):
-        raise ConfigError(f"{src}: radar_ids: expected a non-empty list of names, got {ids!r}")
+        raise ConfigError(f"{src}: radar_ids: expected a non-empty list of names, got {_short(ids)}")
+    bad = [i for i in ids if not RADAR_ID.match(i)]
+    if bad:
+        raise ConfigError(f"{src}: radar_ids: {_short(bad[0], 40)}: a radar id is 1 to 64 printable ASCII "
+                          "characters without spaces")
+    if len(ids) > MAX_RADARS:
+        raise ConfigError(f"{src}: radar_ids: {len(ids)} radars, at most {MAX_RADARS}")
     dup = sorted({i for i in ids if ids.count(i) > 1})
     if dup:
         raise ConfigError(f"{src}: radar_ids: duplicate id {', '.join(dup)}")
@@ -186,7 +273,7 @@ def _origin(src: str, params: dict) -> tuple[float, float] | None:
     if origin is None:
         return None
     if not isinstance(origin, dict) or set(origin) - {"latitude", "longitude"}:
-        raise ConfigError(f"{src}: origin: expected {{latitude, longitude}} [deg], got {origin!r}")
+        raise ConfigError(f"{src}: origin: expected {{latitude, longitude}} [deg], got {_short(origin)}")
     lat = _number(src, "origin.latitude", origin.get("latitude"), positive=False)
     lon = _number(src, "origin.longitude", origin.get("longitude"), positive=False)
     if abs(lat) > 90 or abs(lon) > 180:
@@ -228,7 +315,7 @@ def project(latitude: float, longitude: float, origin: tuple[float, float]) -> t
 def _radar(src: str, rid: str, spec: Any, origin) -> tuple[Radar, float | None, tuple[int, int] | None]:
     key = f"radars.{rid}"
     if not isinstance(spec, dict):
-        raise ConfigError(f"{src}: {key}: expected a mapping of radar parameters, got {spec!r}")
+        raise ConfigError(f"{src}: {key}: expected a mapping of radar parameters, got {_short(spec)}")
     unknown = sorted(set(spec) - RADAR_KEYS)
     if unknown:
         raise ConfigError(f"{src}: {key}.{unknown[0]}: unknown key (known: {', '.join(sorted(RADAR_KEYS))})")
