@@ -47,6 +47,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dpi", type=int, default=150)
 
 
+# Limits of the picture (README "Bad input"): beyond them the figure takes gigabytes.
+MAX_MARGIN = 5e6          # [m]
+MAX_RESOLUTION = 1e6      # [m]
+DPI_RANGE = (10, 600)
+MAX_NODE_RADARS = 16e6    # grid nodes × radars: the per-radar arrays of one grid
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """ValueError (one line) on a margin, resolution, dpi or output path out of range."""
+    if not (math.isfinite(args.margin) and 0 <= args.margin <= MAX_MARGIN):
+        raise ValueError(f"--margin must be in [0, {MAX_MARGIN:g}] m, got {args.margin:g}")
+    if args.resolution is not None and not (math.isfinite(args.resolution) and 0 < args.resolution <= MAX_RESOLUTION):
+        raise ValueError(f"--resolution must be in (0, {MAX_RESOLUTION:g}] m, got {args.resolution:g}")
+    if not DPI_RANGE[0] <= args.dpi <= DPI_RANGE[1]:
+        raise ValueError(f"--dpi must be in [{DPI_RANGE[0]}, {DPI_RANGE[1]}], got {args.dpi}")
+    if Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out} is a directory; give the PNG file's path")
+
+
 def network_name(cfg, title_source: Path | str | None) -> str:
     name = cfg.parameters.get("network_name") if isinstance(cfg.parameters, dict) else None
     if name:
@@ -208,7 +227,7 @@ def render_accuracy_map(cfg, out: Path | str, title_source: Path | str | None = 
     ax.grid(True, color="white", lw=0.4, alpha=0.5)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi, bbox_inches="tight")
+    fig.savefig(out, dpi=dpi, bbox_inches="tight", format="png")  # at out exactly, whatever its suffix
     plt.close(fig)
     return out
 
@@ -216,11 +235,13 @@ def render_accuracy_map(cfg, out: Path | str, title_source: Path | str | None = 
 def run(args: argparse.Namespace) -> int:
     from ..io.config import load_config
 
+    check_arguments(args)
     cfg = load_config(args.config)
     bounds = parse_grid(args.grid) if args.grid else None
-    if args.resolution is not None and not (math.isfinite(args.resolution) and args.resolution > 0):
-        raise ValueError(f"--resolution must be > 0 m, got {args.resolution}")
     spec = grid_spec(cfg.network, bounds, args.margin, args.resolution)
+    if spec.nx * spec.ny * len(cfg.network) > MAX_NODE_RADARS:
+        raise ValueError(f"grid of {spec.nx}×{spec.ny} nodes for {len(cfg.network)} radars is too large "
+                         f"(nodes × radars at most {MAX_NODE_RADARS:.0e}): coarsen --resolution")
     path = render_accuracy_map(cfg, args.out, args.config, spec, args.units, args.title, args.dpi)
     print(f"wrote {path} ({spec.nx}×{spec.ny} nodes at {spec.resolution:g} m)")
     return 0

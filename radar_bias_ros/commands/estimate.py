@@ -128,6 +128,8 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
     finally:
         if writer is not None:
             writer.close()
+    if reader.stats.rejected_messages:  # counted with the plots' rejections, as the node counts them
+        core.count_rejected("undecodable_message", reader.stats.rejected_messages)
     result.decode_s = time.perf_counter() - start - result.estimate_s
     result.solution = core.solve()
     result.newest_time = core.newest_time
@@ -189,6 +191,11 @@ def run(args: argparse.Namespace) -> int:
     settings = estimator_settings(cfg.parameters, args.window)
     result = estimate_bag(args.bag, cfg.network, settings, out=args.out, overwrite=args.overwrite,
                           flush=not args.no_flush, progress=not args.quiet)
+    undecodable = result.statistics["rejected"].get("undecodable_message", 0)
+    if undecodable and not result.plots:
+        print(f"radar-bias estimate: error: no plot in {args.bag}: {undecodable} plot messages could not be "
+              "decoded", file=sys.stderr)
+        return 2
     for w in result.warnings:
         print(f"radar-bias estimate: warning: {w}", file=sys.stderr)
     if result.unknown_radars and args.json:

@@ -39,7 +39,9 @@ def run(args: argparse.Namespace) -> int:
     from ..io import asterix as ax
     from ..io.bag import BagWriter
     from ..io.config import load_config
+    from ..io.names import check_topic
 
+    check_topic(args.topic, "--topic")
     cfg = load_config(args.config)
     if not cfg.sources:
         raise UserError(f"{args.config}: no radar has an ASTERIX source (sac, sic)")

@@ -85,6 +85,10 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     from ..io.bag import BagWriter
+    from ..io.names import check_topic
+
+    for t in [*args.topics, args.estimate_topic]:
+        check_topic(t, "record")
 
     if not (math.isfinite(args.duration) and args.duration >= 0):
         raise ValueError(f"--duration must be a non-negative number of seconds, got {args.duration}")

@@ -21,6 +21,8 @@ import time
 import warnings
 from pathlib import Path
 
+from ..io.names import check_topic
+
 HELP = "publish the plots of a bag on their topics at a chosen rate (feeds a live bias_estimator)"
 NODE_NAME = "radar_bias_replay"
 
@@ -57,8 +59,12 @@ def topic_map(remaps: list[str], prefix: str):
 
     def name(topic: str) -> str:
         t = table.get(topic, table.get(topic.lstrip("/"), topic))
-        return prefix + (t if t.startswith("/") else "/" + t) if prefix else t
+        return check_topic(prefix + (t if t.startswith("/") else "/" + t) if prefix else t,
+                           f"replay of {topic[:60]}")
     return name
+
+
+MIN_RATE = 1e-3  # slower than this a replay would sleep for years (and time.sleep overflows)
 
 
 class Pacer:
@@ -66,8 +72,8 @@ class Pacer:
     start + max((L − L0)/rate, n / max_plot_rate) [s]; rate = inf means --fast."""
 
     def __init__(self, rate: float, max_plot_rate: float) -> None:
-        if not (rate > 0):
-            raise ValueError(f"--rate must be positive, got {rate}")
+        if not (rate >= MIN_RATE):
+            raise ValueError(f"--rate must be at least {MIN_RATE:g} (log seconds per wall second), got {rate:g}")
         if not (max_plot_rate > 0):
             raise ValueError(f"--max-plot-rate must be positive, got {max_plot_rate}")
         self.rate, self.max_plot_rate = rate, max_plot_rate

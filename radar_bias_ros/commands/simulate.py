@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.names import check_topic
+
 HELP = "write a synthetic scenario as a rosbag2 bag (mcap), with its ground truth"
 GROUND_TRUTH = "ground_truth.json"
 GROUND_TRUTH_FORMAT = "radar_bias_ros.ground_truth"
@@ -63,6 +65,8 @@ def _true_bias(args: argparse.Namespace, params: dict, m: int) -> np.ndarray:
             raise ValueError(f"--true-bias: expected {m} numbers in degrees, got {args.true_bias!r}") from None
         if len(deg) != m:
             raise ValueError(f"--true-bias: expected {m} values (one per radar), got {len(deg)}")
+        if not all(math.isfinite(d) and abs(d) <= MAX_BIAS_DEG for d in deg):
+            raise ValueError(f"--true-bias: each value must be within ±{MAX_BIAS_DEG:g}°, got {args.true_bias[:60]}")
         return np.radians(deg)
     value = params.get("true_azimuth_bias")
     if value is None:
@@ -71,6 +75,25 @@ def _true_bias(args: argparse.Namespace, params: dict, m: int) -> np.ndarray:
     if bias.shape != (m,):
         raise ValueError(f"synthetic_radars.true_azimuth_bias: expected {m} values [rad], got {len(bias)}")
     return bias
+
+
+# Limits of a simulation (README "Bad input"): beyond them a run takes hours or wrecks stamps.
+MAX_START = 4e9                # [s since the epoch] (year 2096; int64 nanoseconds end in 2262)
+MAX_DURATION = 7 * 86400.0     # [s]
+MAX_TARGETS = 10_000
+MAX_AIRCRAFT_SECONDS = 1e8     # aircraft × seconds of one run
+MAX_BIAS_DEG = 10.0            # true azimuth bias [deg]
+
+
+def _checked(what: str, value, low: float, high: float) -> float:
+    """value as a float in (low, high], or ValueError naming it."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a number, got {str(value)[:40]!r}") from None
+    if not (math.isfinite(v) and low < v <= high):
+        raise ValueError(f"{what} must be in ({low:g}, {high:g}], got {v:g}")
+    return v
 
 
 def _pick(cli, params: dict, key: str, default):
@@ -84,13 +107,17 @@ def build_scenario(args: argparse.Namespace):
 
     cfg = load_config(args.config, node_name="synthetic_radars")
     params = cfg.parameters
-    if not (math.isfinite(args.duration) and args.duration > 0):
-        raise ValueError(f"--duration must be a positive number of seconds, got {args.duration}")
     start = _pick(args.start_time, params, "start_time", DEFAULT_START)
-    start = float(start) if start and float(start) > 0 else DEFAULT_START
+    start = DEFAULT_START if start == 0 else _checked("start time", start, 0.0, MAX_START)
+    _checked("--duration", args.duration, 0.0, MAX_DURATION)
+    n_targets = _checked("number of aircraft", _pick(args.targets, params, "n_targets", 20), 0, MAX_TARGETS)
+    if n_targets * args.duration > MAX_AIRCRAFT_SECONDS:
+        raise ValueError(f"{n_targets} aircraft for {args.duration:g} s is more than {MAX_AIRCRAFT_SECONDS:.0e} "
+                         "aircraft-seconds: simulate less, or in pieces")
+    check_topic(args.topic, "--topic")
     scenario = Scenario(
         network=cfg.network, azimuth_bias=_true_bias(args, params, len(cfg.network)),
-        n_targets=int(_pick(args.targets, params, "n_targets", 20)), duration=float(args.duration),
+        n_targets=int(n_targets), duration=float(args.duration),
         turn_fraction=float(_pick(args.turn_fraction, params, "turn_fraction", 0.0)),
         detection_probability=float(_pick(args.detection_probability, params, "detection_probability", 1.0)),
         gross_error_probability=float(_pick(args.gross_error_probability, params, "gross_error_probability", 0.0)),

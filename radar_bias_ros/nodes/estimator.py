@@ -19,6 +19,7 @@ from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
 
 from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
 from ..io import cdr
+from ..io.names import check_topic
 from ..io.state import NotAStateFile, StateFile
 from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, checked_number, declare, declare_network, describe,
                      diagnostic, diagnostic_array, spin_node)
@@ -60,7 +61,7 @@ class BiasEstimatorNode(Node):
         self._resume()
         self.publisher = self.create_publisher(BiasEstimate, "bias_estimate", LATCHED_QOS)
         self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
-        topics = list(self.get_parameter("plot_topics").value)
+        topics = self._plot_topics()
         self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._on_plots, PLOT_QOS, raw=True)
                                for t in topics]
         self._dirty = False
@@ -101,6 +102,18 @@ class BiasEstimatorNode(Node):
         return EstimatorSettings.from_parameters({  # the check the command line makes too
             "window_length": window, "derotate": derotate, "max_time_jump": jump, "jump_confirm": confirm,
             **{f"segment.{n}": v for n, v in seg.items()}})
+
+    def _plot_topics(self) -> list[str]:
+        """plot_topics, each a valid topic name, none twice (a topic subscribed twice counts every
+        plot twice: the copies are rejected as duplicates and the estimate changes)."""
+        topics = [check_topic(t, "parameter plot_topics") for t in self.get_parameter("plot_topics").value]
+        if not topics:
+            raise ValueError("parameter plot_topics must name at least one topic")
+        resolved = [self.resolve_topic_name(t) for t in topics]
+        twice = sorted({r for r in resolved if resolved.count(r) > 1})
+        if twice:
+            raise ValueError(f"parameter plot_topics names {', '.join(twice)} more than once")
+        return topics
 
     def _refuse_unknown(self, prefix: str, known: set[str]) -> None:
         """A misspelt key under our own prefix must not be ignored silently."""
