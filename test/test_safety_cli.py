@@ -205,3 +205,124 @@ def test_distinct_target_ids_cannot_grow_memory_without_bound():
     # beyond the cap: the aircraft heard longest ago are evicted; new ones beyond it in one step refused
     assert stats["segments"]["evicted"] >= 2000 and stats["rejected"]["aircraft_limit"] >= 50_000, stats
     assert later < 1.5 * first + 5e6, (first, later)
+
+
+# --------------------------------------------------------------------------- item 7
+
+
+def _list_bomb(levels: int) -> str:
+    lines = ['a0: &a0 ["x","x","x","x","x","x","x","x","x"]']
+    lines += [f"a{i}: &a{i} [" + ",".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, levels + 1)]
+    return "/**:\n  ros__parameters:\n" + "".join(f"    {ln}\n" for ln in lines) + f"    radar_ids: *a{levels}\n"
+
+
+def _dict_bomb(levels: int) -> str:
+    lines = ["d0: &d0 {k: 1}"] + [f"d{i}: &d{i} {{a: *d{i - 1}, b: *d{i - 1}}}" for i in range(1, levels + 1)]
+    body = "".join(f"    {ln}\n" for ln in lines)
+    return (CONFIG.read_text() + "\n/**/bias_estimator:\n  ros__parameters:\n" + body
+            + f"    segment: *d{levels}\n/**/accuracy_server:\n  ros__parameters:\n" + body + f"    x: *d{levels}\n")
+
+
+@pytest.mark.parametrize("name", ["list", "dict", "recursive", "deep"])
+def test_yaml_bombs_are_refused_at_once_with_a_short_message(tmp_path, name):
+    text = {"list": _list_bomb(9), "dict": _dict_bomb(24), "recursive": "/**:\n  ros__parameters:\n    radar_ids: &r [*r]\n",
+            "deep": "/**:\n  ros__parameters:\n    radar_ids: " + "[" * 20000 + "]" * 20000 + "\n"}[name]
+    f = tmp_path / "bomb.yaml"
+    f.write_text(text)
+    one_line_error(cli("accuracy", "--config", f, "--at", "1,1", timeout=20))
+    one_line_error(cli("estimate", f, "--config", f, timeout=20))
+
+
+def test_accuracy_server_with_a_yaml_bomb_config_file_exits_2(tmp_path):
+    f = tmp_path / "bomb.yaml"
+    f.write_text(_list_bomb(9))
+    r = subprocess.run([str(Path(sys.prefix) / "bin" / "accuracy_server"), "--ros-args", "-p", f"config_file:={f}"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "too large" in r.stderr + r.stdout and "Traceback" not in r.stderr, r.stderr
+
+
+# --------------------------------------------------------------------------- items 8, 12, 14, 15
+
+
+def _edited(tmp_path: Path, old: str, new: str) -> Path:
+    text = CONFIG.read_text()
+    assert old in text
+    f = tmp_path / "edited.yaml"
+    f.write_text(text.replace(old, new, 1))
+    return f
+
+
+@pytest.mark.parametrize("old, new, says", [
+    ("plots_per_segment: 20", "plots_per_segment: 1" + "0" * 400, "plots_per_segment"),
+    ("rotation_period: 5.0", "rotation_period: 1.0e-9", "rotation_period"),
+    ("sigma_azimuth: 0.0014", "sigma_azimuth: 100.0", "sigma_azimuth"),
+    ("radar_ids: [", 'radar_ids: ["TOLMACHEVO_1X\u00e9", ', "radar id"),
+])
+def test_absurd_radar_quantities_are_refused(tmp_path, old, new, says):
+    one_line_error(cli("accuracy", "--config", _edited(tmp_path, old, new), "--at", "1,1"), says)
+
+
+def test_a_3000_radar_config_is_refused(tmp_path):
+    ids = [f"R{i}" for i in range(3000)]
+    f = tmp_path / "many.yaml"
+    f.write_text("/**:\n  ros__parameters:\n    radar_ids: [" + ",".join(ids) + "]\n    radars:\n" + "".join(
+        f"      {r}: {{x: {i * 100.0}, y: 0.0, sigma_range: 70.0, sigma_azimuth: 0.0014, rotation_period: 5.0, "
+        "plots_per_segment: 20}\n" for i, r in enumerate(ids)))
+    one_line_error(cli("accuracy-map", "--config", f, "--out", tmp_path / "m.png", timeout=60), "radars")
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--margin", "1e308"], "--margin"), (["--resolution", "1e300"], "--resolution"),
+    (["--dpi", "100000"], "--dpi"), (["--dpi", "2000"], "--dpi")])
+def test_accuracy_map_limits(tmp_path, args, says):
+    one_line_error(cli("accuracy-map", "--config", CONFIG, "--out", tmp_path / "m.png", *args), says)
+    assert not list(tmp_path.iterdir())
+
+
+def test_accuracy_map_writes_exactly_the_path_given(tmp_path):
+    r = cli("accuracy-map", "--config", CONFIG, "--out", tmp_path / "X", "--dpi", "20", "--resolution", "5000")
+    assert r.returncode == 0 and (tmp_path / "X").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["X"]
+    (tmp_path / "D").mkdir()
+    one_line_error(cli("accuracy-map", "--config", CONFIG, "--out", tmp_path / "D"), "directory")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["D", "X"]
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--start-time", "1e19"], "start time"), (["--start-time", "nan"], "start time"),
+    (["--targets", "10000000"], "aircraft"), (["--duration", "1e9"], "--duration"),
+    (["--true-bias", "1e6,0,0,0"], "--true-bias"), (["--topic", "bad topic!!"], "--topic")])
+def test_simulate_limits(tmp_path, args, says):
+    extra = [] if "--duration" in args else ["--duration", "60"]
+    one_line_error(cli("simulate", "--config", CONFIG, "--out", tmp_path / "bag", *extra, *args), says)
+    assert not (tmp_path / "bag").exists(), "nothing written"
+
+
+def test_config_limits_for_the_estimator(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text(CONFIG.read_text() + "\n/**/bias_estimator:\n  ros__parameters:\n    jump_confirm: .inf\n")
+    one_line_error(cli("estimate", tmp_path, "--config", f), "jump_confirm")
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--rate", "1e-300"], "--rate"), (["--topic-prefix", "/bad!!"], "topic name"),
+    (["--remap", "/radar_plots:=1abc"], "topic name")])
+def test_replay_limits(bag, args, says):
+    one_line_error(cli("replay", bag, "--wait-subscribers", "0", *args, timeout=60), says)
+
+
+def test_a_bag_of_only_undecodable_messages_is_an_error(tmp_path):
+    from radar_bias_ros.io import cdr
+    from radar_bias_ros.io.bag import BagWriter
+
+    with BagWriter(tmp_path / "bad") as w:
+        w.add_topic("/radar_plots", cdr.PLOT_ARRAY)
+        for k in range(200):
+            w.write("/radar_plots", int(1.8e18 + k * 1e9), b"\x00\x01\x00\x00" + bytes([7]) * 3, cdr.PLOT_ARRAY)
+    one_line_error(cli("estimate", tmp_path / "bad", "--config", CONFIG), "could not be decoded")
+
+
+def test_negative_coordinates_after_a_space(tmp_path):
+    a = cli("accuracy", "--config", CONFIG, "--at", "-5000,3000", "--at", "100,-2")
+    b = cli("accuracy", "--config", CONFIG, "--at=-5000,3000", "--at=100,-2")
+    assert a.returncode == 0 and a.stdout == b.stdout and "-5.000" in a.stdout, a.stderr
