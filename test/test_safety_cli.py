@@ -326,3 +326,41 @@ def test_negative_coordinates_after_a_space(tmp_path):
     a = cli("accuracy", "--config", CONFIG, "--at", "-5000,3000", "--at", "100,-2")
     b = cli("accuracy", "--config", CONFIG, "--at=-5000,3000", "--at=100,-2")
     assert a.returncode == 0 and a.stdout == b.stdout and "-5.000" in a.stdout, a.stderr
+
+
+# --------------------------------------------------------------------------- item 11
+
+
+def _plots(targets, radars=None):
+    from radar_bias_ros.io import cdr
+
+    n = len(targets)
+    radars = radars or ["TOLMACHEVO_1"] * n
+    return bytearray(cdr.encode_plot_array(np.arange(n, dtype=np.int64) * 10**9, np.array(radars),
+                                           np.array(targets), np.full(n, 1e4), np.ones(n)))
+
+
+@pytest.mark.parametrize("targets", [["AAAA"] * 4, ["AAAA", "BBBB", "CCCCC", "D"]])  # uniform / general path
+@pytest.mark.parametrize("plot", [1, 2, 3])
+def test_a_string_without_its_nul_is_refused_in_every_plot(targets, plot):
+    from radar_bias_ros.io import cdr
+
+    raw = _plots(targets)
+    at = [i for i in range(len(raw)) if raw.startswith(b"TOLMACHEVO_1\x00", i)][plot]
+    raw[at + 12] = ord("X")  # "TOLMACHEVO_1X": the terminator overwritten
+    with pytest.raises(cdr.CdrError, match="NUL"):
+        cdr.decode_plot_array(bytes(raw))
+
+
+@pytest.mark.parametrize("targets", [["AAAA", "BBBB", "CCCC"], ["AAAA", "BBBB", "CCCCC"]])
+def test_a_non_ascii_target_in_a_later_plot_is_decoded_like_the_first(targets):
+    from radar_bias_ros.io import cdr
+
+    raw = _plots(targets)
+    j = raw.find(b"BBBB")
+    raw[j:j + 4] = "ÉBB".encode("utf-8")  # four bytes, as before
+    cols = cdr.decode_plot_array(bytes(raw))
+    assert cols.target_id.tolist() == ["AAAA", "ÉBB", targets[2]]
+    raw[j:j + 2] = b"\xff\xfe"  # not UTF-8: the message is refused, as the first plot's would be
+    with pytest.raises(cdr.CdrError, match="UTF-8"):
+        cdr.decode_plot_array(bytes(raw))

@@ -547,9 +547,23 @@ def _strided(data, offset: int, count: int, stride: int, dtype) -> np.ndarray:
 
 
 def _strided_str(data, offset: int, count: int, stride: int, length: int) -> np.ndarray:
+    """Strings of `length` bytes (without NUL) at a stride; CdrError unless each is NUL-terminated."""
+    if np.any(_strided(data, offset + length, count, stride, "u1") != 0):
+        raise CdrError(f"RadarPlotArray: string without NUL terminator near byte {offset + length + 4}")
     if length == 0:
         return np.full(count, "", dtype="<U1")
-    return _strided(data, offset, count, stride, f"S{length}").astype(f"<U{length}")
+    return _text(_strided(data, offset, count, stride, f"S{length}"), length)
+
+
+def _text(raw: np.ndarray, length: int) -> np.ndarray:
+    """(N,) S<length> → str: ASCII at numpy speed, else UTF-8 one by one (as the sequential reader)."""
+    try:
+        return raw.astype(f"<U{length}")
+    except UnicodeDecodeError:
+        try:
+            return np.array([b.decode("utf-8") for b in raw.tolist()], dtype=f"<U{length}")
+        except UnicodeDecodeError:
+            raise CdrError("RadarPlotArray: string is not UTF-8") from None
 
 
 def _uniform_tail(r: _Reader, first: int, n: int, stride: int, lens: tuple[int, int, int]):
@@ -624,8 +638,12 @@ def _general_tail(r: _Reader, m: int):
                 out[sel] = ""
                 continue
             chars = raw[offsets[sel][:, None] + np.arange(length - 1)]
-            out[sel] = chars.copy().view(f"S{length - 1}").reshape(-1).astype(f"<U{length - 1}")
+            out[sel] = _text(chars.copy().view(f"S{length - 1}").reshape(-1), length - 1)
         return out
+
+    for offsets, lengths in ((starts + 12, lens[:, 0]), (o_radar + 4, lens[:, 1]), (o_target + 4, lens[:, 2])):
+        if np.any(raw[offsets + lengths - 1] != 0):
+            raise CdrError(f"{r.what}: string without NUL terminator")
 
     stamp = _stamp(gather(starts, "<i4"), gather(starts + 4, "<u4"))
     return (stamp, strings(starts + 12, lens[:, 0]), strings(o_radar + 4, lens[:, 1]),
