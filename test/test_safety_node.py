@@ -241,3 +241,75 @@ def test_the_command_line_and_the_node_refuse_the_same_settings(tmp_path, key, v
     r = subprocess.run([str(BIN / "radar-bias"), "estimate", str(sim), "--config", str(bad)],
                        capture_output=True, text=True)
     assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+# --------------------------------------------------------------------------- item 9
+
+
+def test_a_grid_cache_of_garbage_with_a_recomputed_hash_is_not_served(tmp_path):
+    """The cached grid's content is checked against eq. 8 at a few nodes before it is served."""
+    import numpy as np
+    import rclpy
+
+    from launch_utils import NodeProcess
+    from radar_bias_msgs.srv import GetGeometricAccuracy
+    from radar_bias_ros.core import closed_form
+    from radar_bias_ros.io import grid_cache
+    from radar_bias_ros.io.config import load_network
+    from radar_bias_ros.nodes.service import call_service
+
+    cache = tmp_path / "cache"
+    params = {"cache_dir": str(cache), "resolution": 5000.0}
+    first = NodeProcess("accuracy_server", [CONFIG], params=params, remaps={"__ns": "/gc"})
+    rclpy.init()
+    node = rclpy.create_node("cache_client")
+    try:
+        client = node.create_client(GetGeometricAccuracy, "/gc/get_geometric_accuracy")
+        call_service(node, client, GetGeometricAccuracy.Request(x=[0.0], y=[0.0]), timeout=60.0)
+        assert first.stop() == 0
+        (path,) = cache.glob("accuracy_grid_*.npz")
+        with np.load(path) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+        key = str(arrays.pop("_key"))
+        arrays.pop("_sha256")
+        arrays["per_radar"] = np.full_like(arrays["per_radar"], 1e-30)
+        arrays["accuracy"] = np.full_like(arrays["accuracy"], 4e-30)
+        grid_cache.save(path, arrays, key)  # garbage, but its content hash recomputed
+        again = NodeProcess("accuracy_server", [CONFIG], params=params, remaps={"__ns": "/gc"})
+        try:
+            res = call_service(node, client, GetGeometricAccuracy.Request(x=[100e3], y=[150e3]), timeout=60.0)
+            exact = closed_form.accuracy(load_network(CONFIG), np.array([[100e3, 150e3]]))[0][0]
+            assert res.success and abs(res.accuracy[0] / exact - 1) < 1e-2, (res.accuracy, exact)
+            assert "rebuilt (cache corrupt" in again.output()
+        finally:
+            again.stop()
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        first.stop()
+
+
+def test_a_grid_cache_zip_bomb_is_refused_unread(tmp_path):
+    import tracemalloc
+    import zipfile
+
+    from radar_bias_ros.core.accuracy_grid import GridSpec, grid_key
+    from radar_bias_ros.io import grid_cache
+    from radar_bias_ros.io.config import load_network
+
+    net = load_network(CONFIG)
+    spec = GridSpec(-50e3, 50e3, -50e3, 50e3, 5000.0)
+    key = grid_key(net, spec, None)
+    path = grid_cache.cache_path(tmp_path, key)
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+        with z.open("per_radar.npy", "w", force_zip64=True) as f:
+            zeros = b"\0" * (16 << 20)
+            for _ in range(32):  # 512 MiB of zeros in a few hundred KB
+                f.write(zeros)
+    assert path.stat().st_size < 5_000_000
+    tracemalloc.start()
+    grid, status = grid_cache.load_or_build_grid(net, spec, tmp_path)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert "rebuilt (cache corrupt: unpacks to" in status and peak < 100e6, (status, peak)
+    assert grid.per_radar.shape == (spec.ny, spec.nx, len(net))

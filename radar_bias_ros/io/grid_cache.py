@@ -12,6 +12,7 @@ import hashlib
 import os
 import tempfile
 import time
+import zipfile
 from pathlib import Path
 from typing import Callable
 
@@ -58,11 +59,27 @@ def save(path: str | os.PathLike, arrays: dict[str, np.ndarray], key: str) -> No
         raise
 
 
-def load(path: str | os.PathLike, key: str) -> dict[str, np.ndarray]:
-    """Arrays stored at path for key. FileNotFoundError if absent, CacheCorrupt if untrustworthy."""
+def _check_sizes(path: Path, max_bytes: int | None) -> None:
+    """CacheCorrupt when the zip's entries unpack to more than max_bytes (a zip bomb): checked
+    on the declared sizes, which the zip reader then holds every entry to."""
+    if max_bytes is None:
+        return
+    try:
+        with zipfile.ZipFile(path) as z:
+            total = sum(i.file_size for i in z.infolist())
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise CacheCorrupt(f"unreadable ({type(exc).__name__})") from None
+    if total > max_bytes:
+        raise CacheCorrupt(f"unpacks to {total} bytes, more than the {max_bytes} a grid of these inputs needs")
+
+
+def load(path: str | os.PathLike, key: str, max_bytes: int | None = None) -> dict[str, np.ndarray]:
+    """Arrays stored at path for key. FileNotFoundError if absent, CacheCorrupt if untrustworthy
+    (or, given max_bytes, when it would unpack to more than that)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(path)
+    _check_sizes(path, max_bytes)
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {name: npz[name] for name in npz.files}
@@ -76,6 +93,35 @@ def load(path: str | os.PathLike, key: str) -> dict[str, np.ndarray]:
     if str(stored_hash) != content_sha256(arrays):
         raise CacheCorrupt("content hash mismatch")
     return arrays
+
+
+SPOT_CELLS = 16       # nodes of a cached grid checked against eq. 8 before it is served
+SPOT_RTOL = 1e-9      # node values are eq. 8 evaluated exactly: only rounding may differ
+
+
+def _expected_bytes(network: Network, spec: GridSpec) -> int:
+    """A generous bound on the unpacked size of a cached grid of these inputs [bytes]."""
+    return 2 * 8 * spec.nx * spec.ny * (len(network) + 2) + (1 << 20)
+
+
+def spot_check(grid: AccuracyGrid, network: Network, plots_per_segment=None) -> None:
+    """CacheCorrupt unless SPOT_CELLS nodes spread over the grid hold J_k of eq. 8 (closed form)
+    at those nodes: a file whose hash was recomputed over garbage is not served."""
+    from ..core.closed_form import accuracy
+
+    spec = grid.spec
+    idx = np.unique(np.linspace(0, spec.nx * spec.ny - 1, SPOT_CELLS).astype(np.int64))
+    iy, ix = np.divmod(idx, spec.nx)
+    points = np.column_stack((spec.x[ix], spec.y[iy]))
+    _, exact = accuracy(network, points, plots_per_segment)
+    stored = grid.per_radar[iy, ix]
+    same_inf = np.isinf(exact) == np.isinf(stored)
+    finite = np.isfinite(exact) & np.isfinite(stored)
+    close = np.isclose(stored[finite], exact[finite], rtol=SPOT_RTOL, atol=0.0)
+    total = np.isclose(grid.accuracy[iy, ix], stored.sum(axis=1), rtol=SPOT_RTOL, atol=0.0) | \
+        (np.isinf(grid.accuracy[iy, ix]) & np.isinf(stored).any(axis=1))
+    if not (same_inf.all() and close.all() and total.all()):
+        raise CacheCorrupt("content differs from eq. 8 at spot-checked nodes")
 
 
 def load_or_build_grid(network: Network, spec: GridSpec, cache_dir: str | os.PathLike | None,
@@ -94,7 +140,9 @@ def load_or_build_grid(network: Network, spec: GridSpec, cache_dir: str | os.Pat
     prefix = "built"
     if path is not None:
         try:
-            return AccuracyGrid.from_arrays(load(path, key)), f"cache hit {path}"
+            grid = AccuracyGrid.from_arrays(load(path, key, _expected_bytes(network, spec)))
+            spot_check(grid, network, plots_per_segment)
+            return grid, f"cache hit {path}"
         except FileNotFoundError:
             pass
         except (CacheCorrupt, ValueError, KeyError) as exc:
