@@ -364,3 +364,34 @@ def test_a_non_ascii_target_in_a_later_plot_is_decoded_like_the_first(targets):
     raw[j:j + 2] = b"\xff\xfe"  # not UTF-8: the message is refused, as the first plot's would be
     with pytest.raises(cdr.CdrError, match="UTF-8"):
         cdr.decode_plot_array(bytes(raw))
+
+
+# --------------------------------------------------------------------------- item 12 (plots)
+
+
+def test_absurd_plot_ranges_are_rejected_and_counted():
+    from radar_bias_ros.core.validation import validate_plots
+    from radar_bias_ros.io.config import load_network
+
+    net = load_network(CONFIG)
+    rng = np.array([5e4, 1e12, 1e300, 2.5e6, 1.9e6])
+    plots, rejected = validate_plots(net, np.full(5, 1.8e9), np.full(5, net.radar_ids[0]), np.full(5, "T"),
+                                     rng, np.ones(5))
+    assert plots.range.tolist() == [5e4, 1.9e6] and rejected == {"bad_range": 3}
+
+
+# --------------------------------------------------------------------------- item 13
+
+
+def test_one_bad_pcap_timestamp_is_skipped_and_counted(tmp_path):
+    asterix = pytest.importorskip("asterix")
+    data = bytearray(Path(asterix.get_sample_file("cat_034_048.pcap")).read_bytes())
+    offsets, off = [], 24
+    while off + 16 <= len(data):
+        offsets.append(off)
+        off += 16 + struct.unpack_from("<I", data, off + 8)[0]
+    struct.pack_into("<I", data, offsets[len(offsets) // 2], 0xFFFFFFFF)  # one packet of 100: year 2106
+    pcap = tmp_path / "bad.pcap"
+    pcap.write_bytes(bytes(data))
+    r = cli("import-asterix", pcap, "--config", ROOT / "config" / "asterix_sample.yaml", "--out", tmp_path / "bag")
+    assert r.returncode == 0 and "bad_timestamp 1" in r.stdout, r.stderr

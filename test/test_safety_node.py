@@ -293,6 +293,8 @@ def test_a_grid_cache_zip_bomb_is_refused_unread(tmp_path):
     import tracemalloc
     import zipfile
 
+    import numpy as np
+
     from radar_bias_ros.core.accuracy_grid import GridSpec, grid_key
     from radar_bias_ros.io import grid_cache
     from radar_bias_ros.io.config import load_network
@@ -303,6 +305,7 @@ def test_a_grid_cache_zip_bomb_is_refused_unread(tmp_path):
     path = grid_cache.cache_path(tmp_path, key)
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
         with z.open("per_radar.npy", "w", force_zip64=True) as f:
+            np.lib.format.write_array_header_1_0(f, {"descr": "<f8", "fortran_order": False, "shape": (64 << 20,)})
             zeros = b"\0" * (16 << 20)
             for _ in range(32):  # 512 MiB of zeros in a few hundred KB
                 f.write(zeros)

@@ -14,6 +14,7 @@ from .network import Network
 from .plots import PlotBatch
 
 TWO_PI = 2.0 * np.pi
+MAX_PLOT_RANGE = 2e6  # [m]: beyond any surveillance radar (and r² of 1e12 m overflows the fit)
 
 
 def validate_plots(network: Network, time: np.ndarray, radar_id: np.ndarray, target: np.ndarray,
@@ -22,14 +23,14 @@ def validate_plots(network: Network, time: np.ndarray, radar_id: np.ndarray, tar
 
     time [s], range [m], azimuth [rad] are (N,) floats; radar_id and target (N,) strings.
     Rejection reasons: ``unknown_radar``, ``non_finite`` (NaN/inf in time, range or azimuth),
-    ``bad_range`` (range <= 0), ``bad_azimuth`` (outside [0, 2π)), ``no_target`` (empty target_id).
+    ``bad_range`` (range <= 0 or above MAX_PLOT_RANGE), ``bad_azimuth`` (outside [0, 2π)), ``no_target`` (empty target_id).
     Returns the accepted plots (input order kept) and a Counter of rejections by reason.
     """
     time, range_, azimuth = (np.asarray(a, dtype=float) for a in (time, range_, azimuth))
     radar = network.indices(radar_id)
     target = np.asarray(target)
     with np.errstate(invalid="ignore"):  # the usual message is clean: one pass decides it
-        clean = ((radar >= 0) & np.isfinite(time) & (range_ > 0) & (range_ < np.inf) & (azimuth >= 0)
+        clean = ((radar >= 0) & np.isfinite(time) & (range_ > 0) & (range_ <= MAX_PLOT_RANGE) & (azimuth >= 0)
                  & (azimuth < TWO_PI)
                  & (target != "")).all() if target.size else True
     if clean:
@@ -40,7 +41,7 @@ def validate_plots(network: Network, time: np.ndarray, radar_id: np.ndarray, tar
         "no_target": target == "" if target.size else np.zeros(0, bool),
     }
     with np.errstate(invalid="ignore"):
-        checks["bad_range"] = ~checks["non_finite"] & ~(range_ > 0)
+        checks["bad_range"] = ~checks["non_finite"] & ~((range_ > 0) & (range_ <= MAX_PLOT_RANGE))
         checks["bad_azimuth"] = ~checks["non_finite"] & ~((azimuth >= 0) & (azimuth < TWO_PI))
     rejected = Counter()
     bad = np.zeros(time.shape, dtype=bool)

@@ -102,10 +102,14 @@ def pcap_first_time(path: str | Path) -> float | None:
     return None
 
 
+MAX_CAPTURE_TIME = 2.0 ** 31 - 1  # [POSIX s]: a ROS stamp has int32 seconds (2038)
+
+
 def read_pcap(path: str | Path, counts: Counter | None = None) -> Iterator[Datagram]:
     """UDP payloads of a classic pcap (Ethernet ± VLAN, Linux SLL/SLL2, raw IP, BSD loopback).
 
-    Frames without UDP and IP fragments are counted (``not_udp``, ``ip_fragment``).
+    Frames without UDP and IP fragments are counted (``not_udp``, ``ip_fragment``), and so are
+    packets whose capture time is not a plausible stamp (``bad_timestamp``: not in (0, 2^31) s).
     """
     counts = Counter() if counts is None else counts
     data = Path(path).read_bytes()
@@ -125,7 +129,11 @@ def read_pcap(path: str | Path, counts: Counter | None = None) -> Iterator[Datag
             counts[parsed] += 1
             continue
         dst, port, payload = parsed
-        yield Datagram(payload, sec + frac * tick, dst, port)
+        capture = sec + frac * tick
+        if not 0 < capture < MAX_CAPTURE_TIME:  # a damaged packet header: skip it, count it
+            counts["bad_timestamp"] += 1
+            continue
+        yield Datagram(payload, capture, dst, port)
 
 
 def _udp_of_frame(frame: bytes, linktype: int):
