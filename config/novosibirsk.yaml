@@ -77,8 +77,9 @@
     # close (at most every min_publish_interval). Changeable at run time.
     publish_period: 1.0
     min_publish_interval: 0.05
-    # JSON file keeping the closed segments across restarts ('' = none). A corrupt file is
-    # reported and renamed *.corrupt-<time>, never trusted.
+    # JSON file keeping the closed segments across restarts ('' = none). A corrupt state file
+    # of ours is reported and renamed *.corrupt-<time>, never trusted; any other existing path
+    # (a directory, another file) stops the node and is never touched.
     state_file: ""
     # A plot stamped more than max_time_jump [s] ahead of the newest is rejected as a bogus
     # stamp (it would expire the window and make its aircraft's next plots look out of
