@@ -102,6 +102,9 @@ def main() -> int:
             if time.monotonic() > deadline or not server.alive():
                 print(server.output(), file=sys.stderr)
                 raise SystemExit("accuracy_server did not come up")
+        from radar_bias_ros.nodes.service import call_service  # the first call, robust to DDS's race
+        call_service(node, client, GetGeometricAccuracy.Request(x=[0.0], y=[0.0]), 30.0,
+                     spin=lambda t: executor.spin_once(timeout_sec=t))
         rng = np.random.default_rng(0)
         x = rng.uniform(-100e3, 325e3, args.points)
         y = rng.uniform(-100e3, 480e3, args.points)
