@@ -316,3 +316,45 @@ def test_a_grid_cache_zip_bomb_is_refused_unread(tmp_path):
     tracemalloc.stop()
     assert "rebuilt (cache corrupt: unpacks to" in status and peak < 100e6, (status, peak)
     assert grid.per_radar.shape == (spec.ny, spec.nx, len(net))
+
+
+# --------------------------------------------------------------------------- item 3 (node)
+
+
+def test_the_node_caps_the_aircraft_it_follows_and_counts_evictions_on_diagnostics():
+    import numpy as np
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from launch_utils import NodeProcess, wait_for
+    from radar_bias_msgs.msg import RadarPlotArray
+    from radar_bias_ros.io import cdr
+    from radar_bias_ros.nodes.common import PLOT_QOS
+
+    est = NodeProcess("bias_estimator", [CONFIG], params={"segment.max_aircraft": 50})
+    rclpy.init()
+    node = rclpy.create_node("aircraft_flood")
+    seen: dict = {}
+
+    def on_diag(msg):
+        for s in msg.status:
+            if s.name == "bias_estimator: segments":
+                seen.update({kv.key: kv.value for kv in s.values})
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    pub = node.create_publisher(RadarPlotArray, "radar_plots", PLOT_QOS)
+    spin = lambda t: rclpy.spin_once(node, timeout_sec=t)  # noqa: E731
+    try:
+        wait_for(lambda: pub.get_subscription_count() > 0, 30, spin, "the estimator's subscription", [est])
+        for k in range(80):  # 20 new aircraft a second for 80 s of plot time
+            n = 20
+            t = np.full(n, 1.8e9 + k)
+            pub.publish(cdr.encode_plot_array(cdr.seconds_to_ns(t), np.full(n, "TOLMACHEVO_1"),
+                                              np.array([f"F{k}_{i}" for i in range(n)]), np.full(n, 5e4),
+                                              np.full(n, 1.0)))
+            spin(0.01)
+        wait_for(lambda: int(seen.get("closed.evicted", 0)) > 0 and int(seen.get("open", 99)) <= 50, 30, spin,
+                 "evictions on /diagnostics", [est])
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        est.stop()
