@@ -358,3 +358,9 @@ def test_the_node_caps_the_aircraft_it_follows_and_counts_evictions_on_diagnosti
         node.destroy_node()
         rclpy.try_shutdown()
         est.stop()
+
+
+def test_accuracy_server_refuses_a_p_of_the_wrong_type():
+    proc = subprocess.run([str(BIN / "accuracy_server"), "--ros-args", "--params-file", str(CONFIG),
+                           "-p", "resolution:=abc", "-p", "cache_dir:=''"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "-p resolution:=abc not applied" in proc.stderr + proc.stdout, proc.stderr

@@ -288,6 +288,8 @@ class Segmenter:
         room for the new ones of this step; reject the plots of new ones beyond that."""
         cap = self.config.max_aircraft
         uniq = np.unique(plots.target)
+        if len(self._slots) + len(uniq) <= cap:  # the usual case: nothing to count
+            return plots
         new = [t for t in uniq.tolist() if t not in self._slots]
         excess = len(self._slots) + len(new) - cap
         if excess <= 0:
