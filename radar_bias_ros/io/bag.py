@@ -9,9 +9,11 @@ offered_qos_profiles (YAML string) and topic_type_hash (RIHS01), chunked and com
 Reading (open_bag → BagReader): a bag directory (metadata.yaml or not; a split bag
 x_0.mcap, x_1.mcap, … read in order as one stream) or a bare .mcap file. Plots come from every
 channel whose schema is radar_bias_msgs/msg/RadarPlotArray or RadarPlot, in log-time order,
-decoded by io.cdr into columns. The reader parses MCAP records itself (a streaming pass, no
-per-message objects) so that a truncated or damaged file still yields every message before
-the damage, followed by a BagWarning saying how many messages were read and where it broke.
+decoded by io.cdr into columns. MCAP records are read by the mcap library's StreamReader (one
+streaming pass) over a stream that never reads past the end of the file, so a truncated or
+damaged file, even one claiming a record of 2^64 bytes, still yields every message before the
+damage, followed by a BagWarning saying how many messages were read and where it broke. A
+chunk unpacks to at most MAX_CHUNK_BYTES and to no more than it declares (decompression bombs).
 """
 
 from __future__ import annotations
