@@ -107,6 +107,8 @@
       min_radars: 2             # radars a segment needs (one radar cannot see its own bias)
       reorder_window: 15.0      # plots wait this long [s] so batches of different radars interleave in order
       release_step: 5.0         # held plots are processed on a fixed 5 s grid (deterministic)
+      max_aircraft: 10000       # most aircraft followed at once (memory bound); beyond it the one heard
+                                # longest ago is evicted (closed.evicted on /diagnostics)
 
     # ---- synthetic_radars ----------------------------------------------------------------
     # True biases λ_k [rad] to simulate, in radar_ids order (0.3°, −0.2°, 0.25°, −0.35°).
