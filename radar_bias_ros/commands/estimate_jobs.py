@@ -85,6 +85,8 @@ def run_share(bag: Path, network, settings, fixed: dict, share: int, jobs: int, 
             feed()
     if flush:
         core.flush()
+    if reader.stats.rejected_messages:  # as estimate_bag counts them
+        core.count_rejected("undecodable_message", reader.stats.rejected_messages)
     return {**core.share_result(), **counts, "warnings": list(reader.warnings), "unknown_radars": unknown}
 
 
