@@ -118,11 +118,11 @@ def _tree_rss(pid: int) -> int:
     return total
 
 
-def run_process(exe: list[str], bag: Path, jobs: int | None) -> tuple[float, float, int, dict]:
+def run_process(exe: list[str], bag: Path, jobs: int | None, config: Path = CONFIG) -> tuple[float, float, int, dict]:
     """(wall s, CPU s of the process tree, peak tree RSS bytes, JSON result) of one
     `radar-bias estimate` process. CPU time (user + sys, the workers' included: wait4 of a
     process counts its waited-for children) is the fair figure on a shared machine."""
-    cmd = exe + ["estimate", str(bag), "--config", str(CONFIG), "--json", "--quiet"]
+    cmd = exe + ["estimate", str(bag), "--config", str(config), "--json", "--quiet"]
     if jobs is not None:
         cmd += ["--jobs", str(jobs)]
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
@@ -143,11 +143,11 @@ def run_process(exe: list[str], bag: Path, jobs: int | None) -> tuple[float, flo
         return wall, usage.ru_utime + usage.ru_stime, peak, json.loads(out.read())
 
 
-def profile(bag: Path, top: int = 25) -> None:
+def profile(bag: Path, config: Path = CONFIG, top: int = 25) -> None:
     from radar_bias_ros.commands.estimate import estimate_bag, estimator_settings
     from radar_bias_ros.io.config import load_config
 
-    cfg = load_config(CONFIG, node_name="bias_estimator")
+    cfg = load_config(config, node_name="bias_estimator")
     prof = cProfile.Profile()
     prof.enable()
     res = estimate_bag(bag, cfg.network, estimator_settings(cfg.parameters), progress=False)
@@ -175,6 +175,7 @@ def main() -> None:
     variants = args.variants.split(",")
     bags = make_bags(args.targets, args.duration, variants)
     exe = [str(args.venv / "bin" / "radar-bias")]
+    config = CONFIG if args.src is None else args.src.resolve() / "config" / "novosibirsk.yaml"  # its own keys
     if args.src is not None:
         exe = [str(args.venv / "bin" / "python"), "-c", "import sys; sys.path.insert(0, sys.argv.pop(1)); "
                "from radar_bias_ros.cli import main; sys.exit(main())", str(args.src.resolve())]
@@ -188,7 +189,7 @@ def main() -> None:
               f"{size / 1e6:.0f} MB", flush=True)
         base = None
         for j in [int(x) for x in args.jobs.split(",")]:
-            wall, cpu, peak, doc = run_process(exe, bags[v], j or None)
+            wall, cpu, peak, doc = run_process(exe, bags[v], j or None, config)
             rate = meta["plots"] / wall
             base = base or wall
             note = "" if j <= 1 else f", {base / wall:.2f}× the first in wall time"
@@ -198,7 +199,7 @@ def main() -> None:
                   f"{note}; λ̂ [mrad] {', '.join(f'{x * 1e3:+.4f}' for x in doc['azimuth_bias'])}, "
                   f"{doc.get('segment_count')} segments", flush=True)
     if args.profile:
-        profile(bags[variants[0]])
+        profile(bags[variants[0]], config)
 
 
 if __name__ == "__main__":
