@@ -25,6 +25,7 @@ exceeds 5 s), so the time-jump guard sees it as before.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
 import time
@@ -111,9 +112,10 @@ def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = 
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
     start = time.perf_counter()
-    # spawn: fresh workers (fork of a process with BLAS threads may deadlock); one pool, both passes
-    pool = multiprocessing.get_context("spawn").Pool(jobs) if jobs > 1 else None
-    try:
+    # spawn: fresh workers (fork of a process with BLAS threads may deadlock); one pool for both
+    # passes, terminated on the way out (also on Ctrl-C: no worker outlives the command)
+    with contextlib.ExitStack() as stack:
+        pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(jobs)) if jobs > 1 else None
         fixed: dict = {}  # the segmenter's own reference (none: about λ = 0, the paper's model)
         passes = 1
         if settings.derotate:  # the linearisation point: λ̂ of the log's first FIRST_PASS_SPAN about 0
@@ -122,10 +124,6 @@ def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = 
             fixed = linearisation_point(first)
             passes = 2
         shares = _pass(pool, Path(bag), network, settings, fixed, jobs, flush)
-    finally:
-        if pool is not None:
-            pool.close()
-            pool.join()
     est, stats = combine(network, settings, shares)
     stats["passes"] = passes
     stats["linearised_about"] = {k: np.asarray(v).tolist() for k, v in fixed.items()}
