@@ -367,6 +367,32 @@ def _records(stream: _Bounded, base: int, skip_magic: bool) -> Iterator[tuple[in
         raise _Damage(offset, cut if stream.short else f"malformed record ({type(exc).__name__})") from None
 
 
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
+OP_MESSAGE = 5
+
+
+def _message_records(records: bytes) -> list | None:
+    """[(log_time, channel_id, data)] of a decompressed chunk that holds only Message records,
+    each length within the chunk and the last ending at its end; None for anything else (other
+    record kinds, a bad length), which the mcap library's reader then decides. One struct call
+    per message instead of the library's per-field reads: the chunk's messages in one pass."""
+    out, pos, end = [], 0, len(records)
+    head, msg = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    try:
+        while pos < end:
+            op, length = head(records, pos)
+            body = pos + 9
+            if op != OP_MESSAGE or length < 22 or body + length > end:
+                return None
+            channel, _, log_time, _ = msg(records, body)
+            out.append((log_time, channel, records[body + 22:body + length]))
+            pos = body + length
+    except struct.error:
+        return None
+    return out
+
+
 class _FileScan:
     """One streaming pass over an MCAP file: schemas, channels and raw messages in file order,
     records read by the mcap library's StreamReader; a damaged record ends the pass (damage),
@@ -399,6 +425,10 @@ class _FileScan:
             raise _Damage(offset, f"chunk does not decompress ({str(exc)[:80]})") from None
         if not partial and chunk.uncompressed_crc and zlib.crc32(records) != chunk.uncompressed_crc:
             raise _Damage(offset, "chunk CRC mismatch")
+        fast = _message_records(records)
+        if fast is not None:
+            out += fast
+            return
         try:
             for _, record in _records(_Bounded(io.BytesIO(records), len(records)), 0, skip_magic=True):
                 self._record(record, out)
