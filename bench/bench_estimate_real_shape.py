@@ -56,16 +56,16 @@ def _cuts(n: int, lo: int, hi: int, rng: np.random.Generator) -> np.ndarray:
 
 def make_bags(targets: int, duration: float, variants: list[str]) -> dict[str, Path]:
     """Simulate once, write one bag per variant (skipped when cached); returns variant → bag dir."""
+    key = f"v{CACHE_VERSION}_t{targets}_d{duration:g}"
+    bags = {v: CACHE / f"{key}_{v}" for v in variants}
+    todo = [v for v in variants if not (bags[v] / "done.json").is_file()]
+    if not todo:
+        return bags  # nothing imported: --profile then profiles the --src checkout
     from radar_bias_ros.commands import simulate as sim
     from radar_bias_ros.core.simulator import Simulator
     from radar_bias_ros.io import cdr
     from radar_bias_ros.io.bag import BagWriter
 
-    key = f"v{CACHE_VERSION}_t{targets}_d{duration:g}"
-    bags = {v: CACHE / f"{key}_{v}" for v in variants}
-    todo = [v for v in variants if not (bags[v] / "done.json").is_file()]
-    if not todo:
-        return bags
     args = argparse.Namespace(config=CONFIG, duration=duration, seed=7, targets=targets, turn_fraction=0.2,
                               true_bias="0.1,-0.2,0.3,-0.05", detection_probability=0.95,
                               gross_error_probability=0.001, start_time=None, sectors=None)
@@ -154,7 +154,9 @@ def profile(bag: Path, config: Path = CONFIG, top: int = 25) -> None:
     prof.disable()
     s = io.StringIO()
     st = pstats.Stats(prof, stream=s)
-    print(f"profile of estimate_bag on {bag.name}: {res.plots:,} plots, total {st.total_tt:.2f} s "
+    import radar_bias_ros
+
+    print(f"profile of estimate_bag ({Path(radar_bias_ros.__file__).parent}) on {bag.name}: {res.plots:,} plots, total {st.total_tt:.2f} s "
           f"(decode {res.decode_s:.2f} s, estimator {res.estimate_s:.2f} s); by own time:")
     st.sort_stats("tottime").print_stats(top)
     print("\n".join(s.getvalue().splitlines()[6:]))
