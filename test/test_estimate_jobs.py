@@ -17,7 +17,7 @@ from radar_bias_ros.cli import main
 from radar_bias_ros.commands.estimate import estimator_settings
 from radar_bias_ros.commands.estimate_jobs import estimate_bag_jobs
 from radar_bias_ros.core.estimator import OnlineEstimator
-from radar_bias_ros.core.partition import ShareEstimator, fixed_settings, share_of
+from radar_bias_ros.core.partition import BackEstimator, FrontEstimator, fixed_settings, share_of
 from radar_bias_ros.io.bag import open_bag
 from radar_bias_ros.io.config import load_config
 
@@ -75,28 +75,30 @@ def test_any_number_of_jobs_gives_the_result_of_one(bag, cfg, one):
 
 def test_shares_together_are_the_single_estimator(bag, cfg):
     """The partition machinery alone changes nothing: a plain OnlineEstimator (de-rotation off,
-    the same fixed λ_ref), fed message by message, holds exactly the shares' segments."""
+    the same fixed λ_ref), fed message by message, holds exactly the segments of three shares
+    fed by one front."""
     base = estimator_settings(cfg.parameters)
     settings = fixed_settings(replace(base, segmenter=replace(base.segmenter,
                                                               reference_bias=np.radians([0.1, -0.2, 0.3, -0.05]))))
     plain = OnlineEstimator(cfg.network, settings)
-    shares = [ShareEstimator(cfg.network, settings, j, 3) for j in range(3)]
+    backs = [BackEstimator(cfg.network, settings) for _ in range(3)]
+    front = FrontEstimator(cfg.network, settings, 3, lambda j, plots, clock: backs[j].add_share(plots, clock))
     for m in open_bag(bag).plot_messages():
         cols = (m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range, m.plots.azimuth)
         plain.add_columns(*cols)
-        for s in shares:
-            s.add_columns(*cols)
+        front.add_columns(*cols)
     plain.flush()
-    for s in shares:
-        s.flush()
+    for b in backs:
+        b.flush()
 
     def key(seg):
         return (seg.t_start, seg.t_end, tuple(seg.plot_count), seg.information.tobytes(), seg.vector.tobytes())
 
-    ours = sorted(key(g) for s in shares for g in s.window.segments)
+    ours = sorted(key(g) for b in backs for g in b.window.segments)
     assert ours == sorted(key(g) for g in plain.window.segments) and len(ours) > 100
-    assert all(s.accepted == plain.accepted and s.rejected == plain.rejected for s in shares)
-    assert sum((Counter(s.segmenter.stats) for s in shares), Counter()) == plain.segmenter.stats
+    assert all(len(b.window.segments) > 20 for b in backs)
+    assert front.accepted == plain.accepted and front.rejected == plain.rejected
+    assert sum((Counter(b.segmenter.stats) for b in backs), Counter()) == plain.segmenter.stats
 
 
 def test_share_of_is_stable_and_covers_every_share():

@@ -1,9 +1,11 @@
 """`radar-bias estimate BAG --jobs N`: the offline estimate partitioned over aircraft, N processes.
 
-Each process reads the whole log (streamed: memory does not grow with its length) and
-segments one share of the aircraft (core.partition: the partition is exact); the parent adds
-the shares' segments with correctly rounded sums. So the result is the same for every N, to
-rounding of the per-segment arithmetic (tests: within 1e-9 relative of --jobs 1).
+This process reads the log once (streamed), validates and guards every plot and keeps the
+stream's clock (core.partition.FrontEstimator); N worker processes each segment one share
+of the aircraft (BackEstimator), fed through pipes (a full pipe blocks the reader, so memory
+stays bounded whatever the log's length); the shares' segments are then added with correctly
+rounded sums. The partition is exact, so the result is the same for every N (tests: within
+1e-9 relative of --jobs 1; in practice bit for bit).
 
 Linearisation point (decided here): the live estimator linearises each new run about the
 running λ̂, which couples all aircraft. A partitioned run instead linearises every segment
@@ -25,7 +27,6 @@ exceeds 5 s), so the time-jump guard sees it as before.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import multiprocessing
 import time
@@ -42,15 +43,25 @@ FIRST_PASS_SPAN = 1800.0  # plot time [s] of the first pass that fixes the linea
 GROUP_SPAN = 5.0  # consecutive messages within this much plot time [s] go to the estimator together
 
 
-def run_share(bag: Path, network, settings, fixed: dict, share: int, jobs: int, flush: bool,
-              span: float = math.inf) -> dict:
-    """One share of the aircraft over the log (its first `span` seconds of plot time); returns
-    ShareEstimator.share_result() and the reader's counts (messages, plots, warnings, unknown ids)."""
-    from ..core.partition import ShareEstimator, fixed_settings
+def _serve_share(conn, network, settings, fixed: dict, flush: bool) -> None:
+    """A worker: one share's BackEstimator fed (plots, clock) until None, then its result sent back."""
+    from ..core.partition import BackEstimator
+
+    back = BackEstimator(network, settings, fixed)
+    while (item := conn.recv()) is not None:
+        back.add_share(*item)
+    if flush:
+        back.flush()
+    conn.send(back.back_result())
+    conn.close()
+
+
+def _read(bag: Path, front, network, span: float) -> dict:
+    """Feed the log to the FrontEstimator in groups of GROUP_SPAN (see module doc), stopping after
+    `span` seconds of plot time; returns the reader's counts (messages, plots, warnings, unknown ids)."""
     from ..io.bag import BagWarning, open_bag
 
     reader = open_bag(bag)
-    core = ShareEstimator(network, fixed_settings(settings), share, jobs, fixed)
     counts = {"messages": 0, "plots": 0}
     unknown: dict = {}
     group: list = []  # consecutive messages spanning at most GROUP_SPAN of plot time, fed as one
@@ -58,15 +69,15 @@ def run_share(bag: Path, network, settings, fixed: dict, share: int, jobs: int, 
     def feed() -> None:
         cols = group[0] if len(group) == 1 else PlotColumns.concatenate(group)
         group.clear()
-        before = core.rejected["unknown_radar"]
-        core.add_columns(cols.time, cols.radar_id, cols.target_id, cols.range, cols.azimuth)
-        if core.rejected["unknown_radar"] != before:
+        before = front.rejected["unknown_radar"]
+        front.add_columns(cols.time, cols.radar_id, cols.target_id, cols.range, cols.azimuth)
+        if front.rejected["unknown_radar"] != before:
             _unknown_ids(network, cols.radar_id, unknown)
 
     lo = hi = None  # plot-time span of the group [ns]
     first_end = None  # newest stamp of the first message with plots [ns]
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", BagWarning)  # the parent reports share 0's, once
+        warnings.simplefilter("ignore", BagWarning)  # reported once each, as one line, by the caller
         for m in reader.plot_messages():
             stamps = m.plots.stamp_ns[m.plots.stamp_ns != INVALID_STAMP]
             if stamps.size:
@@ -84,23 +95,49 @@ def run_share(bag: Path, network, settings, fixed: dict, share: int, jobs: int, 
             counts["plots"] += len(m.plots)
         if group:
             feed()
-    if flush:
-        core.flush()
     if reader.stats.rejected_messages:  # as estimate_bag counts them
-        core.count_rejected("undecodable_message", reader.stats.rejected_messages)
-    return {**core.share_result(), **counts, "warnings": list(reader.warnings), "unknown_radars": unknown}
+        front.count_rejected("undecodable_message", reader.stats.rejected_messages)
+    return {**counts, "warnings": list(reader.warnings), "unknown_radars": unknown}
 
 
-def _run_share_args(args: tuple) -> dict:
-    return run_share(*args)
+def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, span: float = math.inf) -> list[dict]:
+    """One pass over the log: the front here, the shares' backs in this process (jobs = 1) or in
+    jobs worker processes fed through pipes (a full pipe blocks the reader: memory stays bounded).
+    Returns one dict per share for core.partition.combine (the front's counts in every one)."""
+    from ..core.partition import BackEstimator, FrontEstimator
 
-
-def _pass(pool, bag: Path, network, settings, fixed: dict, jobs: int, flush: bool,
-          span: float = math.inf) -> list[dict]:
-    tasks = [(bag, network, settings, fixed, j, jobs, flush, span) for j in range(jobs)]
-    if pool is None:
-        return [run_share(*t) for t in tasks]
-    return pool.map(_run_share_args, tasks, chunksize=1)
+    if jobs == 1:
+        back = BackEstimator(network, settings, fixed)
+        front = FrontEstimator(network, settings, 1, lambda j, plots, clock: back.add_share(plots, clock))
+        counts = _read(bag, front, network, span)
+        if flush:
+            back.flush()
+        results = [back.back_result()]
+    else:
+        # spawn: fresh workers (fork of a process with BLAS threads may deadlock)
+        ctx = multiprocessing.get_context("spawn")
+        conns, procs = [], []
+        try:
+            for _ in range(jobs):
+                mine, theirs = ctx.Pipe()
+                p = ctx.Process(target=_serve_share, args=(theirs, network, settings, fixed, flush), daemon=True)
+                p.start()
+                theirs.close()
+                conns.append(mine)
+                procs.append(p)
+            front = FrontEstimator(network, settings, jobs, lambda j, plots, clock: conns[j].send((plots, clock)))
+            counts = _read(bag, front, network, span)
+            for c in conns:
+                c.send(None)
+            results = [c.recv() for c in conns]
+            for p in procs:
+                p.join()
+        finally:  # also on Ctrl-C or an error: no worker outlives the command
+            for p in procs:
+                if p.is_alive():
+                    p.terminate()
+    head = {**front.front_result(), **counts}
+    return [{**r, **head} for r in results]
 
 
 def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = True):
@@ -112,18 +149,13 @@ def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = 
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
     start = time.perf_counter()
-    # spawn: fresh workers (fork of a process with BLAS threads may deadlock); one pool for both
-    # passes, terminated on the way out (also on Ctrl-C: no worker outlives the command)
-    with contextlib.ExitStack() as stack:
-        pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(jobs)) if jobs > 1 else None
-        fixed: dict = {}  # the segmenter's own reference (none: about λ = 0, the paper's model)
-        passes = 1
-        if settings.derotate:  # the linearisation point: λ̂ of the log's first FIRST_PASS_SPAN about 0
-            first, _ = combine(network, settings, _pass(pool, Path(bag), network, settings, fixed, jobs, True,
-                                                        FIRST_PASS_SPAN))
-            fixed = linearisation_point(first)
-            passes = 2
-        shares = _pass(pool, Path(bag), network, settings, fixed, jobs, flush)
+    fixed: dict = {}  # the segmenter's own reference (none: about λ = 0, the paper's model)
+    passes = 1
+    if settings.derotate:  # the linearisation point: λ̂ of the log's first FIRST_PASS_SPAN about 0
+        first, _ = combine(network, settings, _pass(Path(bag), network, settings, fixed, jobs, True, FIRST_PASS_SPAN))
+        fixed = linearisation_point(first)
+        passes = 2
+    shares = _pass(Path(bag), network, settings, fixed, jobs, flush)
     est, stats = combine(network, settings, shares)
     stats["passes"] = passes
     stats["linearised_about"] = {k: np.asarray(v).tolist() for k, v in fixed.items()}

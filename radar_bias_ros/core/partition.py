@@ -2,10 +2,13 @@
 
 Segments are per aircraft, so the straight segments of a share are exactly those the whole
 stream would give, provided everything that is not per aircraft is still decided on the whole
-stream. A ShareEstimator therefore takes *every* plot through the estimator's front (plot
-validation, the time-jump guard, the newest plot time that drives expiry) and feeds only its
-share's aircraft to the segmenter, with the whole stream's clock (Segmenter.add(clock=)), so
-releases, late-plot rejections and idle closes happen at the same plot times as in one process.
+stream: plot validation, the time-jump guard and the newest plot time (which drives releases,
+late-plot rejections, idle closes and expiry) are decided once, by the FrontEstimator, and
+every share's segmenter gets the whole stream's clock with its aircraft (Segmenter.add(clock=)),
+so everything happens at the same plot times as in one process.
+
+The parent runs the FrontEstimator once over the stream; each share's BackEstimator (a
+worker process) segments what the front hands it.
 
 The one coupling between aircraft is the linearisation point: the live estimator de-rotates
 new runs by the running λ̂, which depends on every aircraft's earlier segments. A share cannot
@@ -56,47 +59,54 @@ def linearisation_point(estimator: OnlineEstimator) -> dict:
     return {"reference_bias": np.where(sol.observable, sol.azimuth_bias, 0.0)}
 
 
-class _ShareSegmenter:
-    """A Segmenter seen through a filter: add() passes on only the share's aircraft, with the
-    whole batch's clock and the fixed linearisation point; everything else is the segmenter's."""
+class FrontEstimator(OnlineEstimator):
+    """The whole stream's part of the estimator, run once (the parent of a partitioned run):
+    validation, the time-jump guard, the newest time; then each share's aircraft are handed to
+    send(share, plots, clock) — every share gets every call, empty or not, so its segmenter
+    sees the clock advance exactly when a single process's would. Its own segmenter is unused."""
 
-    def __init__(self, segmenter, share: int, jobs: int, fixed: dict) -> None:
-        self._segmenter, self._share, self._jobs, self._fixed = segmenter, share, jobs, dict(fixed)
+    def __init__(self, network: Network, settings: EstimatorSettings, jobs: int, send) -> None:
+        super().__init__(network, fixed_settings(settings))
+        self.jobs, self.send = jobs, send
         self._shares: dict = {}
 
-    def add(self, plots: PlotBatch, *args, **kwargs) -> list[ClosedSegment]:
-        clock = float(np.max(plots.time)) if len(plots) else None
-        if self._jobs > 1 and len(plots):
-            plots = plots[share_of(plots.target, self._jobs, self._shares) == self._share]
-        kwargs.update({k: v for k, v in self._fixed.items()})
-        return self._segmenter.add(plots, *args, clock=clock, **kwargs)
+    def add(self, plots: PlotBatch) -> list[ClosedSegment]:
+        plots = self._guard_time_jumps(plots)
+        self.accepted += len(plots)
+        if len(plots):
+            newest = float(np.max(plots.time))
+            self.newest_time = newest if self.newest_time is None else max(self.newest_time, newest)
+            np.maximum.at(self.last_plot_time, plots.radar, plots.time)
+        if self.jobs == 1 or not len(plots):
+            for j in range(self.jobs):
+                self.send(j, plots if j == 0 else plots[:0], self.newest_time)
+            return []
+        share = share_of(plots.target, self.jobs, self._shares)
+        for j in range(self.jobs):
+            self.send(j, plots[share == j], self.newest_time)
+        return []
 
-    def __getattr__(self, name: str):
-        return getattr(self._segmenter, name)
+    def front_result(self) -> dict:
+        return {"rejected": Counter(self.rejected), "accepted": self.accepted, "newest_time": self.newest_time}
 
 
-class ShareEstimator(OnlineEstimator):
-    """OnlineEstimator whose segmenter sees only the aircraft of share `share` of `jobs`,
-    linearised about `fixed` (linearisation_point(); {} = the segmenter's reference_bias).
+class BackEstimator(OnlineEstimator):
+    """One share's segmentation and window (a worker of a partitioned run): add_share() takes
+    the share's plots, already validated and guarded by the FrontEstimator, with its clock."""
 
-    Everything before the segmenter (validation, time-jump guard, newest time, accepted and
-    rejected counts) is the whole stream's, the same in every share.
-    """
+    def __init__(self, network: Network, settings: EstimatorSettings, fixed: dict | None = None) -> None:
+        super().__init__(network, fixed_settings(settings))
+        self.fixed = dict(fixed or {})
 
-    def __init__(self, network: Network, settings: EstimatorSettings, share: int, jobs: int,
-                 fixed: dict | None = None) -> None:
-        if settings.derotate:
-            raise ValueError("a share of a partitioned estimate needs a fixed linearisation point (derotate off)")
-        if not 0 <= share < jobs:
-            raise ValueError(f"share {share} not in [0, {jobs})")
-        super().__init__(network, settings)
-        self.segmenter = _ShareSegmenter(self.segmenter, share, jobs, fixed or {})
+    def add_share(self, plots: PlotBatch, clock: float | None) -> list[ClosedSegment]:
+        if clock is not None:
+            self.newest_time = clock if self.newest_time is None else max(self.newest_time, clock)
+        self.accepted += len(plots)
+        return self._take(self.segmenter.add(plots, clock=clock, **self.fixed))
 
-    def share_result(self) -> dict:
-        """What the combination needs (picklable): segments in the window, counters, clock."""
+    def back_result(self) -> dict:
         return {"segments": list(self.window.segments), "segmenter": Counter(self.segmenter.stats),
-                "closed": Counter(self.closed), "rejected": Counter(self.rejected), "accepted": self.accepted,
-                "newest_time": self.newest_time, "open_segments": self.segmenter.open_count}
+                "closed": Counter(self.closed), "open_segments": self.segmenter.open_count}
 
 
 def combine(network: Network, settings: EstimatorSettings, shares: list[dict]) -> tuple[OnlineEstimator, dict]:
