@@ -27,6 +27,7 @@ exceeds 5 s), so the time-jump guard sees it as before.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
 import time
@@ -43,17 +44,60 @@ FIRST_PASS_SPAN = 1800.0  # plot time [s] of the first pass that fixes the linea
 GROUP_SPAN = 5.0  # consecutive messages within this much plot time [s] go to the estimator together
 
 
-def _serve_share(conn, network, settings, fixed: dict, flush: bool) -> None:
-    """A worker: one share's BackEstimator fed (plots, clock) until None, then its result sent back."""
+def _serve_shares(conn, network, settings) -> None:
+    """A worker: for each pass, (fixed, flush) then (plots, clock) items for one share's
+    BackEstimator until None, then its result sent back; a None pass header ends the worker."""
     from ..core.partition import BackEstimator
 
-    back = BackEstimator(network, settings, fixed)
-    while (item := conn.recv()) is not None:
-        back.add_share(*item)
-    if flush:
-        back.flush()
-    conn.send(back.back_result())
+    while (head := conn.recv()) is not None:
+        fixed, flush = head
+        back = BackEstimator(network, settings, fixed)
+        while (item := conn.recv()) is not None:
+            back.add_share(*item)
+        if flush:
+            back.flush()
+        conn.send(back.back_result())
     conn.close()
+
+
+class _Workers:
+    """jobs worker processes (spawn: fresh interpreters, as a fork of a process with BLAS threads
+    may deadlock), started once for both passes; terminated on the way out, Ctrl-C included."""
+
+    def __init__(self, jobs: int, network, settings) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self.conns, self.procs = [], []
+        try:
+            for _ in range(jobs):
+                mine, theirs = ctx.Pipe()
+                p = ctx.Process(target=_serve_shares, args=(theirs, network, settings), daemon=True)
+                p.start()
+                theirs.close()
+                self.conns.append(mine)
+                self.procs.append(p)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        for c in self.conns:
+            try:
+                c.send(None)
+            except OSError:
+                pass
+        for p in self.procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+
+    def __enter__(self) -> "_Workers":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if exc[0] is not None:  # an error or Ctrl-C: do not wait for the workers' current pass
+            for p in self.procs:
+                p.terminate()
+        self.close()
 
 
 def _read(bag: Path, front, network, span: float) -> dict:
@@ -100,13 +144,14 @@ def _read(bag: Path, front, network, span: float) -> dict:
     return {**counts, "warnings": list(reader.warnings), "unknown_radars": unknown}
 
 
-def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, span: float = math.inf) -> list[dict]:
-    """One pass over the log: the front here, the shares' backs in this process (jobs = 1) or in
-    jobs worker processes fed through pipes (a full pipe blocks the reader: memory stays bounded).
-    Returns one dict per share for core.partition.combine (the front's counts in every one)."""
+def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, workers: _Workers | None,
+          span: float = math.inf) -> list[dict]:
+    """One pass over the log: the front here, the shares' backs in this process (no workers) or
+    in the worker processes, fed through pipes (a full pipe blocks the reader: memory stays
+    bounded). Returns one dict per share for core.partition.combine (the front's counts in each)."""
     from ..core.partition import BackEstimator, FrontEstimator
 
-    if jobs == 1:
+    if workers is None:
         back = BackEstimator(network, settings, fixed)
         front = FrontEstimator(network, settings, 1, lambda j, plots, clock: back.add_share(plots, clock))
         counts = _read(bag, front, network, span)
@@ -114,28 +159,14 @@ def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, spa
             back.flush()
         results = [back.back_result()]
     else:
-        # spawn: fresh workers (fork of a process with BLAS threads may deadlock)
-        ctx = multiprocessing.get_context("spawn")
-        conns, procs = [], []
-        try:
-            for _ in range(jobs):
-                mine, theirs = ctx.Pipe()
-                p = ctx.Process(target=_serve_share, args=(theirs, network, settings, fixed, flush), daemon=True)
-                p.start()
-                theirs.close()
-                conns.append(mine)
-                procs.append(p)
-            front = FrontEstimator(network, settings, jobs, lambda j, plots, clock: conns[j].send((plots, clock)))
-            counts = _read(bag, front, network, span)
-            for c in conns:
-                c.send(None)
-            results = [c.recv() for c in conns]
-            for p in procs:
-                p.join()
-        finally:  # also on Ctrl-C or an error: no worker outlives the command
-            for p in procs:
-                if p.is_alive():
-                    p.terminate()
+        conns = workers.conns
+        for c in conns:
+            c.send((fixed, flush))
+        front = FrontEstimator(network, settings, jobs, lambda j, plots, clock: conns[j].send((plots, clock)))
+        counts = _read(bag, front, network, span)
+        for c in conns:
+            c.send(None)
+        results = [c.recv() for c in conns]
     head = {**front.front_result(), **counts}
     return [{**r, **head} for r in results]
 
@@ -149,13 +180,16 @@ def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = 
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
     start = time.perf_counter()
-    fixed: dict = {}  # the segmenter's own reference (none: about λ = 0, the paper's model)
-    passes = 1
-    if settings.derotate:  # the linearisation point: λ̂ of the log's first FIRST_PASS_SPAN about 0
-        first, _ = combine(network, settings, _pass(Path(bag), network, settings, fixed, jobs, True, FIRST_PASS_SPAN))
-        fixed = linearisation_point(first)
-        passes = 2
-    shares = _pass(Path(bag), network, settings, fixed, jobs, flush)
+    with contextlib.ExitStack() as stack:
+        workers = stack.enter_context(_Workers(jobs, network, settings)) if jobs > 1 else None
+        fixed: dict = {}  # the segmenter's own reference (none: about λ = 0, the paper's model)
+        passes = 1
+        if settings.derotate:  # the linearisation point: λ̂ of the log's first FIRST_PASS_SPAN about 0
+            first, _ = combine(network, settings,
+                               _pass(Path(bag), network, settings, fixed, jobs, True, workers, FIRST_PASS_SPAN))
+            fixed = linearisation_point(first)
+            passes = 2
+        shares = _pass(Path(bag), network, settings, fixed, jobs, flush, workers)
     est, stats = combine(network, settings, shares)
     stats["passes"] = passes
     stats["linearised_about"] = {k: np.asarray(v).tolist() for k, v in fixed.items()}
