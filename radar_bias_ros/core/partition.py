@@ -15,6 +15,9 @@ new runs by the running λ̂, which depends on every aircraft's earlier segments
 know it, so a partitioned run uses a fixed linearisation point λ_ref (derotate off, the
 segmenter's reference_bias): see commands/estimate_jobs.py for how λ_ref is chosen.
 
+Not exact: the aircraft cap (segment.max_aircraft, 10 000 by default) is a share's, so it
+only binds N times later; a log that reaches it is not a log this mode is for.
+
 Shares: an aircraft's share is crc32(target_id) mod jobs (stable across processes and runs).
 Segments of all shares are summed exactly (InformationWindow.resum: correctly rounded sums),
 so the result does not depend on the number of shares nor on the order segments arrive in.
@@ -25,10 +28,11 @@ from __future__ import annotations
 import zlib
 from collections import Counter
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 
-from .estimator import EstimatorSettings, OnlineEstimator, PLOT_REJECTIONS
+from .estimator import EstimatorSettings, OnlineEstimator
 from .network import Network
 from .plots import PlotBatch
 from .segmenter import ClosedSegment
@@ -120,12 +124,10 @@ def combine(network: Network, settings: EstimatorSettings, shares: list[dict]) -
     est.newest_time = newest
     est.expire()
     est.window.resum()  # correctly rounded: independent of the shares' number and order
-    seg = sum((p["segmenter"] for p in shares), Counter())
-    rejected = shares[0]["rejected"] + Counter({k: seg[k] for k in PLOT_REJECTIONS if seg.get(k)})
-    accepted = shares[0]["accepted"] - sum(seg.get(k, 0) for k in PLOT_REJECTIONS)
-    stats = {"accepted": accepted, "rejected": rejected,
-             "open_segments": sum(p["open_segments"] for p in shares),
-             "segments": Counter({"accepted": seg.get("accepted", 0), "too_short": seg.get("too_short", 0),
-                                  "manoeuvre": seg.get("manoeuvre", 0)})}
+    # the estimator's own statistics(), over the shares' segmenters together and the front's counts
+    est.segmenter = SimpleNamespace(stats=sum((p["segmenter"] for p in shares), Counter()),
+                                    open_count=sum(p["open_segments"] for p in shares))
+    est.rejected, est.accepted = Counter(shares[0]["rejected"]), shares[0]["accepted"]
+    stats = est.statistics()
     est.closed = sum((p["closed"] for p in shares), Counter())
     return est, stats
