@@ -136,5 +136,6 @@ def test_cli_jobs_2_equals_jobs_1(bag, one):
 def test_jobs_refuses_out_and_zero(bag, tmp_path, capsys):
     assert main(["estimate", str(bag), "--config", str(CONFIG), "--jobs", "2", "--out", str(tmp_path / "e")]) == 2
     assert "--out" in capsys.readouterr().err and not (tmp_path / "e").exists()
-    assert main(["estimate", str(bag), "--config", str(CONFIG), "--jobs", "0"]) == 2
-    assert "--jobs" in capsys.readouterr().err
+    for bad in ("0", "65"):
+        assert main(["estimate", str(bag), "--config", str(CONFIG), "--jobs", bad]) == 2
+        assert "--jobs" in capsys.readouterr().err

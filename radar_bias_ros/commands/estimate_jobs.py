@@ -41,6 +41,7 @@ from ..io.stamps import INVALID_STAMP
 from .estimate import OfflineResult, _unknown_ids
 
 FIRST_PASS_SPAN = 1800.0  # plot time [s] of the first pass that fixes the linearisation point
+MAX_JOBS = 64  # worker processes at most (each holds an interpreter, ~100 MB)
 GROUP_SPAN = 5.0  # consecutive messages within this much plot time [s] go to the estimator together
 
 
@@ -177,8 +178,8 @@ def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = 
     linearisation point: {"reference_bias": λ_ref [rad]}, {} when about the segmenter's own)."""
     from ..core.partition import combine, linearisation_point
 
-    if jobs < 1:
-        raise ValueError(f"--jobs must be at least 1, got {jobs}")
+    if not 1 <= jobs <= MAX_JOBS:
+        raise ValueError(f"--jobs must be in [1, {MAX_JOBS}], got {jobs}")
     start = time.perf_counter()
     with contextlib.ExitStack() as stack:
         workers = stack.enter_context(_Workers(jobs, network, settings)) if jobs > 1 else None
