@@ -102,45 +102,57 @@ def make_bags(targets: int, duration: float, variants: list[str]) -> dict[str, P
     return bags
 
 
-def _tree_rss(pid: int) -> int:
-    """Resident set size [bytes] of pid and all its descendants (from /proc)."""
+def _tree(pid: int, cpu: dict) -> int:
+    """Resident set size [bytes] of pid and all its descendants (from /proc); records each
+    process's CPU time so far [s] (utime + stime) in cpu[pid]."""
     total, stack = 0, [pid]
+    tick = os.sysconf("SC_CLK_TCK")
     while stack:
         p = stack.pop()
         try:
             with open(f"/proc/{p}/statm") as f:
                 total += int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+            with open(f"/proc/{p}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            cpu[p] = (int(fields[11]) + int(fields[12])) / tick
             for task in os.listdir(f"/proc/{p}/task"):
                 with open(f"/proc/{p}/task/{task}/children") as f:
                     stack += [int(c) for c in f.read().split()]
-        except (OSError, ValueError):
+        except (OSError, ValueError, IndexError):
             pass
     return total
 
 
-def run_process(exe: list[str], bag: Path, jobs: int | None, config: Path = CONFIG) -> tuple[float, float, int, dict]:
-    """(wall s, CPU s of the process tree, peak tree RSS bytes, JSON result) of one
-    `radar-bias estimate` process. CPU time (user + sys, the workers' included: wait4 of a
-    process counts its waited-for children) is the fair figure on a shared machine."""
+def run_process(exe: list[str], bag: Path, jobs: int | None, config: Path = CONFIG):
+    """(wall s, CPU s of the process tree, peak tree RSS bytes, JSON result, idle-machine wall
+    estimate s) of one `radar-bias estimate` process. CPU time (user + sys, the workers'
+    included: wait4 of a process counts its waited-for children) is the fair figure on a shared
+    machine; with workers, the wall time on idle cores is estimated from each process's CPU
+    time (sampled): max(the busiest process, the tree's CPU / cores), the reader and the
+    workers running as a pipeline."""
     cmd = exe + ["estimate", str(bag), "--config", str(config), "--json", "--quiet"]
     if jobs is not None:
         cmd += ["--jobs", str(jobs)]
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=out, stderr=err)
-        peak = 0
+        peak, cpu = 0, {}
         while True:
             pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
             if pid:
                 break
-            peak = max(peak, _tree_rss(proc.pid))
+            peak = max(peak, _tree(proc.pid, cpu))
             time.sleep(0.02)
         wall = time.perf_counter() - t0
         proc.returncode = os.waitstatus_to_exitcode(status)
         out.seek(0), err.seek(0)
         if proc.returncode != 0:
             raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {err.read().decode()[-2000:]}")
-        return wall, usage.ru_utime + usage.ru_stime, peak, json.loads(out.read())
+        total = usage.ru_utime + usage.ru_stime
+        cpu[proc.pid] = max(cpu.get(proc.pid, 0.0), usage.ru_utime + usage.ru_stime - sum(
+            v for k, v in cpu.items() if k != proc.pid))  # the parent alone (its workers subtracted)
+        idle = max(max(cpu.values(), default=total), total / (os.cpu_count() or 1))
+        return wall, total, peak, json.loads(out.read()), idle
 
 
 def profile(bag: Path, config: Path = CONFIG, top: int = 25) -> None:
@@ -189,12 +201,14 @@ def main() -> None:
         print(f"[{v}] {meta['plots']:,} plots in {meta['messages']:,} messages "
               f"({meta['plots'] / meta['messages']:.1f} plots/message, {SIZES[v][0]}–{SIZES[v][1]}), "
               f"{size / 1e6:.0f} MB", flush=True)
-        base = None
+        base = base_cpu = None
         for j in [int(x) for x in args.jobs.split(",")]:
-            wall, cpu, peak, doc = run_process(exe, bags[v], j or None, config)
+            wall, cpu, peak, doc, idle = run_process(exe, bags[v], j or None, config)
             rate = meta["plots"] / wall
             base = base or wall
-            note = "" if j <= 1 else f", {base / wall:.2f}× the first in wall time"
+            base_cpu = base_cpu or idle
+            note = "" if j <= 1 else (f", {base / wall:.2f}× the first in wall time; on idle cores ≈ {idle:.1f} s "
+                                      f"(the busiest process; {base_cpu / idle:.2f}× the first)")
             verdict = "meets" if rate >= TARGET_RATE else "misses"
             print(f"  --jobs {j or '-'}: {wall:6.2f} s wall = {rate:9,.0f} plots/s ({verdict} {TARGET_RATE:,.0f}); "
                   f"CPU {cpu:6.2f} s = {meta['plots'] / cpu:9,.0f} plots per CPU-s; peak RSS {peak / 2**20:4.0f} MB"
