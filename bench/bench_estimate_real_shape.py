@@ -168,8 +168,8 @@ def profile(bag: Path, config: Path = CONFIG, top: int = 25) -> None:
     st = pstats.Stats(prof, stream=s)
     import radar_bias_ros
 
-    print(f"profile of estimate_bag ({Path(radar_bias_ros.__file__).parent}) on {bag.name}: {res.plots:,} plots, total {st.total_tt:.2f} s "
-          f"(decode {res.decode_s:.2f} s, estimator {res.estimate_s:.2f} s); by own time:")
+    print(f"profile of estimate_bag ({Path(radar_bias_ros.__file__).parent}) on {bag.name}: {res.plots:,} plots, "
+          f"total {st.total_tt:.2f} s (decode {res.decode_s:.2f} s, estimator {res.estimate_s:.2f} s); by own time:")
     st.sort_stats("tottime").print_stats(top)
     print("\n".join(s.getvalue().splitlines()[6:]))
 
