@@ -20,6 +20,22 @@ A segment seen by a single radar carries no information about its λ: turning a 
 uniform track about the only site gives another straight uniform track. Such segments (and
 radars without plots) keep λ at the reference, report it as not observable and add zero
 information. State time origin: t0 [s]; positions [m], velocities [m/s], biases [rad].
+
+Beyond the paper (model.BiasModel: which kinds are estimated), the bias unknowns θ get one
+column per radar and kind in the whitened rows of a plot of radar k:
+    λ_k  azimuth row 1/σφ_k               (as above)
+    b_k  range row   1/σr_k               (measured range = (1 + g)·r + b)
+    g_k  range row   r̄/σr_k               (r̄ range of the fitted track, else the measured ρ)
+    τ_k  both rows   −(e·v̄)/σ             (stamp = time + τ: x = x0 + v0 (t̃ − τ) ≈ x0 + v0 t̃ − v̄ τ)
+The τ column is bilinear in v0: it is linearised about a velocity v̄ given per plot (the
+segment's own fitted velocity, iterated: segment_information, segmenter), so the
+neglected term (v0 − v̄)·τ is the velocity's estimation error times τ. Likewise the g
+column takes the range r̄ of the segment's fitted track, not the measured ρ: ρ carries the
+range noise that the range row's y carries too, and once b and the motion are fitted that
+noise is much of what is left of the column (errors in variables: g, then τ, biased by many σ).
+Rows without bias
+columns (e.g. an unbiased reference's (x − x0 − v0 t)/σ per axis) enter through
+normal_from_rows like any other.
 """
 
 from __future__ import annotations
@@ -29,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import unit_vectors
+from .model import PAPER, BiasModel
 from .network import Network
 from .plots import PlotBatch
 
@@ -126,11 +143,12 @@ def estimable_solve(information: np.ndarray, vector: np.ndarray, rtol: float = E
 
 
 def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray,
-             plot_count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+             plot_count: np.ndarray, model: BiasModel | None = None) -> tuple[np.ndarray, np.ndarray]:
     """χ² = zᵀWz − bᵀΛ⁻¹b and dof of k straight-line GLS fits (eq. 5, λ free) given by their sums.
 
-    information (k, D, D), vector (k, D), weighted_sq (k,), plot_count (k, M); D = 4 + M.
-    dof = 2N − 4 − (#radars seen, if >= 2): a lone radar's λ is not estimable. Solved on the
+    information (k, D, D), vector (k, D), weighted_sq (k,), plot_count (k, M); D = 4 + P.
+    dof = 2N − 4 − (bias unknowns determined, BiasModel.free_count: #radars seen if >= 2 for
+    λ only): a lone radar's biases and a common time bias are not estimable. Solved on the
     Jacobi-scaled normal matrix; unknowns without information (radars not seen) get a unit
     diagonal, and a RIDGE keeps the exactly degenerate directions (a lone radar's λ, too few
     plots) solvable without changing χ² (b has no component there). The fast batched form of
@@ -147,7 +165,8 @@ def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarra
     chi2 = np.maximum(weighted_sq - (rhs * x).sum(axis=1), 0.0)
     seen = (plot_count > 0.5).sum(axis=1)
     n2 = 2 * np.rint(plot_count.sum(axis=1)).astype(np.int64)
-    return chi2, n2 - np.minimum(n2, MOTION + np.where(seen >= 2, seen, 0))
+    free = np.where(seen >= 2, seen, 0) if model is None else model.free_count(seen)
+    return chi2, n2 - np.minimum(n2, MOTION + free)
 
 
 # --------------------------------------------------------------------------------------------
@@ -192,18 +211,55 @@ def _check_plots(m: int, time, radar, rng, azimuth) -> None:
         raise ValueError(f"{int(np.sum(rng <= 0))} plots with range <= 0 (azimuth undefined)")
 
 
+def _model(network: Network, model: BiasModel | None) -> BiasModel:
+    if model is None:
+        return BiasModel(len(network))
+    if model.radar_count != len(network):
+        raise ValueError(f"bias model is for {model.radar_count} radars, the network has {len(network)}")
+    return model
+
+
+def normal_from_rows(h: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """HᵀH, Hᵀy, yᵀy of whitened rows h (..., R, D), y (..., R): any rows, with or without bias columns."""
+    ht = np.swapaxes(h, -1, -2)
+    return ht @ h, (ht @ y[..., None])[..., 0], np.sum(y * y, axis=-1)
+
+
+def _bias_rows(model: BiasModel, radar, rng, e1, e2, wr, wa, sf, velocity, track_range) -> np.ndarray:
+    """The bias columns (..., N, 2, P) of the whitened range and azimuth rows (module docstring)."""
+    m = model.radar_count
+    one = radar[..., None] == np.arange(m)  # (..., N, M)
+    zero = np.zeros(radar.shape)
+    if model.has("time_bias"):
+        if velocity is None:
+            raise ValueError("estimating time_bias needs a velocity per plot (the τ column is −e·v̄/σ)")
+        v = np.broadcast_to(np.asarray(velocity, dtype=float), radar.shape + (2,))
+    entries = {"azimuth_bias": lambda: (zero, 1.0 / sf),
+               "range_bias": lambda: (wr, zero),
+               "range_gain": lambda: (wr * (rng if track_range is None else track_range), zero),
+               "time_bias": lambda: (-np.sum(e1 * v, axis=-1) * wr, -np.sum(e2 * v, axis=-1) * wa)}
+    cols = []
+    for kind in model.kinds:
+        r_row, a_row = entries[kind]()
+        cols.append(np.stack((r_row, a_row), axis=-1)[..., :, None] * one[..., None, :])
+    return np.concatenate(cols, axis=-1)
+
+
 def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray, range: np.ndarray,
-                           azimuth: np.ndarray, t0=0.0, reference_bias=None
-                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                           azimuth: np.ndarray, t0=0.0, reference_bias=None, model: BiasModel | None = None,
+                           velocity=None, track_range=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Σ C_iᵀ W_i C_i, Σ C_iᵀ W_i z_i and Σ z_iᵀ W_i z_i (eq. 5) for batches of plot sets.
 
     time [s], radar (int index), range [m], azimuth [rad]: (..., N), one plot set per leading
     index (e.g. Monte Carlo runs, or single plots with shape (n, 1)). t0 [s]: state time origin,
     a scalar or per plot set (..., 1). Plots are de-rotated by reference_bias, (M,) or per plot
-    set (..., M), so the λ unknowns are δλ = λ − λ_ref. Returns information (..., 4+M, 4+M),
-    vector (..., 4+M), weighted_sq (...).
+    set (..., M), so the λ unknowns are δλ = λ − λ_ref. model: the bias unknowns θ (None: λ
+    only, the paper's); velocity (..., N, 2) [m/s]: v̄ the τ column is linearised about (needed
+    when time_bias is estimated); track_range (..., N) [m]: r̄ of the g column (None: the
+    measured range). Returns information (..., 4+P, 4+P), vector (..., 4+P), weighted_sq (...).
     """
     m = len(network)
+    model = _model(network, model)
     time, rng, az = (np.asarray(a, dtype=float) for a in (time, range, azimuth))
     radar = np.asarray(radar, dtype=np.int64)
     _check_plots(m, time, radar, rng, az)
@@ -215,36 +271,41 @@ def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray
     sf = sigma_azimuth[radar]
     wa = 1.0 / (sf * rng)
     t = time - t0
-    h = np.zeros(time.shape + (2, MOTION + m))
+    h = np.zeros(time.shape + (2, MOTION + model.size))
     h[..., 0, 0:2] = e1 * wr[..., None]
     h[..., 0, 2:4] = e1 * (t * wr)[..., None]
     h[..., 1, 0:2] = e2 * wa[..., None]
     h[..., 1, 2:4] = e2 * (t * wa)[..., None]
-    h[..., 1, MOTION:] = (radar[..., None] == np.arange(m)) / sf[..., None]
+    if model.is_paper:
+        h[..., 1, MOTION:] = (radar[..., None] == np.arange(m)) / sf[..., None]
+    else:
+        h[..., :, MOTION:] = _bias_rows(model, radar, rng, e1, e2, wr, wa, sf, velocity, track_range)
     y = np.stack(((np.sum(e1 * site, axis=-1) + rng) * wr, np.sum(e2 * site, axis=-1) * wa), axis=-1)
     lead = time.shape[:-1]
-    h = h.reshape(lead + (-1, MOTION + m))
+    h = h.reshape(lead + (-1, MOTION + model.size))
     y = y.reshape(lead + (-1,))
-    ht = np.swapaxes(h, -1, -2)
-    return ht @ h, (ht @ y[..., None])[..., 0], np.sum(y * y, axis=-1)
+    return normal_from_rows(h, y)
 
 
 def normal_equations(network: Network, plots: PlotBatch, t0: float,
-                     reference_bias: np.ndarray | None = None) -> "NormalEquations":
+                     reference_bias: np.ndarray | None = None, model: BiasModel | None = None,
+                     velocity=None, track_range=None) -> "NormalEquations":
     """Normal equations (eq. 5) of one straight segment's plots, state time origin t0 [s].
 
     reference_bias (M,) [rad]: plots are de-rotated by λ_ref of their radar first (iteration for
     large λ); the λ unknowns are then δλ, and eliminate()/solve() report the absolute λ.
-    Bad plots (NaN, range <= 0, unknown radar index) raise ValueError.
+    model, velocity, track_range: the bias unknowns, v̄ [m/s] ((2,) or per plot) of the τ column
+    and r̄ [m] per plot of the g column (normal_equations_batch). Bad plots (NaN, range <= 0, unknown radar index) raise ValueError.
     """
     m = len(network)
+    model = _model(network, model)
     ref = _reference(network, reference_bias)
     info, vec, wsq = normal_equations_batch(network, plots.time, plots.radar, plots.range,
-                                            plots.azimuth, t0, ref)
+                                            plots.azimuth, t0, ref, model, velocity, track_range)
     n = len(plots)
     return NormalEquations(info, vec, float(wsq), np.bincount(np.asarray(plots.radar, np.int64), minlength=m),
                            float(np.min(plots.time)) if n else np.inf,
-                           float(np.max(plots.time)) if n else -np.inf, float(t0), ref)
+                           float(np.max(plots.time)) if n else -np.inf, float(t0), ref, model.kinds)
 
 
 # --------------------------------------------------------------------------------------------
@@ -255,8 +316,9 @@ def normal_equations(network: Network, plots: PlotBatch, t0: float,
 class SegmentSolution:
     """GLS of one segment (eq. 5).
 
-    state (4+M,): x0, y0 [m] at t0, vx, vy [m/s], absolute λ_1..λ_M [rad]; covariance (4+M, 4+M)
-    full P; azimuth_bias (M,) = state[4:]; bias_covariance (M, M) = P_λλ; observable (M,) bool.
+    state (4+P,): x0, y0 [m] at t0, vx, vy [m/s], the bias unknowns θ (model.BiasModel order,
+    λ absolute [rad] first); covariance (4+P, 4+P) full P; azimuth_bias (M,) = state[4:4+M];
+    bias_covariance (M, M) = P_λλ; observable (M,) bool (λ).
     Non-estimable entries (radars without plots, a radar seen alone) are NaN.
     """
 
@@ -283,11 +345,12 @@ def _float_list(a, name: str, shape: tuple) -> np.ndarray:
 
 @dataclass
 class SegmentInformation:
-    """Information about the absolute λ from one segment after eliminating its motion.
+    """Information about the absolute biases θ from one segment after eliminating its motion.
 
-    information (M, M) [rad⁻²] = Λ_λλ − Λ_λm Λ_mm⁻¹ Λ_mλ (Schur complement); vector (M,) [rad⁻¹]
-    with information·λ̂_segment = vector; plot_count (M,) plots per radar; t_start, t_end [s];
-    chi2, dof of the segment's own GLS fit. Segments add: Σ information, Σ vector.
+    information (P, P) = Λ_θθ − Λ_θm Λ_mm⁻¹ Λ_mθ (Schur complement; [rad⁻²] for λ only);
+    vector (P,) with information·θ̂_segment = vector; plot_count (M,) plots per radar;
+    t_start, t_end [s]; chi2, dof of the segment's own GLS fit. Segments add: Σ information,
+    Σ vector. P = M·(kinds estimated), kind-major (model.BiasModel).
     """
 
     information: np.ndarray
@@ -300,7 +363,7 @@ class SegmentInformation:
 
     @property
     def radar_count(self) -> int:
-        return int(self.vector.shape[0])
+        return int(self.plot_count.shape[0])
 
     def to_dict(self) -> dict:
         """JSON-safe dict of plain lists; floats round-trip exactly through json."""
@@ -309,8 +372,9 @@ class SegmentInformation:
                 "t_end": float(self.t_end), "chi2": float(self.chi2), "dof": int(self.dof)}
 
     @classmethod
-    def from_dict(cls, d: dict, radar_count: int | None = None) -> "SegmentInformation":
-        """Inverse of to_dict; ValueError naming the problem on missing keys, bad shapes or NaN."""
+    def from_dict(cls, d: dict, radar_count: int | None = None, size: int | None = None) -> "SegmentInformation":
+        """Inverse of to_dict; ValueError naming the problem on missing keys, bad shapes or NaN.
+        radar_count M and size P (default M: λ only) are the shapes expected."""
         if not isinstance(d, dict):
             raise ValueError("segment is not a mapping")
         missing = {"information", "vector", "plot_count", "t_start", "t_end", "chi2", "dof"} - set(d)
@@ -320,8 +384,9 @@ class SegmentInformation:
         if vector is None or vector.ndim != 1:
             raise ValueError("segment vector is not a list of numbers")
         m = vector.shape[0] if radar_count is None else radar_count
-        info = _float_list(d["information"], "information", (m, m))
-        vector = _float_list(d["vector"], "vector", (m,))
+        p = m if size is None else size
+        info = _float_list(d["information"], "information", (p, p))
+        vector = _float_list(d["vector"], "vector", (p,))
         counts = _float_list(d["plot_count"], "plot_count", (m,))
         if np.any(counts < 0) or np.any(counts != np.round(counts)):
             raise ValueError("segment plot_count must be non-negative integers")
@@ -341,9 +406,10 @@ class SegmentInformation:
 class NormalEquations:
     """Accumulated normal equations of one segment (eq. 5); `a + b` adds batches of its plots.
 
-    information (4+M, 4+M) = Σ CᵀWC; vector (4+M,) = Σ CᵀWz; weighted_sq = Σ zᵀWz; plot_count (M,);
+    information (4+P, 4+P) = Σ CᵀWC; vector (4+P,) = Σ CᵀWz; weighted_sq = Σ zᵀWz; plot_count (M,);
     t_min, t_max [s] of the plots; t0 [s] state time origin; reference_bias (M,) [rad] the plots
-    were de-rotated by (unknowns δλ = λ − λ_ref). Only equations with equal t0 and reference add.
+    were de-rotated by (unknowns δλ = λ − λ_ref); kinds: the biases estimated (model.BiasModel).
+    Only equations with equal t0, reference and kinds add.
     """
 
     information: np.ndarray
@@ -354,17 +420,20 @@ class NormalEquations:
     t_max: float
     t0: float = 0.0
     reference_bias: np.ndarray | None = None
+    kinds: tuple = PAPER
 
     def __post_init__(self) -> None:
         m = len(self.plot_count)
+        self.model = BiasModel(m, self.kinds)
+        self.kinds = self.model.kinds
+        d = MOTION + self.model.size
         self.information = np.asarray(self.information, dtype=float)
         self.vector = np.asarray(self.vector, dtype=float)
         self.plot_count = np.asarray(self.plot_count, dtype=np.int64)
         if self.reference_bias is None:
             self.reference_bias = np.zeros(m)
         self.reference_bias = np.asarray(self.reference_bias, dtype=float)
-        if self.information.shape != (MOTION + m, MOTION + m) or self.vector.shape != (MOTION + m,) \
-                or self.reference_bias.shape != (m,):
+        if self.information.shape != (d, d) or self.vector.shape != (d,) or self.reference_bias.shape != (m,):
             raise ValueError("normal equations: shapes of information/vector/reference_bias disagree")
 
     @property
@@ -372,33 +441,34 @@ class NormalEquations:
         return int(self.plot_count.shape[0])
 
     @classmethod
-    def zeros(cls, radar_count: int, t0: float = 0.0, reference_bias=None) -> "NormalEquations":
+    def zeros(cls, radar_count: int, t0: float = 0.0, reference_bias=None, kinds=PAPER) -> "NormalEquations":
         """Empty equations to accumulate into."""
-        n = MOTION + radar_count
+        n = MOTION + BiasModel(radar_count, kinds).size
         return cls(np.zeros((n, n)), np.zeros(n), 0.0, np.zeros(radar_count, np.int64), np.inf, -np.inf,
-                   float(t0), reference_bias)
+                   float(t0), reference_bias, kinds)
 
     def __add__(self, other: "NormalEquations") -> "NormalEquations":
         if not isinstance(other, NormalEquations):
             return NotImplemented
-        if other.radar_count != self.radar_count or other.t0 != self.t0 \
+        if other.radar_count != self.radar_count or other.t0 != self.t0 or other.kinds != self.kinds \
                 or not np.array_equal(other.reference_bias, self.reference_bias):
-            raise ValueError("normal equations differ in radar count, t0 or reference_bias: they do not add")
+            raise ValueError("normal equations differ in radar count, t0, reference_bias or kinds: they do not add")
         return NormalEquations(self.information + other.information, self.vector + other.vector,
                                self.weighted_sq + other.weighted_sq, self.plot_count + other.plot_count,
                                min(self.t_min, other.t_min), max(self.t_max, other.t_max), self.t0,
-                               self.reference_bias)
+                               self.reference_bias, self.kinds)
 
     def __radd__(self, other):
         return self if isinstance(other, int) and other == 0 else NotImplemented  # sum([...])
 
     def free_radars(self) -> np.ndarray:
-        """Radars whose λ this segment can inform: those with plots, when at least two have."""
+        """Radars whose biases this segment can inform: those with plots, when at least two have."""
         seen = np.flatnonzero(self.plot_count > 0)
         return seen if seen.size >= 2 else seen[:0]
 
     def _free(self) -> np.ndarray:
-        return np.concatenate((np.arange(MOTION), MOTION + self.free_radars()))
+        free = np.isin(self.model.radar_of(), self.free_radars())
+        return np.concatenate((np.arange(MOTION), MOTION + np.flatnonzero(free)))
 
     def _solve_free(self) -> tuple[np.ndarray, EstimableSolution]:
         f = self._free()
@@ -409,19 +479,19 @@ class NormalEquations:
         return max(self.weighted_sq - self._solve_free()[1].quadratic, 0.0)
 
     def dof(self) -> int:
-        """2N − rank: 2N − 4 − (#radars seen) in general position (a lone radar's λ is not counted)."""
+        """2N − rank: 2N − 4 − (bias unknowns determined) in general position (BiasModel.free_count)."""
         return int(2 * self.plot_count.sum() - self._solve_free()[1].rank)
 
     def solve(self) -> SegmentSolution:
         """The segment's GLS (eq. 5): state with absolute λ, full P, P_λλ; NaN where not estimable."""
         f, est = self._solve_free()
-        n = MOTION + self.radar_count
+        n, lam = MOTION + self.model.size, slice(MOTION, MOTION + self.radar_count)
         state, cov = np.full(n, np.nan), np.full((n, n), np.nan)
         state[f] = est.solution
         cov[np.ix_(f, f)] = est.covariance
-        state[MOTION:] += self.reference_bias
-        observable = np.isfinite(state[MOTION:])
-        return SegmentSolution(state, cov, state[MOTION:].copy(), cov[MOTION:, MOTION:].copy(),
+        state[lam] += self.reference_bias
+        observable = np.isfinite(state[lam])
+        return SegmentSolution(state, cov, state[lam].copy(), cov[lam, lam].copy(),
                                max(self.weighted_sq - est.quadratic, 0.0),
                                int(2 * self.plot_count.sum() - est.rank), observable)
 
@@ -439,16 +509,17 @@ class NormalEquations:
             raise ValueError("eliminate: reference_bias differs from the one the plots were de-rotated by")
         return eliminate_batch(self.information[None], self.vector[None], np.array([self.weighted_sq]),
                                self.plot_count[None], np.array([self.t_min]), np.array([self.t_max]),
-                               self.reference_bias[None])[0]
+                               self.reference_bias[None], self.model)[0]
 
 
 def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray,
                     plot_count: np.ndarray, t_min: np.ndarray, t_max: np.ndarray,
-                    reference_bias: np.ndarray) -> list[SegmentInformation]:
+                    reference_bias: np.ndarray, model: BiasModel | None = None) -> list[SegmentInformation]:
     """NormalEquations.eliminate of S segments at once (Schur complement of the motion block, eq. 5).
 
-    information (S, 4+M, 4+M), vector (S, 4+M), weighted_sq (S,), plot_count (S, M), t_min,
-    t_max (S,) [s], reference_bias (S, M) [rad] (λ_ref each segment's plots were de-rotated by).
+    information (S, 4+P, 4+P), vector (S, 4+P), weighted_sq (S,), plot_count (S, M), t_min,
+    t_max (S,) [s], reference_bias (S, M) [rad] (λ_ref each segment's plots were de-rotated by),
+    model: the bias unknowns θ (None: λ only); all biases of the free radars are free.
     Segments are grouped by their free radars (those with plots, when at least two have) and
     each group is solved as one stack of matrices:
       - chi2, dof of the segment's own fit (χ² = zᵀWz − bᵀΛ⁺b, dof = 2N − rank) on the free block;
@@ -458,7 +529,9 @@ def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np
     Radars not free get zero information. Returns one SegmentInformation per segment.
     """
     count, m = plot_count.shape
-    info, vec = np.zeros((count, m, m)), np.zeros((count, m))
+    model = BiasModel(m) if model is None else model
+    size, owner = model.size, model.radar_of()
+    info, vec = np.zeros((count, size, size)), np.zeros((count, size))
     chi2, dof = np.zeros(count), np.zeros(count, dtype=np.int64)
     seen = plot_count > 0
     free = seen & (np.sum(seen, axis=1) >= 2)[:, None]
@@ -466,7 +539,7 @@ def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np
     mo = np.arange(MOTION)
     for p, pattern in enumerate(patterns):
         rows = np.flatnonzero(group.reshape(-1) == p)
-        fr = np.flatnonzero(pattern)
+        fr = np.flatnonzero(pattern[owner])
         f = np.concatenate((mo, MOTION + fr))
         lam, b = information[rows], vector[rows]
         bf = _c(b[:, f])
@@ -474,8 +547,11 @@ def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np
         chi2[rows] = np.maximum(weighted_sq[rows] - (bf[:, None, :] @ (pinv @ bf[..., None]))[:, 0, 0], 0.0)
         dof[rows] = 2 * np.sum(plot_count[rows], axis=1) - np.sum(keep, axis=1)
         if fr.size:
-            info[np.ix_(rows, fr, fr)], vec[np.ix_(rows, fr)] = _schur_lambda(lam, b, MOTION + fr)
-    vec = vec + (info @ reference_bias[..., None])[..., 0]
+            i_f, v_f = _schur_lambda(lam, b, MOTION + fr)
+            if model.has("time_bias"):
+                i_f, v_f = _without_common_time(i_f, v_f, fr, model)
+            info[np.ix_(rows, fr, fr)], vec[np.ix_(rows, fr)] = i_f, v_f
+    vec = vec + (info @ model.expand(reference_bias)[..., None])[..., 0]
     return [SegmentInformation(info[i], vec[i], plot_count[i].copy(), float(t_min[i]), float(t_max[i]),
                                float(chi2[i]), int(dof[i])) for i in range(count)]
 
@@ -490,6 +566,7 @@ def _schur_lambda(lam: np.ndarray, b: np.ndarray, la: np.ndarray) -> tuple[np.nd
     schur = lam_ll - k @ _c(lam[:, mo[:, None], la])
     v = _c(b[:, la]) - (k @ _c(b[:, mo])[..., None])[..., 0]
     sq = np.sqrt(np.diagonal(lam_ll, axis1=1, axis2=2))
+    sq = np.where(sq > 0, sq, 1.0)  # an unknown without any column entry (e.g. τ about v̄ = 0)
     w, q = np.linalg.eigh(0.5 * (schur + _swap(schur)) / sq[:, :, None] / sq[:, None, :])
     qk = _f(q * (w > SEGMENT_RTOL)[:, None, :])
     block = ((qk * w[:, None, :]) @ _swap(qk)) * sq[:, :, None] * sq[:, None, :]
@@ -497,7 +574,111 @@ def _schur_lambda(lam: np.ndarray, b: np.ndarray, la: np.ndarray) -> tuple[np.nd
     return 0.5 * (block + _swap(block)), vec  # exactly symmetric: states re-load it
 
 
-def segment_information(network: Network, plots: PlotBatch, reference_bias=None) -> SegmentInformation:
-    """One-shot normal_equations(...).eliminate() with t0 = mean plot time."""
+def _without_common_time(info: np.ndarray, vec: np.ndarray, free: np.ndarray, model: BiasModel
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Project the time bias common to a segment's radars out of its information (G, F, F) and
+    vector (G, F) over the free unknowns `free`: it is a shift of x0 along v0, exactly null in
+    the Schur complement, but rounding would leave noise there (and the gauge lives there)."""
+    tb = model.block("time_bias")
+    u = ((free >= tb.start) & (free < tb.stop)).astype(float)
+    u /= np.sqrt(u.sum())
+    proj = np.eye(len(free)) - np.outer(u, u)
+    out = proj @ info @ proj
+    return 0.5 * (out + _swap(out)), vec @ proj
+
+
+def fit_solution(information: np.ndarray, vector: np.ndarray) -> np.ndarray:
+    """(k, D) minimum-norm GLS solutions Λ⁺b of k fits given by their sums (k, D, D), (k, D),
+    Λ⁺ on the Jacobi-scaled Λ (_scaled_pinv): degenerate directions (a common time bias,
+    unknowns without data) get no component, rather than the garbage a ridge would give."""
+    pinv, _ = _scaled_pinv(*_scaled_eigh(information))
+    return (pinv @ vector[..., None])[..., 0]
+
+
+LINEARISED = ("range_gain", "time_bias")  # kinds whose columns are taken about a fitted track
+ITERATIONS = 2  # refits of a segment about its fitted tracks (g and τ columns)
+
+
+def _group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
+    """Sums of rows of a (N, ...) by integer key (N,) in [0, count): (count, ...)."""
+    out = np.zeros((count,) + a.shape[1:])
+    np.add.at(out, key, a)
+    return out
+
+
+def loo_tracks(network: Network, model: BiasModel, time: np.ndarray, radar: np.ndarray, t0: np.ndarray,
+               segment: np.ndarray, information: np.ndarray, vector: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity (N, 2) [m/s] and range (N,) [m] the g and τ columns of each plot are taken about.
+
+    Plots (N,) of several segments (segment (N,) index), with their per-plot normal equations
+    information (N, D, D), vector (N, D) from the previous linearisation, and state time
+    origins t0 (N,) [s]. The track for the plots of radar k in a segment is the motion-only GLS
+    fit of that segment's OTHER radars (leave one radar out), measured:
+      - not radar k's own plots: their noise would enter radar k's columns (errors in
+        variables), and with b, g and τ together a segment's bias information is so
+        ill-conditioned (scaled eigenvalues down to 1e-8) that this bias reached 5-16 σ;
+      - motion only, biases not fitted: with all biases free the track itself is nearly
+        undetermined (x0 off by 100 km in a noise-free segment, from the near-null directions).
+    The track is then off by the other radars' uncorrected biases (< 1 km in r̄, v λ ≈ 1.5 m/s
+    in v̄): g·δr̄ < 0.2 m and τ·δv̄ < 2 m, which measured noise-free moves no estimate by
+    more than 0.02 σ.
+    """
+    m, d = len(network), information.shape[-1]
+    seg_count = int(segment.max()) + 1 if segment.size else 0
+    key = segment * m + radar
+    per = _group_sums(information, key, seg_count * m).reshape(seg_count, m, d, d)
+    vper = _group_sums(vector, key, seg_count * m).reshape(seg_count, m, d)
+    counts = _group_sums(np.ones(len(radar)), key, seg_count * m).reshape(seg_count, m)
+    info = per.sum(axis=1, keepdims=True) - per  # (S, M, D, D): without radar k
+    vec = vper.sum(axis=1, keepdims=True) - vper
+    mo = slice(0, MOTION)
+    sol = fit_solution(_c(info[..., mo, mo]).reshape(-1, MOTION, MOTION),
+                       _c(vec[..., mo]).reshape(-1, MOTION)).reshape(seg_count, m, MOTION)[segment, radar]
+    v = sol[:, 2:4]
+    x = sol[:, 0:2] + v * (time - t0)[:, None]
+    dx = x - network.sites[radar]
+    return v, np.hypot(dx[:, 0], dx[:, 1])
+
+
+def linearised_normal_equations(network: Network, model: BiasModel, time, radar, range_, azimuth, t0,
+                                reference_bias, segment: np.ndarray
+                                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-plot normal equations (N, D, D), (N, D), (N,) of plots of several segments (segment
+    (N,) index; t0 (N,) [s] and reference_bias (N, M) or (M,) [rad] per plot), with the g and τ
+    columns taken about leave-one-radar-out tracks (loo_tracks), refitted ITERATIONS times
+    from v̄ = 0 and the measured ranges. Models without g and τ are built once."""
+    time, range_, azimuth, t0 = (np.asarray(a, dtype=float) for a in (time, range_, azimuth, t0))
+    radar = np.asarray(radar, dtype=np.int64)
+    ref = None if reference_bias is None else np.asarray(reference_bias, dtype=float)
+    ref = ref if ref is None or ref.ndim == 1 else ref[:, None, :]
+    velocity, track = np.zeros((len(time), 2)), None
+    rounds = ITERATIONS + 1 if any(model.has(k) for k in LINEARISED) else 1
+    for i in range(rounds):
+        info, vec, wsq = normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None],
+                                                azimuth[:, None], t0[:, None], ref, model,
+                                                velocity[:, None, :], None if track is None else track[:, None])
+        if i + 1 < rounds:
+            velocity, track = loo_tracks(network, model, time, radar, t0, segment, info, vec)
+    return info, vec, wsq
+
+
+def segment_information(network: Network, plots: PlotBatch, reference_bias=None,
+                        model: BiasModel | None = None) -> SegmentInformation:
+    """One-shot normal_equations(...).eliminate() with t0 = mean plot time.
+
+    With range_gain or time_bias estimated, their columns are taken about leave-one-radar-out
+    tracks of the segment (linearised_normal_equations).
+    """
     t0 = float(np.mean(plots.time)) if len(plots) else 0.0
-    return normal_equations(network, plots, t0, reference_bias).eliminate()
+    model = _model(network, model)
+    if not any(model.has(k) for k in LINEARISED) or not len(plots):
+        return normal_equations(network, plots, t0, reference_bias, model).eliminate()
+    ref = _reference(network, reference_bias)
+    n = len(plots)
+    info, vec, wsq = linearised_normal_equations(network, model, plots.time, plots.radar, plots.range,
+                                                 plots.azimuth, np.full(n, t0), ref, np.zeros(n, np.int64))
+    eq = NormalEquations(info.sum(axis=0), vec.sum(axis=0), float(wsq.sum()),
+                         np.bincount(np.asarray(plots.radar, np.int64), minlength=len(network)),
+                         float(np.min(plots.time)), float(np.max(plots.time)), t0, ref, model.kinds)
+    return eq.eliminate()

@@ -7,6 +7,14 @@ Segments share λ but not their motion, so after eliminating each segment's moti
 
 λ_k is observable iff e_k ∈ range(I) (gls.estimable_solve: null space of the diagonally
 scaled I with a relative tolerance). Units: I [rad⁻²], v [rad⁻¹], λ [rad], P [rad²].
+
+With more kinds estimated (model.BiasModel) the same holds for θ = (λ, b, g, τ) (units of
+each parameter). From radars alone a time bias common to all radars is not observable (it is
+a shift of every track along its velocity): the information has the null direction
+u = (1, …, 1) over the τ of the radars with time information. It is fixed by a weak
+zero-mean prior on their mean, information uuᵀ/(|u|²·σ²) with σ = time_bias_prior [s]:
+it acts on u alone, so every estimable quantity (λ, b, g, τ_k − τ_l) is exactly what it
+would be under any other σ or gauge, and τ_k is reported as τ_k − mean(τ) (± σ along u).
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .gls import SegmentInformation, estimable_solve
+from .model import DEFAULT_TIME_BIAS_PRIOR, PAPER, BiasModel
 
 STATE_FORMAT = "radar_bias_ros.InformationWindow"
 STATE_VERSION = 1
@@ -73,24 +82,55 @@ class BiasSolution:
                 "full_covariance": [[num(v) for v in row] for row in self.full_covariance]}
 
 
-def solve_information(information, vector, radar_ids, segment_count: int = 0,
-                      plot_count: int = 0) -> BiasSolution:
-    """λ̂ = I⁺ v and P_λλ = I⁺ on the observable radars (e_k ∈ range(I)); NaN elsewhere.
+def time_prior(information: np.ndarray, model: BiasModel, sigma: float) -> np.ndarray:
+    """(P, P) information of the weak prior mean(τ over radars with τ information) ~ N(0, σ²)."""
+    prior = np.zeros_like(information)
+    if not model.has("time_bias"):
+        return prior
+    tb = model.block("time_bias")
+    u = np.zeros(model.size)
+    u[tb] = np.diag(information)[tb] > 0
+    n = u.sum()
+    if n:
+        prior += np.outer(u, u) / (n * n * sigma * sigma)
+    return prior
 
-    information (M, M) [rad⁻²] symmetric PSD, vector (M,) [rad⁻¹]; ValueError on bad shapes or NaN.
+
+def solve_information(information, vector, radar_ids, segment_count: int = 0,
+                      plot_count: int = 0, kinds=PAPER,
+                      time_bias_prior: float = DEFAULT_TIME_BIAS_PRIOR) -> BiasSolution:
+    """θ̂ = I⁺ v and P = I⁺ on the estimable parameters (e_k ∈ range(I)); NaN elsewhere.
+
+    information (P, P) symmetric PSD, vector (P,) in the units of θ (model.BiasModel of kinds;
+    λ only: [rad⁻²], [rad⁻¹]); ValueError on bad shapes or NaN. The common time bias gets the
+    weak prior of time_prior (module docstring).
     """
     ids = list(radar_ids)
     m = len(ids)
+    model = BiasModel(m, kinds)
+    p = model.size
     info = np.asarray(information, dtype=float)
     vec = np.asarray(vector, dtype=float)
-    if info.shape != (m, m) or vec.shape != (m,):
-        raise ValueError(f"information must be {m}×{m} and vector {m} long for radars {ids}")
+    if info.shape != (p, p) or vec.shape != (p,):
+        raise ValueError(f"information must be {p}×{p} and vector {p} long for radars {ids} and {list(model.kinds)}")
     if not (np.all(np.isfinite(info)) and np.all(np.isfinite(vec))):
         raise ValueError("information or vector holds NaN/inf")
-    est = estimable_solve(info, vec)
-    obs = est.estimable
-    acc = float(np.trace(est.covariance[np.ix_(obs, obs)])) if obs.any() else math.inf
-    return BiasSolution(ids, est.solution, est.covariance, obs, acc, int(segment_count), int(plot_count))
+    if model.is_paper:
+        est = estimable_solve(info, vec)
+        obs = est.estimable
+        acc = float(np.trace(est.covariance[np.ix_(obs, obs)])) if obs.any() else math.inf
+        return BiasSolution(ids, est.solution, est.covariance, obs, acc, int(segment_count), int(plot_count))
+    if not (time_bias_prior > 0 and math.isfinite(time_bias_prior)):
+        raise ValueError(f"time_bias_prior must be a positive number of seconds, got {time_bias_prior}")
+    est = estimable_solve(info + time_prior(info, model, time_bias_prior), vec)
+    lam = model.block("azimuth_bias")
+    obs = est.estimable[lam]
+    cov = est.covariance[lam, lam]
+    acc = float(np.trace(cov[np.ix_(obs, obs)])) if obs.any() else math.inf
+    per_kind = {kind: (est.solution[model.block(kind)] if model.has(kind) else np.full(m, np.nan))
+                for kind in ("range_bias", "range_gain", "time_bias")}
+    return BiasSolution(ids, est.solution[lam], cov, obs, acc, int(segment_count), int(plot_count),
+                        model.parameters(ids), full_covariance=est.covariance, **per_kind)
 
 
 def _two_sum(total: np.ndarray, comp: np.ndarray, x: np.ndarray) -> None:
@@ -110,8 +150,11 @@ class InformationWindow:
     its rows return to exact zeros.
     """
 
-    def __init__(self, radar_ids, length: float, resum_every: int = 256) -> None:
+    def __init__(self, radar_ids, length: float, resum_every: int = 256, kinds=PAPER,
+                 time_bias_prior: float = DEFAULT_TIME_BIAS_PRIOR) -> None:
         self.radar_ids = list(radar_ids)
+        self.model = BiasModel(len(self.radar_ids), kinds)
+        self.time_bias_prior = float(time_bias_prior)
         self.length = self._checked_length(length)
         self.resum_every = int(resum_every)
         self._segments: list[SegmentInformation] = []
@@ -129,17 +172,18 @@ class InformationWindow:
         return length
 
     def _reset_totals(self) -> None:
-        m = len(self.radar_ids)
-        self._info, self._info_c = np.zeros((m, m)), np.zeros((m, m))
-        self._vec, self._vec_c = np.zeros(m), np.zeros(m)
+        m, p = len(self.radar_ids), self.model.size
+        self._info, self._info_c = np.zeros((p, p)), np.zeros((p, p))
+        self._vec, self._vec_c = np.zeros(p), np.zeros(p)
         self._plots = np.zeros(m, dtype=np.int64)
         self._informative = np.zeros(m, dtype=np.int64)
         self._removals = 0
 
     def _check(self, segment: SegmentInformation) -> None:
-        m = len(self.radar_ids)
-        if segment.information.shape != (m, m) or segment.vector.shape != (m,) or segment.plot_count.shape != (m,):
-            raise ValueError(f"segment is for {segment.vector.shape[0]} radars, the window for {m}")
+        m, p = len(self.radar_ids), self.model.size
+        if segment.information.shape != (p, p) or segment.vector.shape != (p,) or segment.plot_count.shape != (m,):
+            raise ValueError(f"segment is for {segment.plot_count.shape[0]} radars and {segment.vector.shape[0]} "
+                             f"biases, the window for {m} radars and {p} biases ({', '.join(self.model.kinds)})")
         if not (np.all(np.isfinite(segment.information)) and np.all(np.isfinite(segment.vector))):
             raise ValueError("segment information holds NaN/inf")
 
@@ -147,7 +191,12 @@ class InformationWindow:
         _two_sum(self._info, self._info_c, sign * segment.information)
         _two_sum(self._vec, self._vec_c, sign * segment.vector)
         self._plots += int(sign) * segment.plot_count
-        self._informative += int(sign) * (np.diag(segment.information) > 0)
+        self._informative += int(sign) * self._informs(segment)
+
+    def _informs(self, segment: SegmentInformation) -> np.ndarray:
+        """(M,) the segment informs the radar's biases."""
+        d = np.diag(segment.information) > 0
+        return d if self.model.is_paper else d.reshape(len(self.model.kinds), -1).any(axis=0)
 
     def add(self, segment: SegmentInformation) -> None:
         """Add one segment's information (ValueError if its radar count differs or it holds NaN)."""
@@ -184,20 +233,20 @@ class InformationWindow:
             return
         infos = np.stack([s.information for s in segs]).reshape(len(segs), -1)
         vecs = np.stack([s.vector for s in segs])
-        m = len(self.radar_ids)
-        self._info[...] = np.array([math.fsum(c) for c in infos.T]).reshape(m, m)
+        p = self.model.size
+        self._info[...] = np.array([math.fsum(c) for c in infos.T]).reshape(p, p)
         self._vec[...] = np.array([math.fsum(c) for c in vecs.T])
         self._plots[...] = np.sum([s.plot_count for s in segs], axis=0)
-        self._informative[...] = np.sum([np.diag(s.information) > 0 for s in segs], axis=0)
+        self._informative[...] = np.sum([self._informs(s) for s in segs], axis=0)
 
     @property
     def information(self) -> np.ndarray:
-        """Σ I_s (M, M) [rad⁻²] over the held segments."""
+        """Σ I_s (P, P) over the held segments ([rad⁻²] for λ only)."""
         return self._info + self._info_c
 
     @property
     def vector(self) -> np.ndarray:
-        """Σ v_s (M,) [rad⁻¹] over the held segments."""
+        """Σ v_s (P,) over the held segments ([rad⁻¹] for λ only)."""
         return self._vec + self._vec_c
 
     @property
@@ -219,19 +268,25 @@ class InformationWindow:
 
     def solve(self) -> BiasSolution:
         """The estimate from the current totals (solve_information)."""
-        return solve_information(self.information, self.vector, self.radar_ids, self.segment_count, self.plot_count)
+        return solve_information(self.information, self.vector, self.radar_ids, self.segment_count, self.plot_count,
+                                 self.model.kinds, self.time_bias_prior)
 
     def to_state(self) -> dict:
         """JSON-safe state (plain lists; floats round-trip exactly)."""
-        return {"format": STATE_FORMAT, "version": STATE_VERSION, "radar_ids": list(self.radar_ids),
-                "length": self.length, "segments": [s.to_dict() for s in self._segments]}
+        state = {"format": STATE_FORMAT, "version": STATE_VERSION, "radar_ids": list(self.radar_ids),
+                 "length": self.length, "segments": [s.to_dict() for s in self._segments]}
+        if not self.model.is_paper:
+            state["estimate"] = list(self.model.kinds)
+        return state
 
     @classmethod
-    def from_state(cls, d: dict, radar_ids, length: float | None = None) -> "InformationWindow":
-        """Rebuild a window from to_state() output for the configured radar_ids.
+    def from_state(cls, d: dict, radar_ids, length: float | None = None, kinds=PAPER,
+                   time_bias_prior: float = DEFAULT_TIME_BIAS_PRIOR) -> "InformationWindow":
+        """Rebuild a window from to_state() output for the configured radar_ids and kinds.
 
         The state's radars may be a subset of radar_ids in any order (their information is
-        re-indexed; new radars start empty). ValueError with the reason on anything else.
+        re-indexed; new radars start empty); its kinds must be the configured ones (a state
+        without `estimate` is the paper's model). ValueError with the reason on anything else.
         """
         if not isinstance(d, dict) or d.get("format") != STATE_FORMAT:
             raise ValueError("not an InformationWindow state")
@@ -247,23 +302,32 @@ class InformationWindow:
         segs = d.get("segments")
         if not isinstance(segs, list):
             raise ValueError("state segments missing")
-        window = cls(ids, d.get("length") if length is None else length)
+        window = cls(ids, d.get("length") if length is None else length, kinds=kinds,
+                     time_bias_prior=time_bias_prior)
+        saved = d.get("estimate", list(PAPER))
+        if not isinstance(saved, list) or tuple(saved) != window.model.kinds:
+            raise ValueError(f"state was estimated for {saved!r}, the estimator is set to estimate "
+                             f"{list(window.model.kinds)}")
         where = np.array([ids.index(r) for r in old], dtype=np.int64)
+        k = len(window.model.kinds)
         for i, sd in enumerate(segs):
             try:
-                s = SegmentInformation.from_dict(sd, len(old))
+                s = SegmentInformation.from_dict(sd, len(old), k * len(old))
             except ValueError as exc:
                 raise ValueError(f"state segment {i}: {exc}") from None
-            window.add(_reindex(s, where, len(ids)))
+            window.add(_reindex(s, where, len(ids), k))
         return window
 
 
-def _reindex(s: SegmentInformation, where: np.ndarray, m: int) -> SegmentInformation:
-    """Place a segment of len(where) radars at indices `where` of an m-radar network."""
+def _reindex(s: SegmentInformation, where: np.ndarray, m: int, kinds: int = 1) -> SegmentInformation:
+    """Place a segment of len(where) radars at indices `where` of an m-radar network (kinds
+    blocks of unknowns, kind-major)."""
     if len(where) == m and np.array_equal(where, np.arange(m)):
         return s
-    info, vec, counts = np.zeros((m, m)), np.zeros(m), np.zeros(m, dtype=np.int64)
-    info[np.ix_(where, where)] = s.information
-    vec[where] = s.vector
+    at = (np.arange(kinds)[:, None] * m + where[None, :]).reshape(-1)
+    p = kinds * m
+    info, vec, counts = np.zeros((p, p)), np.zeros(p), np.zeros(m, dtype=np.int64)
+    info[np.ix_(at, at)] = s.information
+    vec[at] = s.vector
     counts[where] = s.plot_count
     return SegmentInformation(info, vec, counts, s.t_start, s.t_end, s.chi2, s.dof)

@@ -9,8 +9,9 @@ Model (brief, "The method"):
 - Radar k's beam azimuth is φ_k(t) = phase_k + 2π (t − t0)/T_k (clockwise). A target is plotted
   when the beam crosses its true azimuth a_k(t): the crossing time solves
   2π(t − t_m)/T_k − ã_k(t) = 2πn inside each revolution [t_m, t_m+1) (fixed-point iteration).
-- The plot is the exact polar measurement: range = r + σr w1, azimuth = (a + λ_k + σφ w2) mod 2π,
-  so a positive λ_k turns plots clockwise (interfaces.md).
+- The plot is the exact polar measurement: range = (1 + g_k) r + b_k + σr w1, azimuth =
+  (a + λ_k + σφ w2) mod 2π, so a positive λ_k turns plots clockwise (interfaces.md); it is
+  stamped τ_k after the instant it was measured (the truth keeps the measurement instant).
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ class Scenario:
     """A synthetic scenario.
 
     network: the radars (Radar.max_range limits detection);
-    azimuth_bias: (M,) true λ_k [rad]; n_targets: aircraft count; duration: [s];
+    azimuth_bias: (M,) true λ_k [rad]; range_bias (M,) b_k [m], range_gain (M,) g_k [1],
+    time_bias (M,) τ_k [s] (None: zeros); n_targets: aircraft count; duration: [s];
     area: (xmin, xmax, ymin, ymax) [m] where aircraft start and steer to (None: the sites'
     bounding box widened by 50 km); speed: (min, max) [m/s]; leg_duration: (min, max) of a
     straight leg [s]; turn_fraction: fraction of flight time spent in turns (0: legs meet
@@ -61,12 +63,20 @@ class Scenario:
     gross_error_magnitude: float = 30.0
     seed: int = 0
     t0: float = 1.7e9
+    range_bias: np.ndarray | None = None
+    range_gain: np.ndarray | None = None
+    time_bias: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         m = len(self.network)
-        self.azimuth_bias = np.asarray(self.azimuth_bias, dtype=float).reshape(-1)
-        if self.azimuth_bias.shape != (m,) or not np.all(np.isfinite(self.azimuth_bias)):
-            raise ValueError(f"azimuth_bias must be {m} finite values, got {self.azimuth_bias}")
+        for name in ("azimuth_bias", "range_bias", "range_gain", "time_bias"):
+            value = getattr(self, name)
+            value = np.zeros(m) if value is None else np.asarray(value, dtype=float).reshape(-1)
+            if value.shape != (m,) or not np.all(np.isfinite(value)):
+                raise ValueError(f"{name} must be {m} finite values, got {value}")
+            setattr(self, name, value)
+        if np.any(self.range_gain <= -1.0):
+            raise ValueError(f"range_gain must be > -1, got {self.range_gain}")
         if self.area is None:
             lo, hi = self.network.sites.min(axis=0) - 50e3, self.network.sites.max(axis=0) + 50e3
             self.area = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
@@ -94,7 +104,8 @@ def _check_range(name: str, pair, strict: bool = False, positive: bool = False) 
 class GroundTruth:
     """Truth for N plots (same order as the PlotBatch) and the flown legs.
 
-    position: (N, 2) true position at the plot time [m]; kind: (N,) STRAIGHT or TURN;
+    position: (N, 2) true position at the instant of measurement (the stamp minus the radar's
+    time bias) [m]; kind: (N,) STRAIGHT or TURN;
     leg: (N,) leg number within its target; gross: (N,) plot carries a gross error;
     legs: target_id -> {leg number: (t_start, t_end, kind name)} [s, epoch].
     """
@@ -266,9 +277,9 @@ class Simulator:
         if not parts:
             return PlotBatch.empty(), GroundTruth.concatenate([])
         cols = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-        order = np.lexsort((cols["target"], cols["radar"], cols["tau"]))
+        order = np.lexsort((cols["target"], cols["radar"], cols["stamp"]))
         cols = {key: v[order] for key, v in cols.items()}
-        plots = PlotBatch(self.sc.t0 + cols["tau"], cols["radar"].astype(np.int64),
+        plots = PlotBatch(self.sc.t0 + cols["stamp"], cols["radar"].astype(np.int64),
                           self.target_ids[cols["target"]], cols["range"], cols["azimuth"])
         legs = {self.target_ids[i]: {int(r[_ID]): (self.sc.t0 + r[_TS], self.sc.t0 + r[_TE], KIND_NAMES[int(r[_KIND])])
                                      for r in fleet.legs[i] if np.isfinite(r[_ID]) and r[_TE] >= ta and r[_TS] < tb}
@@ -320,12 +331,13 @@ class Simulator:
         pos, rows = fleet.at(target, tau)
         r, a = _azimuth(sc.network.sites[k], pos)
         gross = ndtr(w[:, 3]) < sc.gross_error_probability
-        rng_meas = r + radar.sigma_range * (w[:, 0] + gross * sc.gross_error_magnitude * w[:, 4])
+        rng_meas = (1.0 + sc.range_gain[k]) * r + sc.range_bias[k] \
+            + radar.sigma_range * (w[:, 0] + gross * sc.gross_error_magnitude * w[:, 4])
         az_meas = a + sc.azimuth_bias[k] + radar.sigma_azimuth * (w[:, 1] + gross * sc.gross_error_magnitude * w[:, 5])
         seen = (ndtr(w[:, 2]) < sc.detection_probability) & (r <= radar.max_range) & (rng_meas > 0.0)
         if not np.any(seen):
             return None
-        return {"tau": tau[seen], "radar": np.full(int(seen.sum()), k), "target": target[seen],
+        return {"tau": tau[seen], "stamp": tau[seen] + sc.time_bias[k], "radar": np.full(int(seen.sum()), k), "target": target[seen],
                 "range": rng_meas[seen], "azimuth": np.mod(az_meas[seen], TWO_PI), "position": pos[seen],
                 "kind": rows[seen, _KIND], "leg": rows[seen, _ID], "gross": gross[seen]}
 
@@ -381,26 +393,31 @@ def scan_batches(plots: PlotBatch, network: Network, sectors_per_scan: int = 8) 
 
 
 def reference_information(network: Network, plots: PlotBatch, truth: GroundTruth, t_from: float, t_to: float,
-                          reference_bias=None):
+                          reference_bias=None, kinds=("azimuth_bias",), time_bias_prior: float = 1.0):
     """The yardstick: GLS over the TRUE straight legs with plots in [t_from, t_to), one segment each.
 
     Each leg (target, leg number) gets its own x0, v0 (gls.segment_information, eq. 5); the legs'
     λ information adds (information form). Gross-error plots are left out (a perfect outlier
-    filter). Returns information.BiasSolution, the σ the estimator's report is judged against.
+    filter). kinds: the biases estimated (model.BiasModel), time_bias_prior: the gauge σ [s]
+    (information.solve_information). Returns information.BiasSolution, the σ the estimator's
+    report is judged against.
     """
     from .gls import segment_information
     from .information import solve_information
+    from .model import BiasModel
+
+    model = BiasModel(len(network), kinds)
 
     sel = (plots.time >= t_from) & (plots.time < t_to) & (truth.kind == STRAIGHT) & ~truth.gross
     p, leg = plots[sel], truth.leg[sel]
     m = len(network)
-    info, vec, segments = np.zeros((m, m)), np.zeros(m), 0
+    info, vec, segments = np.zeros((model.size, model.size)), np.zeros(model.size), 0
     if len(p):
         _, group = np.unique(np.char.add(np.char.add(p.target.astype(str), ":"), leg.astype(str)), return_inverse=True)
         order = np.argsort(group, kind="stable")
         bounds = np.flatnonzero(np.r_[True, np.diff(group[order]) != 0, True])
         for a, b in zip(bounds[:-1], bounds[1:]):
-            s = segment_information(network, p[order[a:b]], reference_bias)
+            s = segment_information(network, p[order[a:b]], reference_bias, model)
             if np.any(s.information):
                 info, vec, segments = info + s.information, vec + s.vector, segments + 1
-    return solve_information(info, vec, network.radar_ids, segments, int(len(p)))
+    return solve_information(info, vec, network.radar_ids, segments, int(len(p)), model.kinds, time_bias_prior)
