@@ -5,7 +5,8 @@ segmenter/GLS) on two fixed-seed scenarios of the Novosibirsk network, 12 aircra
 turning traffic (turn_fraction 0.3, 1 % gross errors) and straight clean traffic. Checked: every
 accepted segment (aircraft, closing reason, t_start, t_end exactly, plots per radar), the
 segmenter's counters, λ̂ of OnlineEstimator (de-rotating, as the node runs) and of
-pipeline.estimate (window 400 s, two passes) to 1e-12 relative.
+pipeline.estimate (window 400 s, two passes) to 1e-12 relative. With `estimate: ["azimuth_bias"]`
+(the paper's model) the core must still give exactly these.
 """
 
 from collections import Counter
@@ -13,7 +14,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from radar_bias_ros.core.estimator import OnlineEstimator
+from radar_bias_ros.core.estimator import EstimatorSettings, OnlineEstimator
+from radar_bias_ros.core.model import PAPER
 from radar_bias_ros.core.network import Network, Radar
 from radar_bias_ros.core.pipeline import estimate
 from radar_bias_ros.core.simulator import Scenario, scan_batches, simulate
@@ -232,7 +234,7 @@ def case(request):
 
 def test_online_estimator_segments_and_bias_unchanged(case):
     net, batches, (segments, bias, stats, _, _) = case
-    est = OnlineEstimator(net)
+    est = OnlineEstimator(net, EstimatorSettings(estimate=PAPER))  # the paper's model, as recorded
     closed = [c for b in batches for c in est.add(b)] + est.flush()
     got = [(str(c.target_id), c.reason, c.information.t_start - T0, c.information.t_end - T0,
             [int(n) for n in c.information.plot_count]) for c in closed]
@@ -244,7 +246,7 @@ def test_online_estimator_segments_and_bias_unchanged(case):
 
 def test_pipeline_bias_unchanged(case):
     net, batches, (_, _, _, (bias, segment_count, plot_count), stats) = case
-    solution, got_stats = estimate(net, batches, window_length=400.0, iterations=2)
+    solution, got_stats = estimate(net, batches, window_length=400.0, iterations=2, estimate=PAPER)
     assert (solution.segment_count, solution.plot_count) == (segment_count, plot_count)
     assert got_stats == Counter(stats)
     np.testing.assert_allclose(solution.azimuth_bias, bias, rtol=1e-12, atol=0.0)

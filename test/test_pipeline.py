@@ -7,6 +7,7 @@ import pytest
 
 from radar_bias_ros.core.information import InformationWindow
 from radar_bias_ros.core.network import Network, Radar
+from radar_bias_ros.core.model import DEFAULT_ESTIMATE, BiasModel
 from radar_bias_ros.core.pipeline import estimate, estimate_sequence
 from radar_bias_ros.core.segmenter import Segmenter, SegmenterConfig
 from radar_bias_ros.core.simulator import Scenario, scan_batches, simulate
@@ -30,7 +31,8 @@ def data():
 def test_matches_a_live_style_loop(data):
     net, batches = data
     solution, stats = estimate(net, batches, window_length=600.0)
-    seg, window = Segmenter(net), InformationWindow(net.radar_ids, 600.0)
+    model = BiasModel(len(net), DEFAULT_ESTIMATE)
+    seg, window = Segmenter(net, model=model), InformationWindow(net.radar_ids, 600.0, kinds=model.kinds)
     newest = -math.inf
     for b in batches:
         newest = max(newest, float(b.time.max()))
@@ -43,6 +45,7 @@ def test_matches_a_live_style_loop(data):
     live = window.solve()
     assert np.array_equal(solution.azimuth_bias, live.azimuth_bias)
     assert np.array_equal(solution.covariance, live.covariance)
+    assert np.array_equal(solution.full_covariance, live.full_covariance)
     assert solution.segment_count == live.segment_count and stats == seg.stats
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from .information import BiasSolution, InformationWindow
+from .model import DEFAULT_ESTIMATE, DEFAULT_TIME_BIAS_PRIOR, BiasModel, checked_kinds
 from .network import Network
 from .plots import PlotBatch
 from .segmenter import ClosedSegment, Segmenter, SegmenterConfig
@@ -32,13 +33,25 @@ class EstimatorSettings:
     one plot with a bogus future stamp must not expire the window nor make its aircraft's
     next plots look out of order, so plots more than a few scans ahead of the newest are
     rejected ("time_jump") unless a run of them shows the clock moved (a feed back after an
-    outage). A stamp less than max_time_jump ahead cannot be told from a real plot."""
+    outage). A stamp less than max_time_jump ahead cannot be told from a real plot.
+    estimate: the bias kinds solved for, for every radar (model.KINDS; ("azimuth_bias",) is the
+    paper's model); time_bias_prior: σ [s] of the weak zero-mean prior on the radars' mean time
+    bias, which radars alone cannot observe (information.py)."""
 
     window_length: float = 3600.0
     segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
     derotate: bool = True
     max_time_jump: float = 60.0    # plots this far [s] ahead of the newest are rejected ...
     jump_confirm: int = 200        # ... until this many in a row show the feed's clock really moved
+    estimate: tuple = DEFAULT_ESTIMATE
+    time_bias_prior: float = DEFAULT_TIME_BIAS_PRIOR
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "estimate", checked_kinds(self.estimate))
+        prior = float(self.time_bias_prior)
+        if not (prior > 0 and math.isfinite(prior)):
+            raise ValueError(f"time_bias_prior must be a positive number of seconds, got {self.time_bias_prior}")
+        object.__setattr__(self, "time_bias_prior", prior)
 
     def with_updates(self, window_length: float | None = None, segmenter: dict | None = None,
                      derotate: bool | None = None) -> "EstimatorSettings":
@@ -55,9 +68,11 @@ class EstimatorSettings:
         if unknown:
             raise ValueError(f"unknown segment parameters {unknown} (known: {', '.join(SEGMENT_KEYS)})")
         base = cls()
-        for name in ("max_time_jump", "jump_confirm"):
+        for name in ("max_time_jump", "jump_confirm", "time_bias_prior"):
             if params.get(name) is not None:
                 base = replace(base, **{name: type(getattr(base, name))(params[name])})
+        if params.get("estimate") is not None:
+            base = replace(base, estimate=params["estimate"])
         return base.with_updates(params.get("window_length"), seg, params.get("derotate"))
 
 
@@ -73,8 +88,10 @@ class OnlineEstimator:
     def __init__(self, network: Network, settings: EstimatorSettings | None = None) -> None:
         self.network = network
         self.settings = settings or EstimatorSettings()
-        self.segmenter = Segmenter(network, self.settings.segmenter)
-        self.window = InformationWindow(network.radar_ids, self.settings.window_length)
+        self.model = BiasModel(len(network), self.settings.estimate)
+        self.segmenter = Segmenter(network, self.settings.segmenter, self.model)
+        self.window = InformationWindow(network.radar_ids, self.settings.window_length, kinds=self.model.kinds,
+                                        time_bias_prior=self.settings.time_bias_prior)
         self.reference = np.zeros(len(network))
         self.rejected: Counter = Counter()
         self.accepted = 0
@@ -189,7 +206,8 @@ class OnlineEstimator:
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise ValueError("not an estimator state")
         window = InformationWindow.from_state(state.get("window"), self.network.radar_ids,
-                                              self.settings.window_length)
+                                              self.settings.window_length, self.model.kinds,
+                                              self.settings.time_bias_prior)
         old_ids = state.get("radar_ids") or []
         ref = np.zeros(len(self.network))
         old_ref = np.asarray(state.get("reference", []), dtype=float)

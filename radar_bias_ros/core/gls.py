@@ -651,7 +651,6 @@ def linearised_normal_equations(network: Network, model: BiasModel, time, radar,
     time, range_, azimuth, t0 = (np.asarray(a, dtype=float) for a in (time, range_, azimuth, t0))
     radar = np.asarray(radar, dtype=np.int64)
     ref = None if reference_bias is None else np.asarray(reference_bias, dtype=float)
-    ref = ref if ref is None or ref.ndim == 1 else ref[:, None, :]
     velocity, track = np.zeros((len(time), 2)), None
     rounds = ITERATIONS + 1 if any(model.has(k) for k in LINEARISED) else 1
     for i in range(rounds):

@@ -23,6 +23,7 @@ import numpy as np
 
 from .estimator import EstimatorSettings, OnlineEstimator
 from .information import BiasSolution, InformationWindow
+from .model import DEFAULT_ESTIMATE, DEFAULT_TIME_BIAS_PRIOR
 from .network import Network
 from .plots import PlotBatch
 from .segmenter import SegmenterConfig
@@ -37,23 +38,27 @@ def _window_length(length: float) -> float:
     return UNLIMITED if math.isinf(length) else length
 
 
-def _settings(config: SegmenterConfig | None, window_length: float, reference_bias) -> EstimatorSettings:
+def _settings(config: SegmenterConfig | None, window_length: float, reference_bias, estimate=DEFAULT_ESTIMATE,
+              time_bias_prior: float = DEFAULT_TIME_BIAS_PRIOR) -> EstimatorSettings:
     """OnlineEstimator settings of one pass: fixed reference, no running de-rotation."""
     config = config or SegmenterConfig()
     if reference_bias is not None:
         config = replace(config, reference_bias=np.asarray(reference_bias, dtype=float))
-    return EstimatorSettings(window_length=_window_length(window_length), segmenter=config, derotate=False)
+    return EstimatorSettings(window_length=_window_length(window_length), segmenter=config, derotate=False,
+                             estimate=estimate, time_bias_prior=time_bias_prior)
 
 
 def estimate_sequence(network: Network, batches: Iterable[PlotBatch], config: SegmenterConfig | None = None,
                       window_length: float = math.inf, reference_bias=None,
-                      stats: Counter | None = None) -> Iterator[tuple[float, BiasSolution]]:
+                      stats: Counter | None = None, estimate=DEFAULT_ESTIMATE,
+                      time_bias_prior: float = DEFAULT_TIME_BIAS_PRIOR) -> Iterator[tuple[float, BiasSolution]]:
     """One pass: yield (time [s] of the newest plot, BiasSolution) whenever segments close.
 
     reference_bias (M,) [rad]: plots de-rotated by it (None: config.reference_bias).
-    stats, if given, receives the Segmenter's counters at the end.
+    stats, if given, receives the Segmenter's counters at the end. estimate, time_bias_prior:
+    the biases solved for and the gauge of the common time bias (EstimatorSettings).
     """
-    est = OnlineEstimator(network, _settings(config, window_length, reference_bias))
+    est = OnlineEstimator(network, _settings(config, window_length, reference_bias, estimate, time_bias_prior))
     for batch in batches:
         if est.add(batch):
             yield est.newest_time, est.solve()
@@ -65,7 +70,8 @@ def estimate_sequence(network: Network, batches: Iterable[PlotBatch], config: Se
 
 def estimate(network: Network, batches: Iterable[PlotBatch], config: SegmenterConfig | None = None,
              window_length: float = math.inf, iterations: int = 1,
-             reference_bias=None) -> tuple[BiasSolution, Counter]:
+             reference_bias=None, estimate=DEFAULT_ESTIMATE,
+             time_bias_prior: float = DEFAULT_TIME_BIAS_PRIOR) -> tuple[BiasSolution, Counter]:
     """The bias estimate at the end of the batches and the Segmenter's counters (last pass).
 
     iterations > 1: each further pass de-rotates the plots by the previous pass's λ̂ (radars not
@@ -80,10 +86,12 @@ def estimate(network: Network, batches: Iterable[PlotBatch], config: SegmenterCo
     for _ in range(iterations):
         stats: Counter = Counter()
         solution = None
-        for _, solution in estimate_sequence(network, batches, config, window_length, ref, stats):
+        for _, solution in estimate_sequence(network, batches, config, window_length, ref, stats, estimate,
+                                             time_bias_prior):
             pass
         if solution is None:
-            solution = InformationWindow(network.radar_ids, _window_length(window_length)).solve()
+            solution = InformationWindow(network.radar_ids, _window_length(window_length), kinds=estimate,
+                                         time_bias_prior=time_bias_prior).solve()
         base = np.zeros(len(network)) if ref is None else ref
         ref = np.where(solution.observable, solution.azimuth_bias, base)
     return solution, stats

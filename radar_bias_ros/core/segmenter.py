@@ -28,6 +28,12 @@ aircraft's last processed plot are rejected and counted. Plots wait `reorder_win
 (behind the newest plot seen) so that batches of different radars may interleave; they are
 processed in steps of `release_step` seconds on a fixed time grid, so the same batch sequence
 always gives the same segments (and so does any batching of the same plots, when none is late).
+
+With more biases estimated than λ (model.BiasModel), the χ² tests fit them too, so that a range
+or time bias is not taken for a manoeuvre: the τ column of the tests is taken about a local
+velocity of each radar's own plots (a straight-line fit over ±LOCAL_SPAN antenna turns), the
+g column about the measured range. An accepted segment's information is then rebuilt about
+leave-one-radar-out tracks (gls.linearised_normal_equations).
 """
 
 from __future__ import annotations
@@ -38,12 +44,16 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import chdtri
 
-from .gls import MOTION, SegmentInformation, eliminate_batch, fit_chi2, normal_equations_batch
+from .geometry import unit_vectors
+from .gls import (LINEARISED, MOTION, SegmentInformation, eliminate_batch, fit_chi2, linearised_normal_equations,
+                  normal_equations_batch)
+from .model import BiasModel
 from .network import Network
 from .plots import PlotBatch
 
 TWO_PI = 2.0 * np.pi
 REASONS = ("gap", "duration", "range_change", "direction_change")  # run-closing reasons, by priority
+LOCAL_SPAN = 3.0  # antenna turns either side of a plot in its local velocity (τ column of the χ² tests)
 
 
 @dataclass
@@ -144,9 +154,12 @@ class Segmenter:
     _RunStore. Runs that close during one release step are split together (_split_runs).
     """
 
-    def __init__(self, network: Network, config: SegmenterConfig | None = None) -> None:
+    def __init__(self, network: Network, config: SegmenterConfig | None = None,
+                 model: BiasModel | None = None) -> None:
         self.network, self.config = network, config or SegmenterConfig()
         self.m = len(network)
+        self.model = BiasModel(self.m) if model is None else model
+        self.d = MOTION + self.model.size  # unknowns of a segment's GLS
         self.reference = self._checked_reference(self.config.reference_bias)
         self.stats: Counter = Counter()
         self._pending: list[PlotBatch] = []
@@ -403,10 +416,10 @@ class Segmenter:
 
     def _fits(self, sums: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """χ² (k,), dof (k,) and χ²-test outcome (k,) of k plot sets given as packed sums (k, K)."""
-        d = MOTION + self.m
+        d = self.d
         dd = d * d
         chi2, dof = fit_chi2(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d],
-                             sums[:, dd + d + 1:])
+                             sums[:, dd + d + 1:], None if self.model.is_paper else self.model)
         return chi2, dof, (dof <= 0) | (chi2 <= self._threshold(dof))
 
     def _window_ok(self, increment: np.ndarray, dof: np.ndarray) -> np.ndarray:
@@ -488,8 +501,13 @@ class _SplitBatch:
         ref = None
         if any(r is not None for r in refs):
             ref = np.repeat(np.stack([np.zeros(m) if r is None else r for r in refs]), lengths, axis=0)
+        self.cols, self.t0, self.ref = cols, t0, ref
+        velocity = None
+        if seg.model.has("time_bias"):
+            velocity = _local_velocity(seg.network, cols, bounds, ref)[:, None, :]
         info, vec, wsq = normal_equations_batch(seg.network, cols["time"][:, None], cols["radar"][:, None],
-                                                cols["range"][:, None], cols["azimuth"][:, None], t0[:, None], ref)
+                                                cols["range"][:, None], cols["azimuth"][:, None], t0[:, None], ref,
+                                                None if seg.model.is_paper else seg.model, velocity)
         self.parts = np.concatenate([info.reshape(n, -1), vec, wsq[:, None], np.eye(m)[cols["radar"]]], axis=1)
         self.offset = bounds[:-1]  # run r's plots (parts, buffers) start here ...
         self.base = self.offset + np.arange(runs)  # ... and its cumulative sums (with a leading 0 row) here
@@ -578,14 +596,68 @@ class _SplitBatch:
         pieces = [(sp, piece) for sp in self.splitters for piece in sp.pieces]
         if not pieces:
             return []
-        d = MOTION + self.seg.m
+        d = self.seg.d
         dd = d * d
         sums = np.stack([piece[2] for _, piece in pieces])
         counts = np.rint(sums[:, dd + d + 1:]).astype(np.int64)
         ref = np.stack([sp.reference for sp, _ in pieces])
+        model = self.seg.model
+        if any(model.has(k) for k in LINEARISED):
+            sums = self._relinearised(pieces, d)
         infos = eliminate_batch(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d], counts,
-                                np.array([p[3] for _, p in pieces]), np.array([p[4] for _, p in pieces]), ref)
+                                np.array([p[3] for _, p in pieces]), np.array([p[4] for _, p in pieces]), ref,
+                                None if model.is_paper else model)
         return [ClosedSegment(sp.target, info, piece[1]) for (sp, piece), info in zip(pieces, infos)]
+
+    def _relinearised(self, pieces: list, d: int) -> np.ndarray:
+        """Packed sums (S, K) of the accepted pieces rebuilt with their g and τ columns about
+        leave-one-radar-out tracks (gls.linearised_normal_equations), same t0 and reference."""
+        rows, seg = [], []
+        for i, (sp, piece) in enumerate(pieces):
+            a, b = piece[5], piece[0]
+            idx = int(self.offset[sp.run]) + np.flatnonzero(sp.keep[a:b]) + a
+            rows.append(idx)
+            seg.append(np.full(idx.size, i))
+        idx, seg = np.concatenate(rows), np.concatenate(seg)
+        c = self.cols
+        ref = None if self.ref is None else self.ref[idx]
+        info, vec, wsq = linearised_normal_equations(self.seg.network, self.seg.model, c["time"][idx], c["radar"][idx],
+                                                     c["range"][idx], c["azimuth"][idx], self.t0[idx], ref, seg)
+        parts = np.concatenate([info.reshape(len(idx), -1), vec, wsq[:, None], np.eye(self.seg.m)[c["radar"][idx]]],
+                               axis=1)
+        out = np.zeros((len(pieces), parts.shape[1]))
+        np.add.at(out, seg, parts)
+        return out
+
+
+def _local_velocity(network: Network, cols: dict, bounds: np.ndarray, ref: np.ndarray | None) -> np.ndarray:
+    """(N, 2) [m/s] velocity of each plot from a straight-line fit of its own radar's plots of the
+    same run within ±LOCAL_SPAN antenna turns (the τ column of the χ² tests: independent of the
+    other radars' biases, and it follows turns). Plots are placed de-rotated by the reference."""
+    n = len(cols["time"])
+    run = np.repeat(np.arange(len(bounds) - 1), np.diff(bounds))
+    radar = cols["radar"]
+    az = cols["azimuth"] - (0.0 if ref is None else np.take_along_axis(ref, radar[:, None], axis=1)[:, 0])
+    pos = network.sites[radar] + cols["range"][:, None] * unit_vectors(az)[0]
+    order = np.lexsort((cols["time"], radar, run))
+    group = (run * len(network) + radar)[order]
+    t = cols["time"][order]
+    t = t - t[np.r_[0, np.flatnonzero(np.diff(group)) + 1][np.cumsum(np.r_[True, np.diff(group) != 0]) - 1]]
+    half = LOCAL_SPAN * network.rotation_period[radar[order]]
+    key = group * (2.0 * (t.max() + half.max()) + 1.0) + t  # group-major, time-minor
+    lo = np.searchsorted(key, key - half, side="left")
+    hi = np.searchsorted(key, key + half, side="right")
+    x = pos[order]
+    cum = np.zeros((n + 1, 7))
+    np.cumsum(np.column_stack([np.ones(n), t, t * t, x, t[:, None] * x]), axis=0, out=cum[1:])
+    s = cum[hi] - cum[lo]
+    s0, st, stt = s[:, 0], s[:, 1], s[:, 2]
+    den = s0 * stt - st * st
+    ok = den > 1e-9 * np.maximum(s0 * stt, 1e-300)
+    v = np.where(ok[:, None], (s0[:, None] * s[:, 5:7] - st[:, None] * s[:, 3:5]) / np.where(ok, den, 1.0)[:, None], 0.0)
+    out = np.empty((n, 2))
+    out[order] = v
+    return out
 
 
 class _RunSplitter:
@@ -728,7 +800,7 @@ class _RunSplitter:
         t_min, t_max = self._span(a, b)
         stats["accepted"] += 1
         stats["used"] += int(np.rint(sums[-self.seg.m:]).sum())
-        self.pieces.append((b, reason, sums, t_min, t_max))
+        self.pieces.append((b, reason, sums, t_min, t_max, a))
 
     def _span(self, a: int, b: int) -> tuple[float, float] | None:
         """Time of the first and last kept plot of [a, b), None if none is kept."""
