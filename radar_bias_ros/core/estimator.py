@@ -76,6 +76,36 @@ class EstimatorSettings:
         return base.with_updates(params.get("window_length"), seg, params.get("derotate"))
 
 
+def solution_vector(solution: BiasSolution, model: BiasModel) -> np.ndarray:
+    """θ̂ (P,) of a solution in the model's order (λ̂ (M,) for the paper's); NaN where not estimable."""
+    if model.is_paper:
+        return np.where(solution.observable, solution.azimuth_bias, np.nan)
+    parts = {"azimuth_bias": np.where(solution.observable, solution.azimuth_bias, np.nan),
+             "range_bias": solution.range_bias, "range_gain": solution.range_gain, "time_bias": solution.time_bias}
+    return np.concatenate([np.asarray(parts[k], dtype=float) for k in model.kinds])
+
+
+def trusted_vector(solution: BiasSolution, model: BiasModel, network: Network) -> np.ndarray:
+    """θ̂ (P,) where it may serve as the reference new runs are corrected by, NaN elsewhere.
+
+    λ̂ as soon as it is observable (the paper's de-rotation). b̂, ĝ, τ̂ only once their σ is
+    below what a plot can show: σ_b < σr, σ_g·REFERENCE_RANGE < σr, σ_τ·REFERENCE_SPEED < σr.
+    Early on b and g are nearly one direction (few ranges seen) and their estimates can be off
+    by kilometres in opposite senses: correcting plots by them would spoil the χ² tests of the
+    segmenter (the information itself is linear in b and g and does not care)."""
+    theta = solution_vector(solution, model)
+    if model.is_paper:
+        return theta
+    sd = np.sqrt(np.abs(np.diagonal(solution.full_covariance)))
+    scale = {"azimuth_bias": np.inf, "range_bias": 1.0, "range_gain": REFERENCE_RANGE, "time_bias": REFERENCE_SPEED}
+    limit = np.concatenate([network.sigma_range / scale[k] for k in model.kinds])
+    return np.where(sd < limit, theta, np.nan)
+
+
+REFERENCE_RANGE = 400e3  # [m] a far plot: ĝ must be good to σr there before plots are corrected by it
+REFERENCE_SPEED = 300.0  # [m/s] a fast aircraft: likewise for τ̂
+
+
 def _typed(values: dict) -> dict:
     """Coerce parameter values to the SegmenterConfig field types (YAML gives 5 for 5.0)."""
     kinds = {f.name: f.type for f in fields(SegmenterConfig)}
@@ -92,7 +122,7 @@ class OnlineEstimator:
         self.segmenter = Segmenter(network, self.settings.segmenter, self.model)
         self.window = InformationWindow(network.radar_ids, self.settings.window_length, kinds=self.model.kinds,
                                         time_bias_prior=self.settings.time_bias_prior)
-        self.reference = np.zeros(len(network))
+        self.reference = np.zeros(len(network) if self.model.is_paper else self.model.size)  # λ_ref, or θ_ref
         self.rejected: Counter = Counter()
         self.accepted = 0
         self.closed: Counter = Counter()  # segments that entered the window, by closing reason
@@ -145,8 +175,8 @@ class OnlineEstimator:
         if closed or expired:
             self._solution = None
             if self.settings.derotate:
-                sol = self.solve()
-                self.reference = np.where(sol.observable, sol.azimuth_bias, self.reference)
+                theta = trusted_vector(self.solve(), self.model, self.network)
+                self.reference = np.where(np.isfinite(theta), theta, self.reference)
         return closed
 
     def count_rejected(self, reason: str, n: int = 1) -> None:
@@ -209,12 +239,14 @@ class OnlineEstimator:
                                               self.settings.window_length, self.model.kinds,
                                               self.settings.time_bias_prior)
         old_ids = state.get("radar_ids") or []
-        ref = np.zeros(len(self.network))
+        kinds = len(self.model.kinds) if not self.model.is_paper else 1
+        ref = np.zeros((kinds, len(self.network)))
         old_ref = np.asarray(state.get("reference", []), dtype=float)
-        if old_ref.shape != (len(old_ids),) or not np.all(np.isfinite(old_ref)):
+        if old_ref.shape != (kinds * len(old_ids),) or not np.all(np.isfinite(old_ref)):
             raise ValueError("state reference bias malformed")
-        for rid, value in zip(old_ids, old_ref):
-            ref[self.network.index(rid)] = value
+        for k, rid in enumerate(old_ids):
+            ref[:, self.network.index(rid)] = old_ref.reshape(kinds, -1)[:, k]
+        ref = ref.reshape(-1)
         newest = state.get("newest_time")
         if newest is not None and not math.isfinite(float(newest)):
             raise ValueError("state newest_time malformed")

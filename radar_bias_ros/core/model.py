@@ -86,9 +86,10 @@ class BiasModel:
         return np.where(seen >= 2, per, 0)
 
     def expand(self, azimuth_bias: np.ndarray) -> np.ndarray:
-        """θ (..., P) holding λ (..., M) in its λ block and zeros elsewhere (the references)."""
+        """θ (..., P) holding λ (..., M) in its λ block and zeros elsewhere (the references);
+        a θ (..., P) is returned as it is."""
         azimuth_bias = np.asarray(azimuth_bias, dtype=float)
-        if self.is_paper:
+        if self.is_paper or azimuth_bias.shape[-1] == self.size:  # already θ
             return azimuth_bias
         out = np.zeros(azimuth_bias.shape[:-1] + (self.size,))
         out[..., self.block("azimuth_bias")] = azimuth_bias

@@ -29,11 +29,18 @@ aircraft's last processed plot are rejected and counted. Plots wait `reorder_win
 processed in steps of `release_step` seconds on a fixed time grid, so the same batch sequence
 always gives the same segments (and so does any batching of the same plots, when none is late).
 
-With more biases estimated than λ (model.BiasModel), the χ² tests fit them too, so that a range
-or time bias is not taken for a manoeuvre: the τ column of the tests is taken about a local
-velocity of each radar's own plots (a straight-line fit over ±LOCAL_SPAN antenna turns), the
-g column about the measured range. An accepted segment's information is then rebuilt about
-leave-one-radar-out tracks (gls.linearised_normal_equations).
+With more biases estimated than λ (model.BiasModel), the reference is the full θ_ref (b, g, τ
+beside λ, from the running estimate): a run latches it and its plots are corrected by it
+(range ρ − b − g·ρ, time t − τ, azimuth de-rotated by λ). The χ² tests fit λ, b and τ per
+segment (the τ column about a local velocity of each radar's own plots, a straight-line fit
+over ±LOCAL_SPAN antenna turns), but not g, which a segment determines so poorly that, left
+free, it absorbs heading changes. Measured on 40 aircraft over 25 min of 4 radars with
+b, g, τ biases (λ known), accepted segments spanning two legs: g free 166 of 571; λ, b, τ
+free 73 of 539; λ free, b, τ only corrected by the reference 13 of 191, but straight legs
+were cut until the reference converged (σ 1.45× the true legs') and the legs that passed
+with an uncorrected τ biased τ̂ by 8σ (selection by the test). The paper's model on
+bias-free plots: 47 of 531. An accepted segment's information is rebuilt with the full
+model about θ_ref and about leave-one-radar-out tracks (gls.linearised_normal_equations).
 """
 
 from __future__ import annotations
@@ -79,7 +86,8 @@ class SegmenterConfig:
     reorder_window: plots are held this long [s] behind the newest plot seen, so interleaved
         batches of different radars are put in time order; later arrivals are out of order.
     release_step: held plots are processed in steps of this length [s] (fixed time grid).
-    reference_bias: (M,) λ_ref [rad] the plots are de-rotated by (None: 0); add() may update it.
+    reference_bias: (M,) λ_ref [rad] the plots are de-rotated by (None: 0), or the full θ_ref (P,)
+        of the bias model (model.BiasModel order); add() may update it.
     """
 
     epsilon: float = 0.3
@@ -159,7 +167,8 @@ class Segmenter:
         self.network, self.config = network, config or SegmenterConfig()
         self.m = len(network)
         self.model = BiasModel(self.m) if model is None else model
-        self.d = MOTION + self.model.size  # unknowns of a segment's GLS
+        self.test_model = BiasModel(self.m, tuple(k for k in self.model.kinds if k != "range_gain"))
+        self.d = MOTION + self.test_model.size  # unknowns of the χ² tests' GLS
         self.reference = self._checked_reference(self.config.reference_bias)
         self.stats: Counter = Counter()
         self._pending: list[PlotBatch] = []
@@ -210,12 +219,13 @@ class Segmenter:
         self._free.append(s)
 
     def _checked_reference(self, ref) -> np.ndarray | None:
+        """None, or λ_ref (M,) for the paper's model, θ_ref (P,) otherwise (λ_ref expanded)."""
         if ref is None:
             return None
         ref = np.asarray(ref, dtype=float).reshape(-1)
-        if ref.shape != (self.m,) or not np.all(np.isfinite(ref)):
-            raise ValueError(f"reference_bias must be {self.m} finite values [rad]")
-        return ref
+        if ref.shape not in ((self.m,), (self.model.size,)) or not np.all(np.isfinite(ref)):
+            raise ValueError(f"reference_bias must be {self.m} (λ) or {self.model.size} (θ) finite values")
+        return ref if ref.shape == (self.model.size,) else self.model.expand(ref)
 
     @property
     def open_count(self) -> int:
@@ -419,7 +429,7 @@ class Segmenter:
         d = self.d
         dd = d * d
         chi2, dof = fit_chi2(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d],
-                             sums[:, dd + d + 1:], None if self.model.is_paper else self.model)
+                             sums[:, dd + d + 1:], None if self.test_model.is_paper else self.test_model)
         return chi2, dof, (dof <= 0) | (chi2 <= self._threshold(dof))
 
     def _window_ok(self, increment: np.ndarray, dof: np.ndarray) -> np.ndarray:
@@ -496,18 +506,20 @@ class _SplitBatch:
         self.seg, m = seg, seg.m
         lengths = np.diff(bounds)
         n, runs = int(bounds[-1]), len(closing)
-        t0 = np.repeat(cols["time"][bounds[:-1]], lengths)
         refs = [c[3] for c in closing]
-        ref = None
+        ref = None  # per plot: λ_ref (N, M), or θ_ref (N, P)
         if any(r is not None for r in refs):
-            ref = np.repeat(np.stack([np.zeros(m) if r is None else r for r in refs]), lengths, axis=0)
-        self.cols, self.t0, self.ref = cols, t0, ref
-        velocity = None
-        if seg.model.has("time_bias"):
-            velocity = _local_velocity(seg.network, cols, bounds, ref)[:, None, :]
-        info, vec, wsq = normal_equations_batch(seg.network, cols["time"][:, None], cols["radar"][:, None],
-                                                cols["range"][:, None], cols["azimuth"][:, None], t0[:, None], ref,
-                                                None if seg.model.is_paper else seg.model, velocity)
+            size = m if seg.model.is_paper else seg.model.size
+            ref = np.repeat(np.stack([np.zeros(size) if r is None else r for r in refs]), lengths, axis=0)
+        self.cols, self.ref = _corrected(seg.model, cols, ref), ref
+        self.t0 = t0 = np.repeat(self.cols["time"][bounds[:-1]], lengths)
+        lam_ref = None if ref is None else ref[:, :m]
+        c = self.cols
+        tm = seg.test_model
+        velocity = _local_velocity(seg.network, c, bounds, lam_ref)[:, None, :] if tm.has("time_bias") else None
+        info, vec, wsq = normal_equations_batch(seg.network, c["time"][:, None], c["radar"][:, None],
+                                                c["range"][:, None], c["azimuth"][:, None], t0[:, None], lam_ref,
+                                                None if tm.is_paper else tm, velocity)
         self.parts = np.concatenate([info.reshape(n, -1), vec, wsq[:, None], np.eye(m)[cols["radar"]]], axis=1)
         self.offset = bounds[:-1]  # run r's plots (parts, buffers) start here ...
         self.base = self.offset + np.arange(runs)  # ... and its cumulative sums (with a leading 0 row) here
@@ -596,22 +608,24 @@ class _SplitBatch:
         pieces = [(sp, piece) for sp in self.splitters for piece in sp.pieces]
         if not pieces:
             return []
-        d = self.seg.d
-        dd = d * d
-        sums = np.stack([piece[2] for _, piece in pieces])
-        counts = np.rint(sums[:, dd + d + 1:]).astype(np.int64)
-        ref = np.stack([sp.reference for sp, _ in pieces])
         model = self.seg.model
-        if any(model.has(k) for k in LINEARISED):
-            sums = self._relinearised(pieces, d)
+        d = self.seg.d
+        sums = np.stack([piece[2] for _, piece in pieces])
+        counts = np.rint(sums[:, d * d + d + 1:]).astype(np.int64)
+        ref = np.stack([sp.reference for sp, _ in pieces])
+        if not model.is_paper:
+            d = MOTION + model.size
+            sums = self._relinearised(pieces)
+        dd = d * d
         infos = eliminate_batch(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d], counts,
                                 np.array([p[3] for _, p in pieces]), np.array([p[4] for _, p in pieces]), ref,
                                 None if model.is_paper else model)
         return [ClosedSegment(sp.target, info, piece[1]) for (sp, piece), info in zip(pieces, infos)]
 
-    def _relinearised(self, pieces: list, d: int) -> np.ndarray:
-        """Packed sums (S, K) of the accepted pieces rebuilt with their g and τ columns about
-        leave-one-radar-out tracks (gls.linearised_normal_equations), same t0 and reference."""
+    def _relinearised(self, pieces: list) -> np.ndarray:
+        """Packed sums (S, K) of the accepted pieces rebuilt with the full bias model, about the
+        same t0 and reference, the g and τ columns about leave-one-radar-out tracks
+        (gls.linearised_normal_equations)."""
         rows, seg = [], []
         for i, (sp, piece) in enumerate(pieces):
             a, b = piece[5], piece[0]
@@ -620,7 +634,7 @@ class _SplitBatch:
             seg.append(np.full(idx.size, i))
         idx, seg = np.concatenate(rows), np.concatenate(seg)
         c = self.cols
-        ref = None if self.ref is None else self.ref[idx]
+        ref = None if self.ref is None else self.ref[idx, :self.seg.m]
         info, vec, wsq = linearised_normal_equations(self.seg.network, self.seg.model, c["time"][idx], c["radar"][idx],
                                                      c["range"][idx], c["azimuth"][idx], self.t0[idx], ref, seg)
         parts = np.concatenate([info.reshape(len(idx), -1), vec, wsq[:, None], np.eye(self.seg.m)[c["radar"][idx]]],
@@ -660,6 +674,23 @@ def _local_velocity(network: Network, cols: dict, bounds: np.ndarray, ref: np.nd
     return out
 
 
+def _corrected(model: BiasModel, cols: dict, ref: np.ndarray | None) -> dict:
+    """Plot columns corrected by the range and time biases of θ_ref (N, P): range ρ − b − g·ρ,
+    time t − τ (the azimuth is de-rotated where the rows are built). Unchanged for λ only."""
+    if ref is None or model.is_paper or not any(model.has(k) for k in ("range_bias", "range_gain", "time_bias")):
+        return cols
+    out, radar = dict(cols), cols["radar"]
+    pick = lambda kind: np.take_along_axis(ref[:, model.block(kind)], radar[:, None], axis=1)[:, 0]  # noqa: E731
+    if model.has("range_bias"):
+        out["range"] = out["range"] - pick("range_bias")
+    if model.has("range_gain"):
+        out["range"] = out["range"] - pick("range_gain") * cols["range"]
+    out["range"] = np.where(out["range"] > 0, out["range"], cols["range"])  # a plot at the site: left as measured
+    if model.has("time_bias"):
+        out["time"] = cols["time"] - pick("time_bias")
+    return out
+
+
 class _RunSplitter:
     """Splits one closed run into straight segments by the χ² tests (module docstring, stage 2).
 
@@ -674,7 +705,8 @@ class _RunSplitter:
     def __init__(self, batch: _SplitBatch, run: int, target: str, reason: str, ref: np.ndarray | None,
                  time: np.ndarray) -> None:
         self.seg, self.run, self.target, self.reason, self.time = batch.seg, run, target, reason, time
-        self.reference = np.zeros(batch.seg.m) if ref is None else ref
+        self.reference = np.zeros(batch.seg.m if batch.seg.model.is_paper else batch.seg.model.size) \
+            if ref is None else ref
         n = self.n = len(time)
         a, c = int(batch.offset[run]), int(batch.base[run])
         self.parts, self.cum = batch.parts[a:a + n], batch.cum[c:c + n + 1]
