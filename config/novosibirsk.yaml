@@ -88,6 +88,16 @@
     # Linearise new segments about the current estimate (removes the small-angle bias of
     # the model for biases of a degree or more; harmless for small ones).
     derotate: true
+    # Biases solved for, for every radar (interfaces.md): azimuth_bias λ (required; the paper's
+    # model is ["azimuth_bias"] alone), range_bias b [m], range_gain g [1], time_bias τ [s]
+    # (measured range = (1 + g)·r + b, stamp = measurement time + τ). The default estimates all
+    # four: with real range/time biases present, λ alone comes out off by many σ, and b without
+    # g absorbs g·r (README, "Which biases are estimated"). Read at start-up.
+    estimate: ["azimuth_bias", "range_bias", "range_gain", "time_bias"]
+    # Radars alone see only differences of time biases (a common τ shifts every track along
+    # its velocity). The mean τ of the radars gets a weak zero-mean prior of this σ [s]; it acts
+    # on that direction alone, so λ, b, g and τ_k − τ_l do not depend on it. Read at start-up.
+    time_bias_prior: 1.0
     # Straight-segment detection (core/segmenter.py). Defaults suit en-route traffic,
     # σφ ≈ 0.08°; measured on 100 aircraft over 30 min of the Novosibirsk network.
     segment:
@@ -110,6 +120,11 @@
     # ---- synthetic_radars ----------------------------------------------------------------
     # True biases λ_k [rad] to simulate, in radar_ids order (0.3°, −0.2°, 0.25°, −0.35°).
     true_azimuth_bias: [0.005236, -0.003491, 0.004363, -0.006109]
+    # True range biases b_k [m], range gains g_k [1] and time-stamp biases τ_k [s], radar_ids order
+    # (measured range = (1 + g)·r + b; a plot is stamped τ after it was measured). Zero: the paper's model.
+    true_range_bias: [0.0, 0.0, 0.0, 0.0]
+    true_range_gain: [0.0, 0.0, 0.0, 0.0]
+    true_time_bias: [0.0, 0.0, 0.0, 0.0]
     n_targets: 40             # aircraft in the air at any time
     turn_fraction: 0.0        # share of flight time in coordinated turns (0.3 = 30 %)
     seed: 1                   # master seed: the same seed gives the same plots

@@ -40,6 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out bag")
     p.add_argument("--window", type=float, default=None, metavar="S",
                    help="sliding window [s of plot time] [config bias_estimator.window_length, else 3600]")
+    p.add_argument("--estimate", default=None, metavar="KIND,KIND,...",
+                   help="bias kinds to solve for: azimuth_bias (required), range_bias, range_gain, time_bias "
+                        "[config bias_estimator.estimate, else the default set, README]")
     p.add_argument("--no-flush", action="store_true",
                    help="do not close the open segments at the end of the log (as a live node still running)")
     p.add_argument("--quiet", action="store_true", help="no progress line (shown only on a terminal, > 2 s)")
@@ -67,11 +70,16 @@ class OfflineResult:
     estimate_s: float = 0.0
 
 
-def estimator_settings(params: dict, window: float | None = None):
-    """EstimatorSettings of the `bias_estimator` node section, --window overriding window_length."""
+def estimator_settings(params: dict, window: float | None = None, estimate: str | None = None):
+    """EstimatorSettings of the `bias_estimator` node section, --window overriding window_length
+    and --estimate (comma list) the kinds estimated."""
+    from dataclasses import replace
+
     from ..core.estimator import EstimatorSettings
 
     settings = EstimatorSettings.from_parameters(params)
+    if estimate is not None:
+        settings = replace(settings, estimate=[k for k in estimate.replace(" ", "").split(",") if k])
     if window is not None:
         if not (math.isfinite(window) and window > 0):
             raise ValueError(f"--window must be a positive number of seconds, got {window}")
@@ -167,6 +175,7 @@ def report_lines(result: OfflineResult, truth: dict | None = None) -> list[str]:
             err = (lam - t) / s if t is not None and math.isfinite(lam) and s > 0 else math.nan
             row += f" {_fmt(t if t is not None else math.nan, 1e3, '+11.4f')} {_fmt(err, 1.0, '+8.2f')}"
         lines.append(row)
+    lines += other_bias_lines(sol, truth)
     stats = result.statistics
     closed = ", ".join(f"{k} {v}" for k, v in sorted(stats["segments"].items()) if v) or "none"
     rejected = ", ".join(f"{k} {v}" for k, v in sorted(stats["rejected"].items()) if v) or "none"
@@ -181,12 +190,51 @@ def report_lines(result: OfflineResult, truth: dict | None = None) -> list[str]:
     return lines
 
 
+OTHER_KINDS = (("range_bias", "b̂ [m]", 1.0, "+9.2f"), ("range_gain", "ĝ [ppm]", 1e6, "+9.2f"),
+               ("time_bias", "τ̂−τ̄ [ms]", 1e3, "+9.2f"))
+
+
+def other_bias_lines(sol, truth: dict | None = None) -> list[str]:
+    """Rows of the range bias, range gain and time bias estimates (those estimated) with σ, and
+    truth and error/σ when known. τ is shown as τ̂_k − mean(τ̂): radars alone observe no more."""
+    kinds = [k for k in OTHER_KINDS if any(p.endswith("/" + k[0]) for p in sol.parameters)]
+    if not kinds:
+        return []
+    head = f"{'radar':<14}"
+    for _, label, _, _ in kinds:
+        head += f" {label:>11} {'σ':>8}" + (f" {'true':>9} {'err/σ':>6}" if truth is not None else "")
+    rows = [head]
+    cols = []
+    for kind, _, scale, spec in kinds:
+        if kind == "time_bias":
+            est, sd = sol.relative_time_bias()
+            tv = truth.get(kind) if truth else None
+            if tv is not None:
+                tv = np.asarray(tv, float)
+                ok = np.isfinite(est)
+                tv = np.where(ok, tv - (tv[ok].mean() if ok.any() else 0.0), np.nan)
+        else:
+            est, sd = np.asarray(getattr(sol, kind), float), sol.sigma(kind)
+            tv = None if not truth or truth.get(kind) is None else np.asarray(truth[kind], float)
+        cols.append((est, sd, tv, scale, spec))
+    for k, rid in enumerate(sol.radar_ids):
+        row = f"{rid:<14}"
+        for est, sd, tv, scale, spec in cols:
+            row += f" {_fmt(float(est[k]), scale, spec.replace('9', '11', 1))} {_fmt(float(sd[k]), scale, '8.2f')}"
+            if truth is not None:
+                t = float(tv[k]) if tv is not None and len(tv) == len(sol.radar_ids) else math.nan
+                err = (float(est[k]) - t) / float(sd[k]) if math.isfinite(t) and sd[k] > 0 else math.nan
+                row += f" {_fmt(t, scale, '+9.2f')} {_fmt(err, 1.0, '+6.2f')}"
+        rows.append(row)
+    return rows
+
+
 def run(args: argparse.Namespace) -> int:
     from ..io.config import load_config
     from .simulate import load_ground_truth
 
     cfg = load_config(args.config, node_name="bias_estimator")
-    settings = estimator_settings(cfg.parameters, args.window)
+    settings = estimator_settings(cfg.parameters, args.window, args.estimate)
     result = estimate_bag(args.bag, cfg.network, settings, out=args.out, overwrite=args.overwrite,
                           flush=not args.no_flush, progress=not args.quiet)
     for w in result.warnings:

@@ -8,12 +8,13 @@ read it. The ground truth goes beside the bag, in BAG/ground_truth.json:
 
     {"format": "radar_bias_ros.ground_truth", "version": 1,
      "radar_ids": [...], "azimuth_bias": [λ_k rad], "azimuth_bias_deg": [...],
+     "range_bias": [b_k m], "range_gain": [g_k], "time_bias": [τ_k s],
      "seed": n, "scenario": {parameters of core.simulator.Scenario},
      "topic": "/radar_plots", "plots": n, "messages": n, "start_time": s, "end_time": s,
      "legs": {target_id: [{"leg": n, "start": s, "end": s, "kind": "straight"|"turn"}, ...]}}
 
 Defaults come from the config file's `synthetic_radars` node section (true_azimuth_bias [rad],
-n_targets, seed, turn_fraction, detection_probability, gross_error_probability,
+true_range_bias [m], true_range_gain [1], true_time_bias [s], n_targets, seed, turn_fraction, detection_probability, gross_error_probability,
 sectors_per_scan, start_time), then the options given here.
 """
 
@@ -43,6 +44,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="share of flight time in turns, in [0, 1) [config turn_fraction, else 0]")
     p.add_argument("--true-bias", default=None, metavar="DEG,DEG,...",
                    help="true λ_k in degrees, radar_ids order [config true_azimuth_bias (rad), else 0]")
+    p.add_argument("--range-bias", default=None, metavar="M,M,...",
+                   help="true range biases b_k [m], radar_ids order [config true_range_bias, else 0]")
+    p.add_argument("--range-gain", default=None, metavar="G,G,...",
+                   help="true range gains g_k [1] (measured range = (1 + g)·r + b) [config true_range_gain, else 0]")
+    p.add_argument("--time-bias", default=None, metavar="S,S,...",
+                   help="true time-stamp biases τ_k [s] (stamp = measurement time + τ) [config true_time_bias, else 0]")
     p.add_argument("--detection-probability", type=float, default=None, help="P_D per beam crossing [1]")
     p.add_argument("--gross-error-probability", type=float, default=None, help="share of gross errors [0]")
     p.add_argument("--start-time", type=float, default=None,
@@ -73,6 +80,25 @@ def _true_bias(args: argparse.Namespace, params: dict, m: int) -> np.ndarray:
     return bias
 
 
+def _true_values(option: str, text, params: dict, key: str, m: int) -> np.ndarray:
+    """(M,) true values from a comma list option or the config's `key`, else zeros."""
+    if text is not None:
+        try:
+            values = [float(v) for v in str(text).replace(" ", "").split(",") if v]
+        except ValueError:
+            raise ValueError(f"{option}: expected {m} numbers, got {text!r}") from None
+        if len(values) != m:
+            raise ValueError(f"{option}: expected {m} values (one per radar), got {len(values)}")
+        return np.asarray(values)
+    value = params.get(key)
+    if value is None:
+        return np.zeros(m)
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (m,):
+        raise ValueError(f"synthetic_radars.{key}: expected {m} values, got {arr.size}")
+    return arr
+
+
 def _pick(cli, params: dict, key: str, default):
     return cli if cli is not None else params.get(key, default)
 
@@ -90,6 +116,9 @@ def build_scenario(args: argparse.Namespace):
     start = float(start) if start and float(start) > 0 else DEFAULT_START
     scenario = Scenario(
         network=cfg.network, azimuth_bias=_true_bias(args, params, len(cfg.network)),
+        range_bias=_true_values("--range-bias", args.range_bias, params, "true_range_bias", len(cfg.network)),
+        range_gain=_true_values("--range-gain", args.range_gain, params, "true_range_gain", len(cfg.network)),
+        time_bias=_true_values("--time-bias", args.time_bias, params, "true_time_bias", len(cfg.network)),
         n_targets=int(_pick(args.targets, params, "n_targets", 20)), duration=float(args.duration),
         turn_fraction=float(_pick(args.turn_fraction, params, "turn_fraction", 0.0)),
         detection_probability=float(_pick(args.detection_probability, params, "detection_probability", 1.0)),
@@ -156,6 +185,8 @@ def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression
     doc = {"format": GROUND_TRUTH_FORMAT, "version": 1, "radar_ids": list(network.radar_ids),
            "azimuth_bias": scenario.azimuth_bias.tolist(),
            "azimuth_bias_deg": np.degrees(scenario.azimuth_bias).tolist(),
+           "range_bias": scenario.range_bias.tolist(), "range_gain": scenario.range_gain.tolist(),
+           "time_bias": scenario.time_bias.tolist(),
            "seed": scenario.seed, "scenario": scenario_parameters(scenario), "sectors_per_scan": sectors,
            "topic": topic, "config": str(cfg.path), "plots": plots, "messages": messages,
            "start_time": t_first if plots else None, "end_time": t_last if plots else None,

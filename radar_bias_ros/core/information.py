@@ -65,6 +65,36 @@ class BiasSolution:
             if getattr(self, name) is None:
                 setattr(self, name, np.full(m, np.nan))
 
+    def sigma(self, kind: str) -> np.ndarray:
+        """(M,) standard deviations of kind's estimates (units of kind), NaN where not estimated."""
+        m = len(self.radar_ids)
+        names = [f"{rid}/{kind}" for rid in self.radar_ids]
+        out = np.full(m, np.nan)
+        diag = np.diag(np.asarray(self.full_covariance, float))
+        index = {p: i for i, p in enumerate(self.parameters)}
+        for k, name in enumerate(names):
+            if name in index:
+                out[k] = np.sqrt(diag[index[name]]) if diag[index[name]] >= 0 else np.nan
+        return out
+
+    def relative_time_bias(self) -> tuple[np.ndarray, np.ndarray]:
+        """(τ̂_k − mean τ̂, its σ) (M,) [s] over the radars with a finite τ̂: what radars alone
+        observe, free of the prior on the mean (information.py). NaN where τ is not estimated."""
+        m = len(self.radar_ids)
+        tau = np.asarray(self.time_bias, float)
+        ok = np.isfinite(tau)
+        if not ok.any():
+            return np.full(m, np.nan), np.full(m, np.nan)
+        index = {p: i for i, p in enumerate(self.parameters)}
+        idx = np.array([index[f"{rid}/time_bias"] for rid, o in zip(self.radar_ids, ok) if o])
+        cov = np.asarray(self.full_covariance, float)[np.ix_(idx, idx)]
+        n = len(idx)
+        c = np.eye(n) - 1.0 / n  # rows: e_k − 1/n
+        rel, sd = np.full(m, np.nan), np.full(m, np.nan)
+        rel[ok] = c @ tau[ok]
+        sd[ok] = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", c, cov, c), 0.0))
+        return rel, sd
+
     def to_json_dict(self) -> dict:
         """The `estimate --json` object of interfaces.md, null where not observable."""
         def num(v):

@@ -22,7 +22,7 @@ import numpy as np
 KINDS = ("azimuth_bias", "range_bias", "range_gain", "time_bias")
 UNITS = {"azimuth_bias": "rad", "range_bias": "m", "range_gain": "1", "time_bias": "s"}
 PAPER = ("azimuth_bias",)
-DEFAULT_ESTIMATE = ("azimuth_bias", "range_bias", "time_bias")  # chosen by measurement: README
+DEFAULT_ESTIMATE = KINDS  # all four, chosen by measurement: README "Which biases are estimated"
 DEFAULT_TIME_BIAS_PRIOR = 1.0  # σ [s] of the weak zero-mean prior on the radars' mean time bias
 
 

@@ -89,9 +89,15 @@ class BiasEstimatorNode(Node):
                        "are rejected as bogus ...", minimum=0.0)
         confirm = declare(self, "jump_confirm", d.jump_confirm, "... unless this many in a row show that the "
                           "feed's clock really moved on", minimum=0)
+        kinds = self.declare_parameter("estimate", list(d.estimate), describe(
+            "Bias kinds solved for, for every radar: azimuth_bias (required), range_bias, range_gain, "
+            "time_bias", read_only=True)).value
+        prior = declare(self, "time_bias_prior", d.time_bias_prior, "σ [s] of the weak zero-mean prior on the "
+                        "radars' mean time bias (not observable from radars alone)", minimum=0.0)
         seg = {n: declare(self, f"segment.{n}", getattr(d.segmenter, n), SEGMENT_HELP[n]) for n in SEGMENT_KEYS}
         self._refuse_unknown("segment.", {f"segment.{n}" for n in SEGMENT_KEYS})
-        return replace(d, max_time_jump=jump, jump_confirm=confirm).with_updates(
+        return replace(d, max_time_jump=jump, jump_confirm=confirm, estimate=tuple(kinds),
+                       time_bias_prior=prior).with_updates(
             window_length=window, derotate=derotate, segmenter=seg)
 
     def _refuse_unknown(self, prefix: str, known: set[str]) -> None:

@@ -18,6 +18,7 @@ from rclpy.node import Node
 
 from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
 
+from ..core.model import KINDS
 from ..core.plots import PlotBatch
 from ..core.simulator import Scenario, Simulator, scan_batches
 from ..io import cdr
@@ -36,6 +37,10 @@ class SyntheticRadars(Node):
         m = len(self.network)
         bias = self.declare_parameter("true_azimuth_bias", [0.0] * m, describe(
             "True λ_k [rad], in radar_ids order", True)).value
+        others = {name: self.declare_parameter(f"true_{name}", [0.0] * m, describe(
+            f"True {text}, in radar_ids order", True)).value
+            for name, text in (("range_bias", "range bias b_k [m]"), ("range_gain", "range gain g_k [1]"),
+                               ("time_bias", "time-stamp bias τ_k [s]"))}
         start = declare(self, "start_time", 0.0, "Stamp of simulated t = 0 [s, epoch]; 0 = wall clock now")
         self.time_scale = declare(self, "time_scale", 1.0, "Simulated seconds per wall second", minimum=0.0)
         self.duration = declare(self, "duration", 0.0, "Simulated seconds to publish (0 = forever)")
@@ -47,10 +52,12 @@ class SyntheticRadars(Node):
         topic = declare(self, "topic", "radar_plots", "Plot topic")
         self.wait_subscribers = declare(self, "wait_for_subscribers", 0,
                                         "Hold simulated time at 0 until this many subscribers match the plot topic")
-        if len(bias) != m:
-            raise ValueError(f"true_azimuth_bias needs {m} values (one per radar of radar_ids), got {len(bias)}")
+        for name, values in {"azimuth_bias": bias, **others}.items():
+            if len(values) != m:
+                raise ValueError(f"true_{name} needs {m} values (one per radar of radar_ids), got {len(values)}")
         scenario = Scenario(
             network=self.network, azimuth_bias=np.asarray(bias, dtype=float),
+            **{name: np.asarray(values, dtype=float) for name, values in others.items()},
             n_targets=declare(self, "n_targets", 20, "Aircraft in the air", minimum=-1),
             duration=0.0, seed=declare(self, "seed", 1, "Master seed of the scenario"),
             turn_fraction=declare(self, "turn_fraction", 0.0, "Share of flight time in turns"),
@@ -67,7 +74,10 @@ class SyntheticRadars(Node):
                             else [self.create_publisher(RadarPlotArray, topic, PLOT_QOS)] * m)
         truth = self.create_publisher(BiasEstimate, "true_bias", LATCHED_QOS)
         truth.publish(BiasEstimate(radar_ids=self.network.radar_ids, azimuth_bias=self.true_bias.tolist(),
-                                   covariance=[0.0] * (m * m), observable=[True] * m))
+                                   covariance=[0.0] * (m * m), observable=[True] * m,
+                                   parameters=[f"{rid}/{kind}" for kind in KINDS for rid in self.network.radar_ids],
+                                   range_bias=scenario.range_bias.tolist(), range_gain=scenario.range_gain.tolist(),
+                                   time_bias=scenario.time_bias.tolist(), full_covariance=[0.0] * (16 * m * m)))
         self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         self.sim_time = 0.0
         self.published = 0
