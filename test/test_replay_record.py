@@ -50,7 +50,8 @@ def bag(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("replay") / "scenario"
     code, _, err = _cli("simulate", "--config", CONFIG, "--duration", "600", "--out", out, "--seed", "11",
                         "--targets", "15", "--true-bias", "0.1,-0.2,0.3,-0.05", "--turn-fraction", "0.2",
-                        "--gross-error-probability", "0.002")
+                        "--gross-error-probability", "0.002", "--range-bias", "120,-80,200,-150",
+                        "--range-gain", "1e-4,-2e-4,0,1.5e-4", "--time-bias", "0.4,-0.6,1.0,0")
     assert code == 0, err
     return out
 
@@ -112,6 +113,12 @@ def _assert_same(node_msg, offline: dict) -> None:
     cov = np.array([as_float(row) for row in offline["covariance"]]).reshape(m * m)
     np.testing.assert_allclose(np.array(node_msg.covariance), cov, rtol=1e-12, atol=0)
     np.testing.assert_allclose(node_msg.accuracy, offline["accuracy"], rtol=1e-12)
+    # every estimated bias (the config estimates all four kinds) and their full covariance
+    assert list(node_msg.parameters) == offline["parameters"] and len(offline["parameters"]) == 4 * m
+    for key in ("range_bias", "range_gain", "time_bias"):
+        np.testing.assert_allclose(np.array(getattr(node_msg, key)), as_float(offline[key]), rtol=1e-12)
+    full = np.array([as_float(row) for row in offline["full_covariance"]]).reshape(-1)
+    np.testing.assert_allclose(np.array(node_msg.full_covariance), full, rtol=1e-12, atol=0)
 
 
 @requires_ros
