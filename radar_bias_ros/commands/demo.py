@@ -23,6 +23,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-scale", type=float, default=30.0, help="simulated seconds per wall second")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="folder for the pictures")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--biases", choices=["realistic", "config"], default="realistic",
+                   help="true range biases, gains and time biases of the synthetic radars: 'realistic' "
+                        "(b 150, -100, 200, -150 m; g 1, -2, 0.5, 2 ·10⁻⁴; τ 0.5, -0.3, 0.8, 0 s, cycled over "
+                        "the radars) or 'config' (synthetic_radars true_range_bias, ... of the file)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -194,6 +194,14 @@ OTHER_KINDS = (("range_bias", "b̂ [m]", 1.0, "+9.2f"), ("range_gain", "ĝ [ppm]
                ("time_bias", "τ̂−τ̄ [ms]", 1e3, "+9.2f"))
 
 
+def _truth_of(truth: dict | None, kind: str, radar_ids) -> np.ndarray:
+    """(M,) true values of kind for radar_ids from a ground truth document (NaN where unknown)."""
+    if not truth or not isinstance(truth.get(kind), list):
+        return np.full(len(radar_ids), np.nan)
+    lookup = dict(zip(truth.get("radar_ids", []), truth[kind]))
+    return np.array([float(lookup[r]) if r in lookup else np.nan for r in radar_ids])
+
+
 def other_bias_lines(sol, truth: dict | None = None) -> list[str]:
     """Rows of the range bias, range gain and time bias estimates (those estimated) with σ, and
     truth and error/σ when known. τ is shown as τ̂_k − mean(τ̂): radars alone observe no more."""
@@ -206,23 +214,20 @@ def other_bias_lines(sol, truth: dict | None = None) -> list[str]:
     rows = [head]
     cols = []
     for kind, _, scale, spec in kinds:
+        tv = _truth_of(truth, kind, sol.radar_ids)
         if kind == "time_bias":
             est, sd = sol.relative_time_bias()
-            tv = truth.get(kind) if truth else None
-            if tv is not None:
-                tv = np.asarray(tv, float)
-                ok = np.isfinite(est)
-                tv = np.where(ok, tv - (tv[ok].mean() if ok.any() else 0.0), np.nan)
+            ok = np.isfinite(est) & np.isfinite(tv)
+            tv = np.where(ok, tv - (tv[ok].mean() if ok.any() else 0.0), np.nan)
         else:
             est, sd = np.asarray(getattr(sol, kind), float), sol.sigma(kind)
-            tv = None if not truth or truth.get(kind) is None else np.asarray(truth[kind], float)
         cols.append((est, sd, tv, scale, spec))
     for k, rid in enumerate(sol.radar_ids):
         row = f"{rid:<14}"
         for est, sd, tv, scale, spec in cols:
             row += f" {_fmt(float(est[k]), scale, spec.replace('9', '11', 1))} {_fmt(float(sd[k]), scale, '8.2f')}"
             if truth is not None:
-                t = float(tv[k]) if tv is not None and len(tv) == len(sol.radar_ids) else math.nan
+                t = float(tv[k])
                 err = (float(est[k]) - t) / float(sd[k]) if math.isfinite(t) and sd[k] > 0 else math.nan
                 row += f" {_fmt(t, scale, '+9.2f')} {_fmt(err, 1.0, '+6.2f')}"
         rows.append(row)
