@@ -86,7 +86,8 @@ def reference_sigma(duration, seed, n_targets, turn_fraction, t_from, t_to):
     scenario = Scenario(net, TRUE_BIAS, n_targets=n_targets, duration=duration, seed=seed,
                         turn_fraction=turn_fraction, t0=START)
     plots, truth = simulate(scenario, chunk_duration=CHUNK)
-    ref = reference_information(net, plots, truth, t_from, t_to)
+    from radar_bias_ros.core.model import DEFAULT_ESTIMATE
+    ref = reference_information(net, plots, truth, t_from, t_to, kinds=DEFAULT_ESTIMATE)  # the node's model
     return np.sqrt(np.diag(ref.covariance))
 
 

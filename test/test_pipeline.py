@@ -73,8 +73,8 @@ def test_iterations_fix_a_large_bias():
     lam = np.radians([1.5, -1.5, 1.2, -1.0])
     plots, _ = simulate(Scenario(net, lam, n_targets=16, duration=900.0, seed=5))
     batches = [b for _, b in scan_batches(plots, net)]
-    once, _ = estimate(net, batches)
-    twice, _ = estimate(net, batches, iterations=2)
+    once, _ = estimate(net, batches, estimate=("azimuth_bias",))  # the paper's model: nothing absorbs it
+    twice, _ = estimate(net, batches, iterations=2, estimate=("azimuth_bias",))
     z1 = np.abs(once.azimuth_bias - lam) / np.sqrt(np.diag(once.covariance))
     z2 = np.abs(twice.azimuth_bias - lam) / np.sqrt(np.diag(twice.covariance))
     assert np.max(z1) > 3  # the small-angle model alone is biased at 1.5°

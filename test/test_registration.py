@@ -100,9 +100,9 @@ def test_the_common_time_bias_is_a_null_direction_and_the_prior_changes_nothing_
     for kind in ("azimuth_bias", "range_bias", "range_gain"):
         np.testing.assert_allclose(getattr(a, kind), getattr(b, kind), rtol=1e-9)
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-7)
-    np.testing.assert_allclose(_tau_differences(a)[0], _tau_differences(b)[0], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(_tau_differences(a)[0], _tau_differences(b)[0], rtol=0, atol=1e-7)  # σ ≈ 5 ms
     np.testing.assert_allclose(_tau_differences(a)[1], _tau_differences(b)[1], rtol=1e-6)
-    np.testing.assert_allclose(a.relative_time_bias()[0], b.relative_time_bias()[0], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(a.relative_time_bias()[0], b.relative_time_bias()[0], rtol=0, atol=1e-7)
     # the mean is the prior's: 0 ± σ
     assert abs(np.mean(a.time_bias)) < 1e-9 and abs(np.mean(b.time_bias)) < 1e-6
     assert np.sqrt(a.full_covariance[3 * m:, 3 * m:].mean()) == pytest.approx(0.1, rel=1e-3)

@@ -122,9 +122,7 @@ def test_late_plots_are_out_of_order(straight):
 
 def test_gross_errors_are_rejected_as_outliers():
     net, plots, truth, batches = traffic(0.0, seed=13, gross_error_probability=0.02)
-    # the paper's model: with range and time biases estimated too, the few gross errors below the
-    # gate (2 % of plots with 30 σ·N(0, 1) errors) move λ̂ by up to 3.6 σ here (README, robustness)
-    solution, stats = estimate(net, batches, estimate=("azimuth_bias",))
+    solution, stats = estimate(net, batches)
     assert stats["outlier"] > 0.5 * truth.gross.sum()
     assert np.all(np.isfinite(solution.azimuth_bias)) and np.all(np.isfinite(solution.covariance))
     ratio = check_against_truth(net, plots, truth, solution)

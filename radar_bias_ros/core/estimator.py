@@ -97,6 +97,8 @@ def trusted_vector(solution: BiasSolution, model: BiasModel, network: Network) -
     if model.is_paper:
         return theta
     sd = np.sqrt(np.abs(np.diagonal(solution.full_covariance)))
+    if model.has("time_bias"):  # τ: its σ about the mean (the mean's own σ is the prior's)
+        sd[model.block("time_bias")] = solution.relative_time_bias()[1]
     scale = {"azimuth_bias": np.inf, "range_bias": 1.0, "range_gain": REFERENCE_RANGE, "time_bias": REFERENCE_SPEED}
     limit = np.concatenate([network.sigma_range / scale[k] for k in model.kinds])
     return np.where(sd < limit, theta, np.nan)

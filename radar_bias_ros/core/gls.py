@@ -143,7 +143,8 @@ def estimable_solve(information: np.ndarray, vector: np.ndarray, rtol: float = E
 
 
 def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray,
-             plot_count: np.ndarray, model: BiasModel | None = None) -> tuple[np.ndarray, np.ndarray]:
+             plot_count: np.ndarray, model: BiasModel | None = None, min_plots: int = 1
+             ) -> tuple[np.ndarray, np.ndarray]:
     """χ² = zᵀWz − bᵀΛ⁻¹b and dof of k straight-line GLS fits (eq. 5, λ free) given by their sums.
 
     information (k, D, D), vector (k, D), weighted_sq (k,), plot_count (k, M); D = 4 + P.
@@ -153,10 +154,16 @@ def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarra
     diagonal, and a RIDGE keeps the exactly degenerate directions (a lone radar's λ, too few
     plots) solvable without changing χ² (b has no component there). The fast batched form of
     NormalEquations.chi2()/dof() for the segmenter's χ² tests; returns chi2 (k,) >= 0, dof (k,) int.
+    With a model, the biases other than λ of a radar are fitted only once it has min_plots plots
+    in the fit (and two radars are seen): a radar's first plot would otherwise be absorbed by its
+    own range and time bias, whatever gross error it carries.
     """
     k, d = vector.shape
     diag = np.diagonal(information, axis1=1, axis2=2)
     on = diag > 0
+    if model is not None and not model.is_paper:
+        active, free = model.active(plot_count, min_plots)
+        on[:, MOTION:] &= active
     s = on / np.sqrt(np.where(on, diag, 1.0))
     scaled = information * (s[:, :, None] * s[:, None, :])
     scaled.reshape(k, d * d)[:, ::d + 1] += ~on + RIDGE
@@ -165,7 +172,8 @@ def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarra
     chi2 = np.maximum(weighted_sq - (rhs * x).sum(axis=1), 0.0)
     seen = (plot_count > 0.5).sum(axis=1)
     n2 = 2 * np.rint(plot_count.sum(axis=1)).astype(np.int64)
-    free = np.where(seen >= 2, seen, 0) if model is None else model.free_count(seen)
+    if model is None or model.is_paper:
+        free = np.where(seen >= 2, seen, 0)
     return chi2, n2 - np.minimum(n2, MOTION + free)
 
 

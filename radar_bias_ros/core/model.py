@@ -85,6 +85,22 @@ class BiasModel:
         per = len(self.kinds) * seen - (1 if self.has("time_bias") else 0)
         return np.where(seen >= 2, per, 0)
 
+    def active(self, plot_count: np.ndarray, min_plots: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Which bias unknowns a fit determines, (k, P) bool, and how many (k,), for fits with
+        plot_count (k, M) plots per radar: λ of the radars seen when two or more are; the other
+        kinds of the radars with at least min_plots plots (two radars seen), all of their time
+        biases but one (the common shift)."""
+        counts = np.asarray(plot_count)
+        seen = counts > 0.5
+        two = (seen.sum(axis=1) >= 2)[:, None]
+        lam = seen & two
+        rich = (counts >= min_plots - 0.5) & lam
+        active = np.concatenate([lam if kind == "azimuth_bias" else rich for kind in self.kinds], axis=1)
+        n = active.sum(axis=1)
+        if self.has("time_bias"):
+            n = n - (rich.sum(axis=1) > 0)
+        return active, n
+
     def expand(self, azimuth_bias: np.ndarray) -> np.ndarray:
         """θ (..., P) holding λ (..., M) in its λ block and zeros elsewhere (the references);
         a θ (..., P) is returned as it is."""

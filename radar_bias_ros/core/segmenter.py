@@ -429,7 +429,8 @@ class Segmenter:
         d = self.d
         dd = d * d
         chi2, dof = fit_chi2(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d],
-                             sums[:, dd + d + 1:], None if self.test_model.is_paper else self.test_model)
+                             sums[:, dd + d + 1:], None if self.test_model.is_paper else self.test_model,
+                             self.config.min_plots_per_radar)
         return chi2, dof, (dof <= 0) | (chi2 <= self._threshold(dof))
 
     def _window_ok(self, increment: np.ndarray, dof: np.ndarray) -> np.ndarray:
