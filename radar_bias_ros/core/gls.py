@@ -604,24 +604,28 @@ def fit_solution(information: np.ndarray, vector: np.ndarray) -> np.ndarray:
 
 
 LINEARISED = ("range_gain", "time_bias")  # kinds whose columns are taken about a fitted track
-ITERATIONS = 2  # refits of a segment about its fitted tracks (g and τ columns)
 
 
-def _group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
-    """Sums of rows of a (N, ...) by integer key (N,) in [0, count): (count, ...)."""
+def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
+    """Sums of rows of a (N, ...) by integer key (N,) in [0, count): (count, ...) (sorted
+    reduceat: np.add.at is an order of magnitude slower)."""
     out = np.zeros((count,) + a.shape[1:])
-    np.add.at(out, key, a)
+    if not len(key):
+        return out
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    out[k[starts]] = np.add.reduceat(a[order], starts, axis=0)
     return out
 
 
-def loo_tracks(network: Network, model: BiasModel, time: np.ndarray, radar: np.ndarray, t0: np.ndarray,
+def loo_tracks(network: Network, time: np.ndarray, radar: np.ndarray, t0: np.ndarray,
                segment: np.ndarray, information: np.ndarray, vector: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
     """Velocity (N, 2) [m/s] and range (N,) [m] the g and τ columns of each plot are taken about.
 
-    Plots (N,) of several segments (segment (N,) index), with their per-plot normal equations
-    information (N, D, D), vector (N, D) from the previous linearisation, and state time
-    origins t0 (N,) [s]. The track for the plots of radar k in a segment is the motion-only GLS
+    Plots (N,) of several segments (segment (N,) index), with the motion block of their per-plot
+    normal equations information (N, 4, 4), vector (N, 4), and state time origins t0 (N,) [s]. The track for the plots of radar k in a segment is the motion-only GLS
     fit of that segment's OTHER radars (leave one radar out), measured:
       - not radar k's own plots: their noise would enter radar k's columns (errors in
         variables), and with b, g and τ together a segment's bias information is so
@@ -630,19 +634,17 @@ def loo_tracks(network: Network, model: BiasModel, time: np.ndarray, radar: np.n
         undetermined (x0 off by 100 km in a noise-free segment, from the near-null directions).
     The track is then off by the other radars' uncorrected biases (< 1 km in r̄, v λ ≈ 1.5 m/s
     in v̄): g·δr̄ < 0.2 m and τ·δv̄ < 2 m, which measured noise-free moves no estimate by
-    more than 0.02 σ.
+    more than 0.02 σ. The motion block does not depend on the g and τ columns: one pass does.
     """
-    m, d = len(network), information.shape[-1]
+    m, d = len(network), MOTION
     seg_count = int(segment.max()) + 1 if segment.size else 0
     key = segment * m + radar
-    per = _group_sums(information, key, seg_count * m).reshape(seg_count, m, d, d)
-    vper = _group_sums(vector, key, seg_count * m).reshape(seg_count, m, d)
-    counts = _group_sums(np.ones(len(radar)), key, seg_count * m).reshape(seg_count, m)
+    per = group_sums(information, key, seg_count * m).reshape(seg_count, m, d, d)
+    vper = group_sums(vector, key, seg_count * m).reshape(seg_count, m, d)
+    counts = group_sums(np.ones(len(radar)), key, seg_count * m).reshape(seg_count, m)
     info = per.sum(axis=1, keepdims=True) - per  # (S, M, D, D): without radar k
     vec = vper.sum(axis=1, keepdims=True) - vper
-    mo = slice(0, MOTION)
-    sol = fit_solution(_c(info[..., mo, mo]).reshape(-1, MOTION, MOTION),
-                       _c(vec[..., mo]).reshape(-1, MOTION)).reshape(seg_count, m, MOTION)[segment, radar]
+    sol = fit_solution(info.reshape(-1, d, d), vec.reshape(-1, d)).reshape(seg_count, m, d)[segment, radar]
     v = sol[:, 2:4]
     x = sol[:, 0:2] + v * (time - t0)[:, None]
     dx = x - network.sites[radar]
@@ -654,20 +656,19 @@ def linearised_normal_equations(network: Network, model: BiasModel, time, radar,
                                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-plot normal equations (N, D, D), (N, D), (N,) of plots of several segments (segment
     (N,) index; t0 (N,) [s] and reference_bias (N, M) or (M,) [rad] per plot), with the g and τ
-    columns taken about leave-one-radar-out tracks (loo_tracks), refitted ITERATIONS times
-    from v̄ = 0 and the measured ranges. Models without g and τ are built once."""
+    columns taken about leave-one-radar-out tracks (loo_tracks)."""
     time, range_, azimuth, t0 = (np.asarray(a, dtype=float) for a in (time, range_, azimuth, t0))
     radar = np.asarray(radar, dtype=np.int64)
     ref = None if reference_bias is None else np.asarray(reference_bias, dtype=float)
-    velocity, track = np.zeros((len(time), 2)), None
-    rounds = ITERATIONS + 1 if any(model.has(k) for k in LINEARISED) else 1
-    for i in range(rounds):
-        info, vec, wsq = normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None],
-                                                azimuth[:, None], t0[:, None], ref, model,
-                                                velocity[:, None, :], None if track is None else track[:, None])
-        if i + 1 < rounds:
-            velocity, track = loo_tracks(network, model, time, radar, t0, segment, info, vec)
-    return info, vec, wsq
+    velocity, track = None, None
+    if any(model.has(k) for k in LINEARISED):
+        info, vec, _ = normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None],
+                                              azimuth[:, None], t0[:, None], ref)  # motion block: λ only
+        velocity, track = loo_tracks(network, time, radar, t0, segment, _c(info[:, :MOTION, :MOTION]),
+                                     _c(vec[:, :MOTION]))
+        velocity, track = velocity[:, None, :], track[:, None]
+    return normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None], azimuth[:, None],
+                                  t0[:, None], ref, model, velocity, track)
 
 
 def segment_information(network: Network, plots: PlotBatch, reference_bias=None,

@@ -52,8 +52,8 @@ import numpy as np
 from scipy.special import chdtri
 
 from .geometry import unit_vectors
-from .gls import (LINEARISED, MOTION, SegmentInformation, eliminate_batch, fit_chi2, linearised_normal_equations,
-                  normal_equations_batch)
+from .gls import (MOTION, SegmentInformation, eliminate_batch, fit_chi2, group_sums,
+                  linearised_normal_equations, normal_equations_batch)
 from .model import BiasModel
 from .network import Network
 from .plots import PlotBatch
@@ -640,9 +640,7 @@ class _SplitBatch:
                                                      c["range"][idx], c["azimuth"][idx], self.t0[idx], ref, seg)
         parts = np.concatenate([info.reshape(len(idx), -1), vec, wsq[:, None], np.eye(self.seg.m)[c["radar"][idx]]],
                                axis=1)
-        out = np.zeros((len(pieces), parts.shape[1]))
-        np.add.at(out, seg, parts)
-        return out
+        return group_sums(parts, seg, len(pieces))
 
 
 def _local_velocity(network: Network, cols: dict, bounds: np.ndarray, ref: np.ndarray | None) -> np.ndarray:
