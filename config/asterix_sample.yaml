@@ -40,6 +40,13 @@
       R205: {latitude: 44.1000, longitude: 15.3500, altitude: 800.0, sac: 25, sic: 205,    # placeholder
              sigma_range: 70.0, sigma_azimuth: 0.0014, rotation_period: 10.0, plots_per_segment: 10}
 
+# The estimator (bias_estimator, radar-bias estimate) solves, by default, for every bias kind of
+# every radar: azimuth bias λ, range bias b [m], range gain g [1] and time-stamp bias τ [s]
+# (README, "Which biases are estimated"). To estimate the paper's λ alone, or a subset, add e.g.
+#     estimate: ["azimuth_bias", "range_bias", "time_bias"]
+#     time_bias_prior: 1.0     # σ [s] of the weak prior on the radars' mean τ (unobservable from radars)
+# under ros__parameters above, or give -p estimate:="[azimuth_bias]" / --estimate azimuth_bias.
+
 # Parameters of the ASTERIX bridge node (asterix_bridge), with their defaults. They are left
 # out of this file on purpose: a node-specific section here would outrank `-p name:=value` on
 # the command line (rcl gives node-specific file entries precedence over `-p`). Set them with

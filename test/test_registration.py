@@ -136,9 +136,10 @@ def _turn_share(net, kinds, biased: bool, seed: int = 12):
 
 
 def test_turns_are_found_and_straight_legs_kept_with_biases_present():
-    """Measured: the paper's model on bias-free plots keeps 2.9 % turn plots and uses 93 % of the
-    straight ones; with b, g, τ present and all four estimated, 4.5 % and 95 %. The paper's
-    model on the biased plots cuts the straight legs (15 %): the tests must model the biases."""
+    """Measured: the paper's model on bias-free plots keeps 2.9 % turn plots in its segments;
+    with b, g, τ present and all four estimated, 3.7 %, and it uses 89 % as many plots as
+    straight plots were flown. The paper's model on the biased plots cuts the straight legs
+    (15 %): the tests must model the biases."""
     net = novosibirsk()
     base, _, _ = _turn_share(net, PAPER, False)
     share, used, straight = _turn_share(net, KINDS, True)
