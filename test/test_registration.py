@@ -171,3 +171,27 @@ def test_kinds_are_checked():
             checked_kinds(bad)
     with pytest.raises(ValueError, match="time_bias_prior"):
         EstimatorSettings(time_bias_prior=0.0)
+
+
+def test_reference_rows_pin_the_common_time_bias():
+    """Rows of an unbiased reference (no bias columns) added to a segment's plots: the common
+    time bias becomes observable (the API ADS-B references build on)."""
+    from radar_bias_ros.core.gls import NormalEquations, normal_equations, normal_from_rows, reference_rows
+
+    net = novosibirsk()
+    model = BiasModel(len(net), ("azimuth_bias", "time_bias"))
+    sc = Scenario(net, LAM, n_targets=1, duration=240.0, seed=2, time_bias=TAU, leg_duration=(1000.0, 1000.0))
+    plots, truth = simulate(sc)
+    t0 = float(plots.time.mean())
+    v = np.diff(truth.position[[0, -1]], axis=0)[0] / (plots.time[-1] - plots.time[0] - 0.0)
+    eq = normal_equations(net, plots, t0, LAM, model, velocity=v)
+    t_ref = np.linspace(plots.time.min(), plots.time.max(), 50)
+    pos = np.array([np.interp(t_ref, plots.time - TAU[plots.radar], truth.position[:, i]) for i in (0, 1)]).T
+    h, y = reference_rows(t_ref, pos, 30.0, t0, model.size)
+    info, vec, wsq = normal_from_rows(h.reshape(-1, h.shape[-1]), y.reshape(-1))
+    both = eq + NormalEquations(info, vec, float(wsq), np.zeros(len(net), np.int64), float(t_ref.min()),
+                                float(t_ref.max()), t0, LAM, model.kinds, referenced=True)
+    plain = eq.eliminate().information[4:, 4:]
+    pinned = both.eliminate().information[4:, 4:]
+    u = np.ones(4) / 2.0
+    assert u @ plain @ u < 1e-9 * np.trace(plain) and u @ pinned @ u > 1e-3 * np.trace(pinned)

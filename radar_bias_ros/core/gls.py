@@ -233,6 +233,22 @@ def normal_from_rows(h: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return ht @ h, (ht @ y[..., None])[..., 0], np.sum(y * y, axis=-1)
 
 
+def reference_rows(time: np.ndarray, position: np.ndarray, sigma, t0, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened rows of unbiased reference reports (e.g. ADS-B): (x − x0 − v0 (t − t0))/σ per axis.
+
+    time (N,) [s], position (N, 2) [m] in plane Π, sigma [m] scalar or (N,), t0 [s], size P of the
+    bias unknowns (their columns stay zero: a reference has no radar bias). Returns h (N, 2, 4+P),
+    y (N, 2); add them with normal_from_rows to a segment's plots of the same t0 and model.
+    """
+    time, position = np.asarray(time, dtype=float), np.asarray(position, dtype=float)
+    w = np.broadcast_to(1.0 / np.asarray(sigma, dtype=float), time.shape)
+    h = np.zeros(time.shape + (2, MOTION + size))
+    for axis in (0, 1):
+        h[..., axis, axis] = w
+        h[..., axis, 2 + axis] = (time - t0) * w
+    return h, position * w[..., None]
+
+
 def _bias_rows(model: BiasModel, radar, rng, e1, e2, wr, wa, sf, velocity, track_range) -> np.ndarray:
     """The bias columns (..., N, 2, P) of the whitened range and azimuth rows (module docstring)."""
     m = model.radar_count
@@ -429,6 +445,7 @@ class NormalEquations:
     t0: float = 0.0
     reference_bias: np.ndarray | None = None
     kinds: tuple = PAPER
+    referenced: bool = False  # holds rows of an unbiased reference (reference_rows): τ's mean is seen
 
     def __post_init__(self) -> None:
         m = len(self.plot_count)
@@ -464,7 +481,7 @@ class NormalEquations:
         return NormalEquations(self.information + other.information, self.vector + other.vector,
                                self.weighted_sq + other.weighted_sq, self.plot_count + other.plot_count,
                                min(self.t_min, other.t_min), max(self.t_max, other.t_max), self.t0,
-                               self.reference_bias, self.kinds)
+                               self.reference_bias, self.kinds, self.referenced or other.referenced)
 
     def __radd__(self, other):
         return self if isinstance(other, int) and other == 0 else NotImplemented  # sum([...])
@@ -517,17 +534,20 @@ class NormalEquations:
             raise ValueError("eliminate: reference_bias differs from the one the plots were de-rotated by")
         return eliminate_batch(self.information[None], self.vector[None], np.array([self.weighted_sq]),
                                self.plot_count[None], np.array([self.t_min]), np.array([self.t_max]),
-                               self.reference_bias[None], self.model)[0]
+                               self.reference_bias[None], self.model, np.array([self.referenced]))[0]
 
 
 def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray,
                     plot_count: np.ndarray, t_min: np.ndarray, t_max: np.ndarray,
-                    reference_bias: np.ndarray, model: BiasModel | None = None) -> list[SegmentInformation]:
+                    reference_bias: np.ndarray, model: BiasModel | None = None,
+                    referenced: np.ndarray | None = None) -> list[SegmentInformation]:
     """NormalEquations.eliminate of S segments at once (Schur complement of the motion block, eq. 5).
 
     information (S, 4+P, 4+P), vector (S, 4+P), weighted_sq (S,), plot_count (S, M), t_min,
     t_max (S,) [s], reference_bias (S, M) [rad] (λ_ref each segment's plots were de-rotated by),
-    model: the bias unknowns θ (None: λ only); all biases of the free radars are free.
+    model: the bias unknowns θ (None: λ only); all biases of the free radars are free;
+    referenced (S,) bool: the segment holds rows of an unbiased reference (reference_rows), so
+    its common time bias is observed and kept (else projected out, _without_common_time).
     Segments are grouped by their free radars (those with plots, when at least two have) and
     each group is solved as one stack of matrices:
       - chi2, dof of the segment's own fit (χ² = zᵀWz − bᵀΛ⁺b, dof = 2N − rank) on the free block;
@@ -557,7 +577,9 @@ def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np
         if fr.size:
             i_f, v_f = _schur_lambda(lam, b, MOTION + fr)
             if model.has("time_bias"):
-                i_f, v_f = _without_common_time(i_f, v_f, fr, model)
+                p_f, pv_f = _without_common_time(i_f, v_f, fr, model)
+                keep = np.zeros(len(rows), bool) if referenced is None else np.asarray(referenced, bool)[rows]
+                i_f, v_f = np.where(keep[:, None, None], i_f, p_f), np.where(keep[:, None], v_f, pv_f)
             info[np.ix_(rows, fr, fr)], vec[np.ix_(rows, fr)] = i_f, v_f
     vec = vec + (info @ model.expand(reference_bias)[..., None])[..., 0]
     return [SegmentInformation(info[i], vec[i], plot_count[i].copy(), float(t_min[i]), float(t_max[i]),
@@ -585,8 +607,10 @@ def _schur_lambda(lam: np.ndarray, b: np.ndarray, la: np.ndarray) -> tuple[np.nd
 def _without_common_time(info: np.ndarray, vec: np.ndarray, free: np.ndarray, model: BiasModel
                          ) -> tuple[np.ndarray, np.ndarray]:
     """Project the time bias common to a segment's radars out of its information (G, F, F) and
-    vector (G, F) over the free unknowns `free`: it is a shift of x0 along v0, exactly null in
-    the Schur complement, but rounding would leave noise there (and the gauge lives there)."""
+    vector (G, F) over the free unknowns `free`: it is a shift of x0 along v0, null in the
+    Schur complement but for rounding and for the slightly different v̄ each radar's τ column
+    is taken about (loo_tracks: up to 7·10⁻⁴ of its diagonal, measured), and the gauge lives
+    there. Segments holding rows of an unbiased reference are not projected (eliminate_batch)."""
     tb = model.block("time_bias")
     u = ((free >= tb.start) & (free < tb.stop)).astype(float)
     u /= np.sqrt(u.sum())
