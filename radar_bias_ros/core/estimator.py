@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from .information import BiasSolution, InformationWindow
+from .information import BiasSolution, InformationWindow, solve_information
 from .model import DEFAULT_ESTIMATE, DEFAULT_TIME_BIAS_PRIOR, BiasModel, checked_kinds
 from .network import Network
 from .plots import PlotBatch
@@ -88,20 +88,35 @@ def solution_vector(solution: BiasSolution, model: BiasModel) -> np.ndarray:
 def trusted_vector(solution: BiasSolution, model: BiasModel, network: Network) -> np.ndarray:
     """θ̂ (P,) where it may serve as the reference new runs are corrected by, NaN elsewhere.
 
-    λ̂ as soon as it is observable (the paper's de-rotation). b̂, ĝ, τ̂ only once their σ is
-    below what a plot can show: σ_b < σr, σ_g·REFERENCE_RANGE < σr, σ_τ·REFERENCE_SPEED < σr.
-    Early on b and g are nearly one direction (few ranges seen) and their estimates can be off
-    by kilometres in opposite senses: correcting plots by them would spoil the χ² tests of the
-    segmenter (the information itself is linear in b and g and does not care)."""
+    For λ only (the paper's model), λ̂ as soon as it is observable. Otherwise every estimate only
+    once its σ is below what a plot can show: σ_λ·REFERENCE_RANGE < σr, σ_b < σr,
+    σ_g·REFERENCE_RANGE < σr, σ_τ·REFERENCE_SPEED < σr (τ: its σ about the mean). Early on the
+    biases are nearly degenerate (few segments, few ranges seen) and their estimates can be off
+    by kilometres, λ̂ by 0.1 rad: correcting plots by them would spoil the χ² tests of the
+    segmenter and the linearisation."""
     theta = solution_vector(solution, model)
     if model.is_paper:
         return theta
     sd = np.sqrt(np.abs(np.diagonal(solution.full_covariance)))
     if model.has("time_bias"):  # τ: its σ about the mean (the mean's own σ is the prior's)
         sd[model.block("time_bias")] = solution.relative_time_bias()[1]
-    scale = {"azimuth_bias": np.inf, "range_bias": 1.0, "range_gain": REFERENCE_RANGE, "time_bias": REFERENCE_SPEED}
+    scale = {"azimuth_bias": REFERENCE_RANGE, "range_bias": 1.0, "range_gain": REFERENCE_RANGE,
+             "time_bias": REFERENCE_SPEED}
     limit = np.concatenate([network.sigma_range / scale[k] for k in model.kinds])
     return np.where(sd < limit, theta, np.nan)
+
+
+RELINEARISE_TOLERANCE = 10.0  # [m] plot displacement by a reference change worth rebuilding closing segments for
+RELINEARISE_ROUNDS = 3
+MAX_STALE = 5000  # closed segments whose plots are kept for rebuilding (the newest)
+
+
+def displacement(delta: np.ndarray, model: BiasModel) -> float:
+    """Largest plot displacement [m] a change of θ (P,) makes, at REFERENCE_RANGE and REFERENCE_SPEED."""
+    scale = {"azimuth_bias": REFERENCE_RANGE, "range_bias": 1.0, "range_gain": REFERENCE_RANGE,
+             "time_bias": REFERENCE_SPEED}
+    m = model.radar_count
+    return float(max((np.max(np.abs(delta[model.block(k)])) * scale[k] for k in model.kinds if m), default=0.0))
 
 
 REFERENCE_RANGE = 400e3  # [m] a far plot: ĝ must be good to σr there before plots are corrected by it
@@ -132,6 +147,8 @@ class OnlineEstimator:
         self.last_plot_time = np.full(len(network), -np.inf)  # per radar [s]: tells a radar that fell silent
         self._jump_run = 0  # consecutive plots rejected as time jumps
         self._solution: BiasSolution | None = None
+        self._stale: list[ClosedSegment] = []  # closed segments whose reference may still be far off
+        self._settled = False  # every bias has a trusted estimate
 
     # -- input ------------------------------------------------------------------------------
     def add_columns(self, time, radar_id, target, range_, azimuth) -> list[ClosedSegment]:
@@ -178,8 +195,42 @@ class OnlineEstimator:
             self._solution = None
             if self.settings.derotate:
                 theta = trusted_vector(self.solve(), self.model, self.network)
+                self._settled = bool(np.all(np.isfinite(theta)))
                 self.reference = np.where(np.isfinite(theta), theta, self.reference)
+                if not self.model.is_paper:
+                    self._stale += [c for c in closed if c.source is not None]
+                    self._refresh()
         return closed
+
+    def _refresh(self) -> None:
+        """Rebuild the window's recent segments about the current reference while it moves a plot
+        by more than RELINEARISE_TOLERANCE from the reference they were built about.
+
+        Early on the reference is far off (0 at the start, and the first segments alone cannot
+        determine every bias); a segment linearised about it carries r·δλ²/2 in its range rows
+        and δv̄·δτ in its τ column, metres that the well-determined range offsets b + g·r of
+        co-located radars resolve to decimetres. Measured over 40 Monte Carlo runs: NEES 24 for
+        15 parameters without this, 14.5 with the truth as reference from the start. A segment's
+        plots are kept until every bias has a trusted estimate and its reference is within the
+        tolerance (at most MAX_STALE segments, the newest)."""
+        held = {id(s) for s in self.window.segments}
+        self._stale = [c for c in self._stale if id(c.information) in held][-MAX_STALE:]
+        for _ in range(RELINEARISE_ROUNDS):
+            far = [displacement(self.reference - c.reference, self.model) > RELINEARISE_TOLERANCE for c in self._stale]
+            if not any(far):
+                break
+            old = [c for c, f in zip(self._stale, far) if f]
+            fresh = self.segmenter.rebuild(old, self.reference)
+            for o, n in zip(old, fresh):
+                self.window.replace(o.information, n.information)
+            self._stale = [c for c, f in zip(self._stale, far) if not f] + fresh
+            self._solution = None
+            theta = trusted_vector(self.solve(), self.model, self.network)
+            self._settled = bool(np.all(np.isfinite(theta)))
+            self.reference = np.where(np.isfinite(theta), theta, self.reference)
+        if self._settled:
+            self._stale = [c for c in self._stale
+                           if displacement(self.reference - c.reference, self.model) > RELINEARISE_TOLERANCE]
 
     def count_rejected(self, reason: str, n: int = 1) -> None:
         """Count plots or messages rejected before they reached the estimator (e.g. undecodable)."""

@@ -235,6 +235,17 @@ class InformationWindow:
         self._oldest_end = min(self._oldest_end, segment.t_end)
         self._accumulate(segment, 1.0)
 
+    def replace(self, old: SegmentInformation, new: SegmentInformation) -> None:
+        """Swap a held segment (the same object) for another of the same span (a rebuilt one)."""
+        self._check(new)
+        for i, s in enumerate(self._segments):
+            if s is old:
+                self._accumulate(old, -1.0)
+                self._accumulate(new, 1.0)
+                self._segments[i] = new
+                return
+        raise ValueError("replace: the segment is not in the window")
+
     def expire(self, now: float) -> int:
         """Drop the segments with t_end < now − length; returns how many were dropped."""
         cutoff = float(now) - self.length

@@ -31,7 +31,10 @@ always gives the same segments (and so does any batching of the same plots, when
 
 With more biases estimated than λ (model.BiasModel), the reference is the full θ_ref (b, g, τ
 beside λ, from the running estimate): a run latches it and its plots are corrected by it
-(range ρ − b − g·ρ, time t − τ, azimuth de-rotated by λ). The χ² tests fit λ, b and τ per
+(range ρ − b − g·ρ, time t − τ, azimuth de-rotated by λ). A run's rows are built when it closes,
+so it takes the reference of that moment (the paper's model keeps the one it opened with, as
+before): a plot de-rotated by a λ_ref off by δλ has its range row short by r·δλ²/2, an
+apparent range gain of δλ²/2 (1.4·10⁻⁵ for 0.3°, a σ of g), which the first segments carried. The χ² tests fit λ, b and τ per
 segment (the τ column about a local velocity of each radar's own plots, a straight-line fit
 over ±LOCAL_SPAN antenna turns), but not g, which a segment determines so poorly that, left
 free, it absorbs heading changes. Measured on 40 aircraft over 25 min of 4 radars with
@@ -125,11 +128,18 @@ class SegmenterConfig:
 
 @dataclass
 class ClosedSegment:
-    """An accepted straight segment of one aircraft: its λ information and why it closed."""
+    """An accepted straight segment of one aircraft: its bias information and why it closed.
+
+    source: with more kinds than λ, its plots as measured (time, radar, range, azimuth columns),
+    so that it can be rebuilt about another reference (Segmenter.rebuild), and reference: the
+    θ_ref (P,) it was built about; None for λ only.
+    """
 
     target_id: str
     information: SegmentInformation
     reason: str
+    source: dict | None = None
+    reference: np.ndarray | None = None
 
 
 class _Chi2Threshold:
@@ -411,7 +421,10 @@ class Segmenter:
     # ----------------------------------------------------------------------------- segments
     def _close(self, s: int, reason: str) -> None:
         """End slot s's run; it is split with the other runs closed in this step (_split_runs)."""
-        self._closing.append((int(self._run[s]), self._target_of[s], reason, self._run_ref.pop(s, None)))
+        ref = self._run_ref.pop(s, None)
+        if not self.model.is_paper:  # the newest reference: the rows are built only now (see module doc)
+            ref = self.reference
+        self._closing.append((int(self._run[s]), self._target_of[s], reason, ref))
         self._run[s] = -1
         self._ref_range[s] = np.nan
         self._ref_azimuth[s] = np.nan
@@ -423,6 +436,15 @@ class Segmenter:
             return []
         closing, self._closing = self._closing, []
         return _SplitBatch(self, closing, *self._store.take([c[0] for c in closing])).segments()
+
+    def rebuild(self, closed: list[ClosedSegment], reference) -> list[ClosedSegment]:
+        """The closed segments (of this segmenter, with sources) rebuilt about θ_ref (P,)."""
+        ref = self._checked_reference(reference)
+        if not closed or self.model.is_paper or ref is None:
+            return closed
+        infos = build_information(self.network, self.model, [c.source for c in closed],
+                                  np.repeat(ref[None], len(closed), axis=0))
+        return [ClosedSegment(c.target_id, info, c.reason, c.source, ref) for c, info in zip(closed, infos)]
 
     def _fits(self, sums: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """χ² (k,), dof (k,) and χ²-test outcome (k,) of k plot sets given as packed sums (k, K)."""
@@ -512,6 +534,7 @@ class _SplitBatch:
         if any(r is not None for r in refs):
             size = m if seg.model.is_paper else seg.model.size
             ref = np.repeat(np.stack([np.zeros(size) if r is None else r for r in refs]), lengths, axis=0)
+        self.raw = cols
         self.cols, self.ref = _corrected(seg.model, cols, ref), ref
         self.t0 = t0 = np.repeat(self.cols["time"][bounds[:-1]], lengths)
         lam_ref = None if ref is None else ref[:, :m]
@@ -610,37 +633,49 @@ class _SplitBatch:
         if not pieces:
             return []
         model = self.seg.model
-        d = self.seg.d
-        sums = np.stack([piece[2] for _, piece in pieces])
-        counts = np.rint(sums[:, d * d + d + 1:]).astype(np.int64)
         ref = np.stack([sp.reference for sp, _ in pieces])
         if not model.is_paper:
-            d = MOTION + model.size
-            sums = self._relinearised(pieces)
+            sources = []
+            for sp, piece in pieces:
+                a, b = piece[5], piece[0]
+                idx = int(self.offset[sp.run]) + np.flatnonzero(sp.keep[a:b]) + a
+                sources.append({k: v[idx] for k, v in self.raw.items()})
+            infos = build_information(self.seg.network, model, sources, ref)
+            return [ClosedSegment(sp.target, info, piece[1], src, sp.reference)
+                    for (sp, piece), info, src in zip(pieces, infos, sources)]
+        d = self.seg.d
         dd = d * d
+        sums = np.stack([piece[2] for _, piece in pieces])
+        counts = np.rint(sums[:, dd + d + 1:]).astype(np.int64)
         infos = eliminate_batch(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d], counts,
-                                np.array([p[3] for _, p in pieces]), np.array([p[4] for _, p in pieces]), ref,
-                                None if model.is_paper else model)
+                                np.array([p[3] for _, p in pieces]), np.array([p[4] for _, p in pieces]), ref)
         return [ClosedSegment(sp.target, info, piece[1]) for (sp, piece), info in zip(pieces, infos)]
 
-    def _relinearised(self, pieces: list) -> np.ndarray:
-        """Packed sums (S, K) of the accepted pieces rebuilt with the full bias model, about the
-        same t0 and reference, the g and τ columns about leave-one-radar-out tracks
-        (gls.linearised_normal_equations)."""
-        rows, seg = [], []
-        for i, (sp, piece) in enumerate(pieces):
-            a, b = piece[5], piece[0]
-            idx = int(self.offset[sp.run]) + np.flatnonzero(sp.keep[a:b]) + a
-            rows.append(idx)
-            seg.append(np.full(idx.size, i))
-        idx, seg = np.concatenate(rows), np.concatenate(seg)
-        c = self.cols
-        ref = None if self.ref is None else self.ref[idx, :self.seg.m]
-        info, vec, wsq = linearised_normal_equations(self.seg.network, self.seg.model, c["time"][idx], c["radar"][idx],
-                                                     c["range"][idx], c["azimuth"][idx], self.t0[idx], ref, seg)
-        parts = np.concatenate([info.reshape(len(idx), -1), vec, wsq[:, None], np.eye(self.seg.m)[c["radar"][idx]]],
-                               axis=1)
-        return group_sums(parts, seg, len(pieces))
+
+def build_information(network: Network, model: BiasModel, sources: list[dict], reference: np.ndarray
+                      ) -> list[SegmentInformation]:
+    """SegmentInformation of straight segments given by their plots as measured (sources: dicts of
+    time, radar, range, azimuth columns) about the references θ_ref (S, P): plots corrected by
+    them (_corrected), each segment about its first plot's time, the g and τ columns about
+    leave-one-radar-out tracks (gls.linearised_normal_equations), motion eliminated in one batch."""
+    m = len(network)
+    lengths = np.array([len(src["time"]) for src in sources])
+    seg = np.repeat(np.arange(len(sources)), lengths)
+    cols = {k: np.concatenate([src[k] for src in sources]) for k in ("time", "radar", "range", "azimuth")}
+    ref = np.asarray(reference, dtype=float)[seg]
+    c = _corrected(model, cols, ref)
+    first = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    t0 = np.repeat(np.minimum.reduceat(c["time"], first), lengths)
+    info, vec, wsq = linearised_normal_equations(network, model, c["time"], c["radar"], c["range"], c["azimuth"],
+                                                 t0, ref[:, :m], seg)
+    d = info.shape[-1]
+    parts = np.concatenate([info.reshape(len(seg), -1), vec, wsq[:, None]], axis=1)
+    sums = group_sums(parts, seg, len(sources))
+    counts = np.stack([np.bincount(src["radar"], minlength=m) for src in sources])
+    t_min = np.array([float(src["time"].min()) for src in sources])
+    t_max = np.array([float(src["time"].max()) for src in sources])
+    return eliminate_batch(sums[:, :d * d].reshape(-1, d, d), sums[:, d * d:d * d + d], sums[:, d * d + d], counts,
+                           t_min, t_max, np.asarray(reference, dtype=float), model)
 
 
 def _local_velocity(network: Network, cols: dict, bounds: np.ndarray, ref: np.ndarray | None) -> np.ndarray:
