@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _oracle import true_leg_sigma
 
 from radar_bias_ros.core.estimator import EstimatorSettings, OnlineEstimator
 from radar_bias_ros.core.gls import segment_information
@@ -69,9 +70,9 @@ def test_every_bias_within_3_sigma_of_the_truth(biased):
 def test_sigma_of_lambda_against_the_true_legs_oracle(biased):
     net, plots, truth, est = biased
     sol = est.solve()
-    oracle = reference_information(net, plots, truth, -np.inf, np.inf, LAM, KINDS)
-    ratio = np.sqrt(np.diag(sol.covariance) / np.diag(oracle.covariance))
+    ratio = np.sqrt(np.diag(sol.covariance)) / true_leg_sigma(net, plots, truth, kinds=KINDS, time_bias=TAU)
     assert np.all((ratio >= 0.95) & (ratio <= 1.15)), ratio
+    oracle = reference_information(net, plots, truth, -np.inf, np.inf, LAM, KINDS)  # the core's true-leg GLS
     # the oracle itself is right: every parameter of the true legs within 3σ too
     assert np.all(np.abs((oracle.azimuth_bias - LAM) / oracle.sigma("azimuth_bias")) < 3.0)
     assert np.all(np.abs((oracle.range_bias - B) / oracle.sigma("range_bias")) < 3.0)
