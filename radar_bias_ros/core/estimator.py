@@ -166,7 +166,8 @@ class OnlineEstimator:
             self.newest_time = newest if self.newest_time is None else max(self.newest_time, newest)
             np.maximum.at(self.last_plot_time, plots.radar, plots.time)
         ref = self.reference if self.settings.derotate else None
-        return self._take(self.segmenter.add(plots, reference_bias=ref))
+        settled = self._settled if self.settings.derotate else None
+        return self._take(self.segmenter.add(plots, reference_bias=ref, settled=settled))
 
     def _guard_time_jumps(self, plots: PlotBatch) -> PlotBatch:
         if self.newest_time is None or not len(plots):

@@ -21,9 +21,9 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
-from .estimator import EstimatorSettings, OnlineEstimator
+from .estimator import EstimatorSettings, OnlineEstimator, trusted_vector
 from .information import BiasSolution, InformationWindow
-from .model import DEFAULT_ESTIMATE, DEFAULT_TIME_BIAS_PRIOR
+from .model import DEFAULT_ESTIMATE, DEFAULT_TIME_BIAS_PRIOR, BiasModel
 from .network import Network
 from .plots import PlotBatch
 from .segmenter import SegmenterConfig
@@ -54,11 +54,16 @@ def estimate_sequence(network: Network, batches: Iterable[PlotBatch], config: Se
                       time_bias_prior: float = DEFAULT_TIME_BIAS_PRIOR) -> Iterator[tuple[float, BiasSolution]]:
     """One pass: yield (time [s] of the newest plot, BiasSolution) whenever segments close.
 
-    reference_bias (M,) [rad]: plots de-rotated by it (None: config.reference_bias).
+    reference_bias (M,) [rad]: plots de-rotated by it (None: config.reference_bias); or, with more
+    kinds than λ, the full θ_ref (P,) (model.BiasModel order), which the χ² tests then hold fixed.
     stats, if given, receives the Segmenter's counters at the end. estimate, time_bias_prior:
     the biases solved for and the gauge of the common time bias (EstimatorSettings).
     """
     est = OnlineEstimator(network, _settings(config, window_length, reference_bias, estimate, time_bias_prior))
+    ref = est.segmenter.reference
+    if ref is not None and not est.model.is_paper and reference_bias is not None \
+            and np.size(reference_bias) == est.model.size:
+        est.segmenter.settled = True  # a full θ reference (a previous pass): the tests fix the biases there
     for batch in batches:
         if est.add(batch):
             yield est.newest_time, est.solve()
@@ -75,11 +80,13 @@ def estimate(network: Network, batches: Iterable[PlotBatch], config: SegmenterCo
     """The bias estimate at the end of the batches and the Segmenter's counters (last pass).
 
     iterations > 1: each further pass de-rotates the plots by the previous pass's λ̂ (radars not
-    observable keep their previous reference). batches is read once per pass (a list is kept).
+    observable keep their previous reference), and with more kinds than λ corrects them by the
+    previous pass's trusted θ̂ (estimator.trusted_vector). batches is read once per pass (a list is kept).
     """
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
     batches = batches if iterations == 1 else list(batches)
+    model = BiasModel(len(network), estimate)
     ref = None if reference_bias is None else np.asarray(reference_bias, dtype=float)
     if ref is None and config is not None and config.reference_bias is not None:
         ref = np.asarray(config.reference_bias, dtype=float)
@@ -92,6 +99,11 @@ def estimate(network: Network, batches: Iterable[PlotBatch], config: SegmenterCo
         if solution is None:
             solution = InformationWindow(network.radar_ids, _window_length(window_length), kinds=estimate,
                                          time_bias_prior=time_bias_prior).solve()
-        base = np.zeros(len(network)) if ref is None else ref
-        ref = np.where(solution.observable, solution.azimuth_bias, base)
+        if model.is_paper:
+            base = np.zeros(len(network)) if ref is None else ref
+            ref = np.where(solution.observable, solution.azimuth_bias, base)
+        else:
+            base = np.zeros(model.size) if ref is None else model.expand(ref)
+            theta = trusted_vector(solution, model, network)
+            ref = np.where(np.isfinite(theta), theta, base)
     return solution, stats

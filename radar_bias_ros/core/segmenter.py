@@ -34,10 +34,13 @@ beside λ, from the running estimate): a run latches it and its plots are correc
 (range ρ − b − g·ρ, time t − τ, azimuth de-rotated by λ). A run's rows are built when it closes,
 so it takes the reference of that moment (the paper's model keeps the one it opened with, as
 before): a plot de-rotated by a λ_ref off by δλ has its range row short by r·δλ²/2, an
-apparent range gain of δλ²/2 (1.4·10⁻⁵ for 0.3°, a σ of g), which the first segments carried. The χ² tests fit λ, b and τ per
+apparent range gain of δλ²/2 (1.4·10⁻⁵ for 0.3°, a σ of g), which the first segments carried. Once the reference holds a trusted
+value of every bias (`settled`, from the estimator) the χ² tests are the paper's (λ free) on the
+corrected plots, with the paper's power against manoeuvres. Until then they fit λ, b and τ per
 segment (the τ column about a local velocity of each radar's own plots, a straight-line fit
 over ±LOCAL_SPAN antenna turns), but not g, which a segment determines so poorly that, left
-free, it absorbs heading changes. Measured on 40 aircraft over 25 min of 4 radars with
+free, it absorbs heading changes; b and τ free cost power too (on turning traffic 9.8 % of
+the accepted plots were flown in turns, against 2.8 % for the paper's tests). Measured on 40 aircraft over 25 min of 4 radars with
 b, g, τ biases (λ known), accepted segments spanning two legs: g free 166 of 571; λ, b, τ
 free 73 of 539; λ free, b, τ only corrected by the reference 13 of 191, but straight legs
 were cut until the reference converged (σ 1.45× the true legs') and the legs that passed
@@ -177,8 +180,9 @@ class Segmenter:
         self.network, self.config = network, config or SegmenterConfig()
         self.m = len(network)
         self.model = BiasModel(self.m) if model is None else model
-        self.test_model = BiasModel(self.m, tuple(k for k in self.model.kinds if k != "range_gain"))
-        self.d = MOTION + self.test_model.size  # unknowns of the χ² tests' GLS
+        self.free_model = BiasModel(self.m, tuple(k for k in self.model.kinds if k != "range_gain"))
+        self.settled = False  # the reference holds every bias: the tests fix them there (λ free only)
+        self._use_test_model(self.free_model)
         self.reference = self._checked_reference(self.config.reference_bias)
         self.stats: Counter = Counter()
         self._pending: list[PlotBatch] = []
@@ -237,6 +241,10 @@ class Segmenter:
             raise ValueError(f"reference_bias must be {self.m} (λ) or {self.model.size} (θ) finite values")
         return ref if ref.shape == (self.model.size,) else self.model.expand(ref)
 
+    def _use_test_model(self, model: BiasModel) -> None:
+        self.test_model = model
+        self.d = MOTION + model.size  # unknowns of the χ² tests' GLS
+
     @property
     def open_count(self) -> int:
         """Aircraft with an open (not yet closed) run."""
@@ -248,10 +256,14 @@ class Segmenter:
         return int(sum(len(p) for p in self._pending))
 
     # ----------------------------------------------------------------------------- input
-    def add(self, plots: PlotBatch, reference_bias=None) -> list[ClosedSegment]:
-        """Take a batch of plots (any radars and aircraft); returns the segments it closed."""
+    def add(self, plots: PlotBatch, reference_bias=None, settled: bool | None = None) -> list[ClosedSegment]:
+        """Take a batch of plots (any radars and aircraft); returns the segments it closed.
+
+        settled: the reference holds a trustworthy value of every bias (module docstring)."""
         if reference_bias is not None:
             self.reference = self._checked_reference(reference_bias)
+        if settled is not None:
+            self.settled = bool(settled)
         plots = self._valid(plots)
         if len(plots):
             self._pending.append(plots)
@@ -434,6 +446,7 @@ class Segmenter:
         """Split every run closed since the last call into straight segments, all runs together."""
         if not self._closing:
             return []
+        self._use_test_model(BiasModel(self.m) if self.settled or self.model.is_paper else self.free_model)
         closing, self._closing = self._closing, []
         return _SplitBatch(self, closing, *self._store.take([c[0] for c in closing])).segments()
 
