@@ -138,13 +138,13 @@ def _turn_share(net, kinds, biased: bool, seed: int = 12):
 
 def test_turns_are_found_and_straight_legs_kept_with_biases_present():
     """Measured: the paper's model on bias-free plots keeps 2.9 % turn plots in its segments;
-    with b, g, τ present and all four estimated, 3.7 %, and it uses 89 % as many plots as
+    with b, g, τ present and all four estimated, 2.9 % too, and it uses 92 % as many plots as
     straight plots were flown. The paper's model on the biased plots cuts the straight legs
     (15 %): the tests must model the biases."""
     net = novosibirsk()
     base, _, _ = _turn_share(net, PAPER, False)
     share, used, straight = _turn_share(net, KINDS, True)
-    assert share < max(2.0 * base, 0.02) and share < 0.1, (share, base)
+    assert share < 1.3 * base, (share, base)
     assert used > 0.85 * straight, (used, straight)
     _, used_paper, _ = _turn_share(net, PAPER, True)
     assert used_paper < 0.5 * straight
