@@ -148,7 +148,7 @@ def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarra
     """χ² = zᵀWz − bᵀΛ⁻¹b and dof of k straight-line GLS fits (eq. 5, λ free) given by their sums.
 
     information (k, D, D), vector (k, D), weighted_sq (k,), plot_count (k, M); D = 4 + P.
-    dof = 2N − 4 − (bias unknowns determined, BiasModel.free_count: #radars seen if >= 2 for
+    dof = 2N − 4 − (bias unknowns determined, BiasModel.active: #radars seen if >= 2 for
     λ only): a lone radar's biases and a common time bias are not estimable. Solved on the
     Jacobi-scaled normal matrix; unknowns without information (radars not seen) get a unit
     diagonal, and a RIDGE keeps the exactly degenerate directions (a lone radar's λ, too few
@@ -504,7 +504,7 @@ class NormalEquations:
         return max(self.weighted_sq - self._solve_free()[1].quadratic, 0.0)
 
     def dof(self) -> int:
-        """2N − rank: 2N − 4 − (bias unknowns determined) in general position (BiasModel.free_count)."""
+        """2N − rank: 2N − 4 − (bias unknowns determined) in general position (BiasModel.active)."""
         return int(2 * self.plot_count.sum() - self._solve_free()[1].rank)
 
     def solve(self) -> SegmentSolution:

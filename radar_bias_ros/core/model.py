@@ -78,13 +78,6 @@ class BiasModel:
         """`<radar_id>/<kind>` of every unknown, in θ order."""
         return [f"{rid}/{kind}" for kind in self.kinds for rid in radar_ids]
 
-    def free_count(self, seen: np.ndarray) -> np.ndarray:
-        """Bias unknowns a segment determines, given its count of radars seen (...,): with two or
-        more, all of theirs but one time bias (the common shift); with one, none."""
-        seen = np.asarray(seen)
-        per = len(self.kinds) * seen - (1 if self.has("time_bias") else 0)
-        return np.where(seen >= 2, per, 0)
-
     def active(self, plot_count: np.ndarray, min_plots: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Which bias unknowns a fit determines, (k, P) bool, and how many (k,), for fits with
         plot_count (k, M) plots per radar: λ of the radars seen when two or more are; the other
