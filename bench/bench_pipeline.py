@@ -24,6 +24,7 @@ import io
 import pstats
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -94,14 +95,15 @@ def run_kind(net, settings, kind: str, args) -> None:
         print(f"{name:28s} {wall:6.2f} s  {n / wall:10.0f} plots/s  ({n / cpu:.0f} plots per CPU s; "
               f"best of {args.repeat})")
     t = time.perf_counter()
-    sol_p, _ = estimate(net, batches, settings.segmenter, window_length=settings.window_length)
+    sol_p, _ = estimate(net, batches, settings.segmenter, window_length=settings.window_length,
+                        estimate=settings.estimate)
     t_p = time.perf_counter() - t
     print(f"pipeline.estimate            {t_p:6.2f} s  {n / t_p:10.0f} plots/s")
     sol = est.solve()
     stats = est.segmenter.stats
     print("segmenter stats", dict(sorted(stats.items())))
     lam = np.radians(BIAS_DEG)
-    ref = reference_information(net, plots, truth, -np.inf, np.inf)
+    ref = reference_information(net, plots, truth, -np.inf, np.inf, kinds=settings.estimate)  # the same model
     sd, sd_ref = np.sqrt(np.diag(sol.covariance)), np.sqrt(np.diag(ref.covariance))
     print(f"segments in window {sol.segment_count}, plots {sol.plot_count}")
     print("λ̂ [rad]        ", np.array2string(sol.azimuth_bias, precision=17))
@@ -120,9 +122,13 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=2, help="timed passes per traffic kind (best is shown)")
     ap.add_argument("--kind", choices=("turning", "straight", "both"), default="both")
     ap.add_argument("--profile", action="store_true", help="cProfile one pass per traffic kind")
+    ap.add_argument("--estimate", default="", help="bias kinds, comma separated [config: all four]")
     args = ap.parse_args()
     cfg = load_config(CONFIG, node_name="bias_estimator")
     settings = EstimatorSettings.from_parameters(cfg.parameters)
+    if args.estimate:
+        settings = replace(settings, estimate=args.estimate.split(","))
+    print(f"estimating {', '.join(settings.estimate)}")
     for kind in (("turning", "straight") if args.kind == "both" else (args.kind,)):
         run_kind(cfg.network, settings, kind, args)
 
