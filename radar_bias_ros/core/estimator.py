@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from .information import BiasSolution, InformationWindow, solve_information
+from .information import BiasSolution, InformationWindow
 from .model import DEFAULT_ESTIMATE, DEFAULT_TIME_BIAS_PRIOR, BiasModel, checked_kinds
 from .network import Network
 from .plots import PlotBatch
