@@ -628,6 +628,7 @@ def fit_solution(information: np.ndarray, vector: np.ndarray) -> np.ndarray:
 
 
 LINEARISED = ("range_gain", "time_bias")  # kinds whose columns are taken about a fitted track
+LOO_MIN_PLOTS = 4  # plots the other radars need for a leave-one-radar-out track (2 fix a motion exactly)
 
 
 def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
@@ -666,8 +667,11 @@ def loo_tracks(network: Network, time: np.ndarray, radar: np.ndarray, t0: np.nda
     per = group_sums(information, key, seg_count * m).reshape(seg_count, m, d, d)
     vper = group_sums(vector, key, seg_count * m).reshape(seg_count, m, d)
     counts = group_sums(np.ones(len(radar)), key, seg_count * m).reshape(seg_count, m)
-    info = per.sum(axis=1, keepdims=True) - per  # (S, M, D, D): without radar k
-    vec = vper.sum(axis=1, keepdims=True) - vper
+    total, vtotal = per.sum(axis=1, keepdims=True), vper.sum(axis=1, keepdims=True)
+    # without radar k; where the others have too few plots to fix a motion, all plots (its own too)
+    few = (counts.sum(axis=1, keepdims=True) - counts < LOO_MIN_PLOTS)[..., None]
+    info = np.where(few[..., None], total, total - per)  # (S, M, D, D)
+    vec = np.where(few, vtotal, vtotal - vper)
     sol = fit_solution(info.reshape(-1, d, d), vec.reshape(-1, d)).reshape(seg_count, m, d)[segment, radar]
     v = sol[:, 2:4]
     x = sol[:, 0:2] + v * (time - t0)[:, None]
