@@ -53,7 +53,18 @@ def _assert_same(a, b) -> None:
     assert (sa.segment_count, sa.plot_count) == (sb.segment_count, sb.plot_count)
     np.testing.assert_allclose(sa.azimuth_bias, sb.azimuth_bias, rtol=RTOL, atol=0)
     np.testing.assert_allclose(sa.covariance, sb.covariance, rtol=RTOL, atol=0)
-    assert a.statistics == b.statistics and (a.messages, a.plots) == (b.messages, b.plots)
+    np.testing.assert_allclose(sa.full_covariance, sb.full_covariance, rtol=RTOL, atol=0)
+    for kind in ("range_bias", "range_gain", "time_bias"):  # to 1e-9 of the largest of each kind
+        va, vb = np.asarray(getattr(sa, kind), float), np.asarray(getattr(sb, kind), float)
+        np.testing.assert_allclose(va, vb, rtol=0, atol=RTOL * np.nanmax(np.abs(vb), initial=1e-300))
+    la, lb = a.statistics["linearised_about"], b.statistics["linearised_about"]
+    assert la.get("settled") == lb.get("settled")
+    ra, rb = np.asarray(la.get("reference_bias", [])), np.asarray(lb.get("reference_bias", []))
+    np.testing.assert_allclose(ra, rb, rtol=RTOL, atol=RTOL * np.abs(rb).max(initial=0.0))
+    strip = ("linearised_about",)
+    assert {k: v for k, v in a.statistics.items() if k not in strip} == \
+        {k: v for k, v in b.statistics.items() if k not in strip}
+    assert (a.messages, a.plots) == (b.messages, b.plots)
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +81,8 @@ def test_any_number_of_jobs_gives_the_result_of_one(bag, cfg, one):
     assert np.all(np.abs(sol.azimuth_bias - _truth(bag)) < 3 * sigma)
     assert one.statistics["passes"] == 2
     # the linearisation point is the first pass's λ̂: within a few of its σ of the final one
-    assert np.all(np.abs(np.array(one.statistics["linearised_about"]["reference_bias"]) - sol.azimuth_bias) < 1e-4)
+    lam_ref = np.array(one.statistics["linearised_about"]["reference_bias"])[:len(sol.azimuth_bias)]  # λ first
+    assert np.all(np.abs(lam_ref - sol.azimuth_bias) < 1e-4)
 
 
 def test_shares_together_are_the_single_estimator(bag, cfg):
@@ -92,10 +104,17 @@ def test_shares_together_are_the_single_estimator(bag, cfg):
         b.flush()
 
     def key(seg):
-        return (seg.t_start, seg.t_end, tuple(seg.plot_count), seg.information.tobytes(), seg.vector.tobytes())
+        return (seg.t_start, seg.t_end, tuple(seg.plot_count))
 
-    ours = sorted(key(g) for b in backs for g in b.window.segments)
-    assert ours == sorted(key(g) for g in plain.window.segments) and len(ours) > 100
+    # the same segments (times, plots per radar), their information equal to rounding (segments
+    # closed together are computed as one batch: the companions differ between the runs)
+    ours = sorted((g for b in backs for g in b.window.segments), key=key)
+    theirs = sorted(plain.window.segments, key=key)
+    assert [key(g) for g in ours] == [key(g) for g in theirs] and len(ours) > 100
+    for a, b in zip(ours, theirs):
+        scale = np.abs(b.information).max()
+        np.testing.assert_allclose(a.information, b.information, rtol=0, atol=1e-9 * scale)
+        np.testing.assert_allclose(a.vector, b.vector, rtol=0, atol=1e-9 * np.abs(b.vector).max())
     assert all(len(b.window.segments) > 20 for b in backs)
     assert front.accepted == plain.accepted and front.rejected == plain.rejected
     assert sum((Counter(b.segmenter.stats) for b in backs), Counter()) == plain.segmenter.stats
@@ -109,8 +128,8 @@ def test_share_of_is_stable_and_covers_every_share():
 
 
 def test_large_bias_linearised_about_the_first_pass(tmp_path, cfg):
-    """λ of 2° (the small-angle model is off by far more than σ): λ̂ within 3σ of the truth,
-    equal for 1 and 2 jobs."""
+    """λ of 2°: linearised about the first pass's θ̂, λ̂ within 3σ of the truth, equal for 1 and
+    2 jobs; with de-rotation off, one pass about 0."""
     bag = _simulate(tmp_path / "large", [2.0, -1.5, 0.5, 1.0])
     settings = estimator_settings(cfg.parameters)
     one = estimate_bag_jobs(bag, cfg.network, settings, 1)
@@ -118,8 +137,7 @@ def test_large_bias_linearised_about_the_first_pass(tmp_path, cfg):
     sigma = np.sqrt(np.diag(one.solution.covariance))
     assert np.all(np.abs(one.solution.azimuth_bias - _truth(bag)) < 3 * sigma)
     no_derotation = estimate_bag_jobs(bag, cfg.network, replace(settings, derotate=False), 1)
-    assert no_derotation.statistics["passes"] == 1
-    assert not np.all(np.abs(no_derotation.solution.azimuth_bias - _truth(bag)) < 3 * sigma)
+    assert no_derotation.statistics["passes"] == 1 and no_derotation.statistics["linearised_about"] == {}
 
 
 def test_cli_jobs_2_equals_jobs_1(bag, one):

@@ -88,7 +88,8 @@ def reference_sigma(duration, seed, n_targets, turn_fraction, t_from, t_to):
                         turn_fraction=turn_fraction, t0=START)
     plots, truth = simulate(scenario, chunk_duration=CHUNK)
     # the node has not closed the legs still being flown at t_to: the oracle leaves them out too
-    return true_leg_sigma(net, plots, truth, t_from, t_to, ended_by=t_to)
+    from radar_bias_ros.core.model import DEFAULT_ESTIMATE  # the node's model
+    return true_leg_sigma(net, plots, truth, t_from, t_to, ended_by=t_to, kinds=DEFAULT_ESTIMATE)
 
 
 @pytest.mark.parametrize("turn_fraction", [0.0, 0.3])

@@ -5,17 +5,20 @@ stream's clock (core.partition.FrontEstimator); N worker processes each segment 
 of the aircraft (BackEstimator), fed through pipes (a full pipe blocks the reader, so memory
 stays bounded whatever the log's length); the shares' segments are then added with correctly
 rounded sums. The partition is exact, so the result is the same for every N (tests: within
-1e-9 relative of --jobs 1; in practice bit for bit).
+1e-9 relative of --jobs 1; what differs is the rounding of segments closed in different
+batches, ~1e-13 relative).
 
-Linearisation point (decided here): the live estimator linearises each new run about the
-running λ̂, which couples all aircraft. A partitioned run instead linearises every segment
-about one fixed λ_ref, the λ̂ of a first (also partitioned) pass over the log's first
-FIRST_PASS_SPAN (30 min of plot time) linearised about 0; unobservable radars keep 0. So
-λ_ref is within a few σ of the final λ̂ (the linearisation error goes as (λ − λ_ref)²) at the
-cost of reading 30 min twice, and it is the same for every N. Linearising about 0 instead
-moved λ̂ by up to 0.4 σ at λ = 0.3° (test bag, against linearising about the truth), mostly
-through which plots the χ² tests keep. With derotate off in the config, λ_ref = 0 and there
-is one pass, as the live node does.
+Linearisation point (decided here): the live estimator corrects each new run by the running
+θ̂ (λ̂, and b̂, ĝ, τ̂ when estimated) and re-linearises recent segments when it moves, which
+couples all aircraft. A partitioned run instead linearises every segment about one fixed
+θ_ref: the θ̂ the live estimator would trust (core.estimator.trusted_vector) after a first
+(also partitioned) pass over the log's first FIRST_PASS_SPAN (30 min of plot time) about 0,
+with its `settled` flag (every bias trusted: the χ² tests hold them at θ_ref). So θ_ref is
+within a few σ of the final θ̂ (the linearisation error goes as (θ − θ_ref)²) at the cost of
+reading 30 min twice, and it is the same for every N. Linearising about 0 instead moved λ̂ by
+up to 0.4 σ at λ = 0.3° (paper's model, test bag, against linearising about the truth),
+mostly through which plots the χ² tests keep. With derotate off in the config, θ_ref = 0
+and there is one pass, as the live node does.
 
 Feeding: in log order (no arrival-time reordering), consecutive messages whose plots span at
 most GROUP_SPAN (5 s, the segmenter's release step) of plot time in one add: the per-call
@@ -175,7 +178,7 @@ def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, wor
 def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = True):
     """commands.estimate.OfflineResult of the partitioned estimate (see module doc); its
     statistics gain "passes" (1 or 2) and "linearised_about" (the reported pass's fixed
-    linearisation point: {"reference_bias": λ_ref [rad]}, {} when about the segmenter's own)."""
+    linearisation point: {"reference_bias": θ_ref, "settled": bool}, {} when about 0)."""
     from ..core.partition import combine, linearisation_point
 
     if not 1 <= jobs <= MAX_JOBS:

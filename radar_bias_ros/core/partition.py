@@ -10,17 +10,19 @@ so everything happens at the same plot times as in one process.
 The parent runs the FrontEstimator once over the stream; each share's BackEstimator (a
 worker process) segments what the front hands it.
 
-The one coupling between aircraft is the linearisation point: the live estimator de-rotates
-new runs by the running λ̂, which depends on every aircraft's earlier segments. A share cannot
-know it, so a partitioned run uses a fixed linearisation point λ_ref (derotate off, the
-segmenter's reference_bias): see commands/estimate_jobs.py for how λ_ref is chosen.
+The one coupling between aircraft is the linearisation point: the live estimator corrects new
+runs by the running θ̂ (λ, and b, g, τ when estimated) and re-linearises recent segments when
+it moves, which depends on every aircraft's earlier segments. A share cannot know it, so a
+partitioned run uses one fixed linearisation point θ_ref with its `settled` flag (derotate
+off, Segmenter.add arguments): see commands/estimate_jobs.py for how it is chosen.
 
 Not exact: the aircraft cap (segment.max_aircraft, 10 000 by default) is a share's, so it
 only binds N times later; a log that reaches it is not a log this mode is for.
 
 Shares: an aircraft's share is crc32(target_id) mod jobs (stable across processes and runs).
 Segments of all shares are summed exactly (InformationWindow.resum: correctly rounded sums),
-so the result does not depend on the number of shares nor on the order segments arrive in.
+so the result depends on the number of shares only through the rounding of each segment's
+information (segments closed together are computed as one batch), not on their order.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .estimator import EstimatorSettings, OnlineEstimator
+from .estimator import EstimatorSettings, OnlineEstimator, trusted_vector
 from .network import Network
 from .plots import PlotBatch
 from .segmenter import ClosedSegment
@@ -57,10 +59,14 @@ def fixed_settings(settings: EstimatorSettings) -> EstimatorSettings:
 
 
 def linearisation_point(estimator: OnlineEstimator) -> dict:
-    """The fixed linearisation of a partitioned pass from an estimator's current solution:
-    Segmenter.add keyword arguments (λ_ref: λ̂ where observable, else 0)."""
-    sol = estimator.solve()
-    return {"reference_bias": np.where(sol.observable, sol.azimuth_bias, 0.0)}
+    """The fixed linearisation of a partitioned pass from an estimator's current solution, as
+    Segmenter.add keyword arguments: the reference θ_ref the live estimator would correct new
+    runs by (trusted_vector: λ̂ where observable for the paper's model; every bias once its σ is
+    below what a plot shows otherwise; 0 where not trusted), and settled (every bias trusted:
+    the χ² tests then hold the biases at θ_ref)."""
+    theta = trusted_vector(estimator.solve(), estimator.model, estimator.network)
+    trusted = np.isfinite(theta)
+    return {"reference_bias": np.where(trusted, theta, 0.0), "settled": bool(np.all(trusted))}
 
 
 class FrontEstimator(OnlineEstimator):
