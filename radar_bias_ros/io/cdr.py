@@ -783,3 +783,194 @@ def decode_bias_estimate(data: bytes) -> BiasEstimateMsg:
     n = len(msg.parameters)
     msg.full_covariance = full.reshape(n, n) if full.size == n * n else full
     return msg
+
+
+# --------------------------------------------------------------------------- ReferencePlotArray
+# A ReferencePlot is laid out like a RadarPlot with three float64 (x, y, sigma) instead of two:
+# header, two strings, then 24 bytes 8-aligned. Every element after the first starts 8-aligned,
+# so with equal string lengths the elements form a constant stride (decoded as strided views).
+
+
+@dataclass
+class ReferenceColumns:
+    """The reports of one ReferencePlotArray (or one ReferencePlot, N = 1) as arrays.
+
+    stamp_ns: (N,) int64 time of applicability [ns since the epoch];
+    source_id, target_id, frame_id: (N,) numpy unicode arrays;
+    x, y: (N,) float64 position in plane Π [m]; sigma: (N,) float64 1-σ per coordinate [m];
+    header_stamp_ns, header_frame_id: the array's own header.
+    """
+
+    stamp_ns: np.ndarray
+    source_id: np.ndarray
+    target_id: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    sigma: np.ndarray
+    frame_id: np.ndarray
+    header_stamp_ns: int = 0
+    header_frame_id: str = ""
+
+    FIELDS = ("stamp_ns", "source_id", "target_id", "x", "y", "sigma", "frame_id")
+
+    def __len__(self) -> int:
+        return int(self.stamp_ns.shape[0])
+
+    @property
+    def time(self) -> np.ndarray:
+        """(N,) times of applicability [s] as float."""
+        return ns_to_seconds(self.stamp_ns)
+
+    @staticmethod
+    def empty() -> "ReferenceColumns":
+        s = np.empty(0, dtype="<U1")
+        f = np.empty(0)
+        return ReferenceColumns(np.empty(0, np.int64), s, s.copy(), f, f.copy(), f.copy(), s.copy())
+
+    @staticmethod
+    def concatenate(parts: "list[ReferenceColumns]") -> "ReferenceColumns":
+        if not parts:
+            return ReferenceColumns.empty()
+        cols = [np.concatenate([getattr(p, f) for p in parts]) for f in ReferenceColumns.FIELDS]
+        return ReferenceColumns(*cols, header_stamp_ns=parts[-1].header_stamp_ns,
+                                header_frame_id=parts[-1].header_frame_id)
+
+
+def _reference_layout(start, flen, slen, tlen):
+    """Offsets of frame_id, source_id, target_id and x of elements starting at `start`."""
+    o_frame = start + 8
+    o_source = _align(o_frame + 4 + flen + 1, 4)
+    o_target = _align(o_source + 4 + slen + 1, 4)
+    return o_frame, o_source, o_target, _align(o_target + 4 + tlen + 1, 8)
+
+
+def encode_reference_array(stamp_ns, source_id, target_id, x, y, sigma, *, frame_id="",
+                           header_stamp_ns: int | None = None, header_frame_id: str = "") -> bytes:
+    """CDR of a ReferencePlotArray from columns, vectorised.
+
+    stamp_ns: (N,) int64 [ns]; source_id, target_id: (N,) str (ASCII); x, y [m], sigma [m]:
+    (N,) float; frame_id: str or (N,) str; header_stamp_ns: default the newest report (0 if none).
+    """
+    stamp_ns = np.asarray(stamp_ns, dtype=np.int64).reshape(-1)
+    n = len(stamp_ns)
+    floats = np.column_stack([np.asarray(v, dtype="<f8").reshape(-1) for v in (x, y, sigma)]) if n else None
+    if n and floats.shape != (n, 3):
+        raise ValueError(f"x, y and sigma must have {n} values like the stamps")
+    if header_stamp_ns is None:
+        header_stamp_ns = int(stamp_ns.max()) if n else 0
+    head = _Writer()
+    head.header(header_stamp_ns, header_frame_id)
+    head.pack(_U32, n, align=4)
+    if n == 0:
+        return head.finish()
+    start0 = len(head.buf)
+    sec, nsec = _split_ns(stamp_ns)
+    fch, flen = _encoded_strings(_as_str_array(frame_id, n, "frame_id"), "frame_id")
+    sch, slen = _encoded_strings(_as_str_array(source_id, n, "source_id"), "source_id")
+    tch, tlen = _encoded_strings(_as_str_array(target_id, n, "target_id"), "target_id")
+    size = _align(_reference_layout(np.zeros(n, np.int64), flen, slen, tlen)[3], 8) + 24
+    size[0] = _reference_layout(np.array([start0]), flen[:1], slen[:1], tlen[:1])[3][0] + 24 - start0
+    start = start0 + np.concatenate([[0], np.cumsum(size[:-1])])
+    o_frame, o_source, o_target, o_x = _reference_layout(start, flen, slen, tlen)
+    total = int(start[-1] + size[-1])
+    buf = np.zeros(4 + _align(total, 4), np.uint8)
+    buf[:4] = np.frombuffer(ENCAPSULATION_CDR_LE, np.uint8)
+    buf[4:4 + start0] = np.frombuffer(bytes(head.buf), np.uint8)
+    p = buf[4:]
+    _put(p, start, sec)
+    _put(p, start + 4, nsec)
+    _put_strings(p, o_frame, fch, flen)
+    _put_strings(p, o_source, sch, slen)
+    _put_strings(p, o_target, tch, tlen)
+    _put(p, o_x, floats)
+    return buf.tobytes()
+
+
+def encode_reference_columns(cols: ReferenceColumns) -> bytes:
+    """CDR of a ReferencePlotArray from decoded columns (exact inverse of decode_reference_array)."""
+    return encode_reference_array(cols.stamp_ns, cols.source_id, cols.target_id, cols.x, cols.y, cols.sigma,
+                                  frame_id=cols.frame_id, header_stamp_ns=cols.header_stamp_ns,
+                                  header_frame_id=cols.header_frame_id)
+
+
+_F64X3 = struct.Struct("<ddd")
+
+
+def _reference_struct(r: _Reader) -> tuple:
+    """One ReferencePlot by the sequential reader: (stamp, frame, source, target, x, y, sigma)."""
+    stamp, frame = r.header()
+    source = r.string()
+    target = r.string()
+    return (stamp, frame, source, target, *r.unpack(_F64X3, 8))
+
+
+def _uniform_references(r: _Reader, first: int, m: int) -> list[np.ndarray] | None:
+    """Columns of the next m elements when they all have the string lengths of the one at
+    `first` (proved by checking every length field at the strided offsets), else None."""
+    lens = _peek_lengths(r, first)
+    if lens is None or min(lens) < 1:
+        return None
+    fl, sl, tl = lens  # CDR lengths including NUL
+    o_frame, o_source, o_target, o_x = (int(v) for v in _reference_layout(0, fl - 1, sl - 1, tl - 1))
+    stride = o_x + 24
+    if first + m * stride > r.end:
+        return None
+    data = r.data
+    for off, expect in ((o_frame, fl), (o_source, sl), (o_target, tl)):
+        if not np.all(_strided(data, first + off, m, stride, "<u4") == expect):
+            return None
+    sec = _strided(data, first, m, stride, "<i4").astype(np.int64)
+    nsec = _strided(data, first + 4, m, stride, "<u4").astype(np.int64)
+    cols = [_stamp(sec, nsec), _strided_str(data, first + o_frame + 4, m, stride, fl - 1),
+            _strided_str(data, first + o_source + 4, m, stride, sl - 1),
+            _strided_str(data, first + o_target + 4, m, stride, tl - 1),
+            *(_strided(data, first + o_x + 8 * j, m, stride, "<f8").astype(np.float64) for j in range(3))]
+    r.pos = first + m * stride
+    return cols
+
+
+def _reference_columns(rows: list[np.ndarray], header_stamp: int, header_frame: str) -> ReferenceColumns:
+    stamp, frame, source, target, x, y, sigma = rows
+    return ReferenceColumns(np.asarray(stamp, np.int64), np.asarray(source, str), np.asarray(target, str),
+                            np.asarray(x, float), np.asarray(y, float), np.asarray(sigma, float),
+                            np.asarray(frame, str), header_stamp_ns=header_stamp, header_frame_id=header_frame)
+
+
+def decode_reference_array(data: bytes) -> ReferenceColumns:
+    """ReferencePlotArray CDR → ReferenceColumns (CdrError on malformed or truncated data).
+
+    The first element is read sequentially (its alignment depends on the header); the rest as
+    strided columns when their string lengths agree, else one by one.
+    """
+    r = _Reader(data, "ReferencePlotArray")
+    header_stamp, header_frame = r.header()
+    n = r.count(24)
+    if n == 0:
+        out = ReferenceColumns.empty()
+        out.header_stamp_ns, out.header_frame_id = header_stamp, header_frame
+        return out
+    first = _reference_struct(r)
+    tail = _uniform_references(r, r.pos, n - 1) if n > 1 else None
+    if tail is None:
+        rows = [first] + [_reference_struct(r) for _ in range(n - 1)]
+        return _reference_columns([list(c) for c in zip(*rows)], header_stamp, header_frame)
+    cols = [np.concatenate([np.array([v]), t]) for v, t in zip(first, tail)]
+    return _reference_columns(cols, header_stamp, header_frame)
+
+
+def decode_reference(data: bytes) -> ReferenceColumns:
+    """ReferencePlot CDR → ReferenceColumns of one report (header fields = the report's header)."""
+    r = _Reader(data, "ReferencePlot")
+    first = _reference_struct(r)
+    return _reference_columns([[v] for v in first], first[0], first[1])
+
+
+def encode_reference(stamp_ns: int, source_id: str, target_id: str, x: float, y: float, sigma: float,
+                     frame_id: str = "") -> bytes:
+    """CDR of one ReferencePlot."""
+    w = _Writer()
+    w.header(stamp_ns, frame_id)
+    w.string(source_id)
+    w.string(target_id)
+    w.pack(_F64X3, float(x), float(y), float(sigma), align=8)
+    return w.finish()
