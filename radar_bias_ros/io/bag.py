@@ -12,6 +12,8 @@ channel whose schema is radar_bias_msgs/msg/RadarPlotArray or RadarPlot, in log-
 decoded by io.cdr into columns. The reader parses MCAP records itself (a streaming pass, no
 per-message objects) so that a truncated or damaged file still yields every message before
 the damage, followed by a BagWarning saying how many messages were read and where it broke.
+Reference reports (ReferencePlotArray / ReferencePlot channels: ADS-B) are read with the mcap
+library (BagReader.reference_messages): they are few beside the plots.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from radar_bias_ros.io.progress import Progress
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PLOT_TYPES = (cdr.PLOT_ARRAY, cdr.PLOT)
+REFERENCE_TYPES = (cdr.REFERENCE_ARRAY, cdr.REFERENCE)
 METADATA_VERSION = 9
 ROS_DISTRO = "jazzy"
 INFINITE = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE as rosbag2 stores it
@@ -205,6 +208,10 @@ class BagWriter:
         ids = np.asarray(network.radar_ids)[np.asarray(batch.radar, dtype=np.int64)]
         self.write_plots(topic, log_time_ns, batch.time, ids, batch.target, batch.range, batch.azimuth,
                          frame_id=frame_id)
+
+    def write_references(self, topic: str, log_time_ns: int, columns: cdr.ReferenceColumns) -> None:
+        """Append one ReferencePlotArray (reference reports: ADS-B, multilateration)."""
+        self.write(topic, log_time_ns, cdr.encode_reference_columns(columns), cdr.REFERENCE_ARRAY)
 
     def write_estimate(self, topic: str, log_time_ns: int, estimate: cdr.BiasEstimateMsg) -> None:
         """Append one BiasEstimate."""
@@ -500,6 +507,8 @@ class ReadStats:
     rejected_messages: int = 0
     rejected_plots: int = 0
     unknown_radars: dict[str, int] = field(default_factory=dict)
+    reference_messages: int = 0
+    rejected_reference_messages: int = 0
 
 
 def _natural_key(p: Path):
@@ -676,6 +685,44 @@ class BagReader:
         while heap:
             t, _, cid, data = heapq.heappop(heap)
             yield t, cid, data
+
+    def reference_messages(self) -> Iterator[tuple[str, int, cdr.ReferenceColumns]]:
+        """(topic, log time [ns], reports) of every ReferencePlotArray / ReferencePlot channel, in
+        log-time order per file (read with the mcap library). A log without such channels yields
+        nothing; undecodable messages are counted in stats.rejected_reference_messages, damage
+        ends the file with a BagWarning."""
+        from mcap.exceptions import McapError
+        from mcap.reader import make_reader
+
+        for f in self.files:
+            with open(f, "rb") as stream:
+                checked: set[int] = set()
+                try:
+                    for schema, ch, msg in make_reader(stream).iter_messages():
+                        name = schema.name if schema is not None else ""
+                        if name not in REFERENCE_TYPES:
+                            continue
+                        if ch.id not in checked:
+                            _check_definition(Channel(ch.id, ch.topic, name, ch.message_encoding,
+                                                      schema.encoding, bytes(schema.data)), str(f))
+                            checked.add(ch.id)
+                        try:
+                            cols = (cdr.decode_reference_array(msg.data) if name == cdr.REFERENCE_ARRAY
+                                    else cdr.decode_reference(msg.data))
+                        except cdr.CdrError:
+                            self.stats.rejected_reference_messages += 1
+                            continue
+                        self.stats.reference_messages += 1
+                        yield ch.topic, msg.log_time, cols
+                except (McapError, struct.error, ValueError, EOFError) as exc:
+                    if isinstance(exc, BagError):
+                        raise
+                    self._warn(f"{f}: damaged or truncated ({type(exc).__name__}: {exc}); "
+                               f"reference reports after it not read")
+
+    def read_references(self) -> cdr.ReferenceColumns:
+        """Every reference report of the log as one ReferenceColumns (empty when there are none)."""
+        return cdr.ReferenceColumns.concatenate([cols for _, _, cols in self.reference_messages()])
 
     def read_columns(self, progress: bool = False) -> cdr.PlotColumns:
         """Every plot of the log as one PlotColumns (log-time order of messages)."""
