@@ -232,11 +232,12 @@ def _row_of_record(record: dict, counts: Counter) -> tuple | None:
             None if i220 is None else i220["ACAddr"]["val"], None if i161 is None else i161["Tn"]["val"])
 
 
-def decode_records(payload: bytes, counts: Counter) -> list[dict]:
+def decode_records(payload: bytes, counts: Counter, cat021: list | None = None) -> list[dict]:
     """CAT048 records (decoder dicts, verbose=False) of a datagram; problems counted.
 
     Counts ``datagrams``, ``cat048_records``, ``cat034_blocks`` (service messages: counted,
-    not decoded, as nothing here uses them) and skip reasons.
+    not decoded, as nothing here uses them) and skip reasons. CAT021 blocks are appended to
+    `cat021` when given (io.cat021 decodes them), else counted ``other_category``.
     """
     import asterix  # the asterix-decoder package; imported here so `radar-bias --help` stays light
 
@@ -248,6 +249,9 @@ def decode_records(payload: bytes, counts: Counter) -> list[dict]:
     records: list[dict] = []
     for block in blocks:
         category = block[0]
+        if category == 21 and cat021 is not None:
+            cat021.append(block)
+            continue
         if category != 48:
             counts["cat034_blocks" if category == 34 else "other_category"] += 1
             continue
@@ -460,11 +464,16 @@ class AsterixToPlots:
         """Plots of one datagram (possibly empty); never raises on bad data."""
         return self.process_many([datagram])
 
-    def process_many(self, datagrams: Iterable[Datagram]) -> PlotBatch:
-        """Plots of several datagrams (a burst from a socket, a chunk of a file), in order."""
+    def process_many(self, datagrams: Iterable[Datagram], cat021: list | None = None) -> PlotBatch:
+        """Plots of several datagrams (a burst from a socket, a chunk of a file), in order.
+
+        cat021: when given, receives (block, capture time) of every CAT021 block met."""
         rows: list[tuple] = []
         for datagram in datagrams:
-            self._rows(decode_records(datagram.payload, self.counts), datagram.capture_time, rows)
+            blocks: list | None = [] if cat021 is not None else None
+            self._rows(decode_records(datagram.payload, self.counts, blocks), datagram.capture_time, rows)
+            if blocks:
+                cat021 += [(b, datagram.capture_time) for b in blocks]
         return self._convert(rows)
 
     def process_records(self, records: list[dict], capture_time: float | None) -> PlotBatch:

@@ -1,10 +1,12 @@
-"""asterix_bridge: ASTERIX CAT048 from UDP (unicast or multicast) or a recording → RadarPlotArray.
+"""asterix_bridge: ASTERIX CAT048 (and CAT021) from UDP or a recording → RadarPlotArray (ReferencePlotArray).
 
 Each datagram is decoded and converted by radar_bias_ros.io.asterix (slant → plane Π with the
 configured geodetic sites) and published as one RadarPlotArray per radar on `topic`
 (default `radar_plots`, the estimator's default subscription), QoS reliable keep_last(1000).
 Records that give no plot are counted by reason and reported on /diagnostics; bad datagrams
 never stop the node, and a feed that stops (or a file that ends) leaves the node waiting.
+With `reference_ids` set, CAT021 (ADS-B) reports are decoded by radar_bias_ros.io.cat021 and
+published as one ReferencePlotArray per burst on the first of `reference_topics`.
 
 Network (radar_ids, origin, radars.<id>.{latitude, longitude, altitude, sac, sic, ...}) comes
 from the parameters file (interfaces.md), e.g.
@@ -25,10 +27,11 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from radar_bias_msgs.msg import RadarPlotArray
+from radar_bias_msgs.msg import RadarPlotArray, ReferencePlotArray
 
 from ..core.plots import PlotBatch
 from ..io import asterix as ax
+from ..io import cat021 as c21
 from ..io import cdr
 from .common import (DIAGNOSTICS_QOS, PLOT_QOS, declare_network, describe, diagnostic,
                      diagnostic_array, spin_node)
@@ -49,11 +52,24 @@ class AsterixBridge(Node):
         s = self._declare_settings()
         sources = dict(config.sources)
         sources.update(ax.parse_source_map(s["source_map"], self.network.radar_ids))
-        if not sources:
+        reference_ids = [r for r in s["reference_ids"] if r]
+        if not sources and not reference_ids:
             raise ValueError("no radar has an ASTERIX source: give radars.<id>.sac/sic or source_map")
+        geometry = ax.geometry_from_config(config)
         self.pipeline = ax.AsterixToPlots(
-            self.network, ax.geometry_from_config(config), sources, date=ax.parse_date(s["date"]),
+            self.network, geometry, sources, date=ax.parse_date(s["date"]),
             default_altitude=s["default_altitude"] if s["default_altitude"] >= 0 else None, dedupe=s["dedupe"])
+        self.references: c21.Cat021ToReferences | None = None
+        self.reference_publisher = None
+        if reference_ids:
+            topics = [t for t in s["reference_topics"] if t]
+            if not topics:
+                raise ValueError("reference_ids is set but reference_topics is empty: where to publish CAT021")
+            self.references = c21.Cat021ToReferences(
+                geometry, c21.parse_reference_map(s["reference_source_map"], reference_ids),
+                s["cat021_edition"], date=ax.parse_date(s["date"]), dedupe=s["dedupe"])
+            self.reference_publisher = self.create_publisher(ReferencePlotArray, topics[0], PLOT_QOS)
+        self.reference_messages = 0
         self.read_counts: Counter = Counter()
         self.per_radar = np.zeros(len(self.network), dtype=np.int64)
         self.messages = 0
@@ -117,6 +133,13 @@ class AsterixBridge(Node):
             "source_map": p("source_map", [""], describe(
                 "Extra SAC/SIC → radar_id entries 'sac/sic=radar_id' (beside radars.<id>.sac/sic)", True)),
             "topic": p("topic", "radar_plots", describe("RadarPlotArray topic", True)),
+            "reference_ids": p("reference_ids", [""], describe(
+                "Reference sources (ADS-B); [] = CAT021 not decoded (counted other_category)", True)),
+            "reference_topics": p("reference_topics", [""], describe(
+                "ReferencePlotArray topic: CAT021 reports are published on the first", True)),
+            "reference_source_map": p("reference_source_map", [""], describe(
+                "CAT021 SAC/SIC → reference id entries 'sac/sic=id'; [] with one reference id = every source", True)),
+            "cat021_edition": p("cat021_edition", "2", describe("CAT021 edition of the feed: '2' (2.x) or '0.26'", True)),
             "diagnostics_period": p("diagnostics_period", 1.0, describe(
                 "Period of /diagnostics [s]", True, floating_point_range=[_range(0.01, 3600.0)])),
         }
@@ -157,7 +180,7 @@ class AsterixBridge(Node):
         if payloads:
             now = time.time()  # reception time: the day of each I048/140 time of day (±12 h)
             self._last_data = time.monotonic()
-            self._publish(self.pipeline.process_many([ax.Datagram(p, now) for p in payloads]))
+            self._publish(*self._convert([ax.Datagram(p, now) for p in payloads]))
 
     def _replay(self, deadline: float) -> None:
         """Convert and publish the datagrams that are due (all of them, bounded, at rate 0)."""
@@ -173,9 +196,9 @@ class AsterixBridge(Node):
                     break
                 # a raw file has no capture time: its plots' time paces it, so convert it now
                 paced_by_plots = self.replay_rate > 0 and datagram.capture_time is None
-                self._pending = (datagram, self.pipeline.process(datagram) if paced_by_plots else None)
+                self._pending = (datagram, self._convert([datagram]) if paced_by_plots else None)
             datagram, batch = self._pending
-            feed = datagram.capture_time if batch is None else (float(batch.time.max()) if len(batch) else None)
+            feed = datagram.capture_time if batch is None else (float(batch[0].time.max()) if len(batch[0]) else None)
             if not self._due(feed):
                 break
             self._pending = None
@@ -184,11 +207,19 @@ class AsterixBridge(Node):
             else:
                 batches.append(batch)
         if datagrams:
-            batches.append(self.pipeline.process_many(datagrams))
+            batches.append(self._convert(datagrams))
         if datagrams or batches:
             self._last_data = time.monotonic()
         for batch in batches:
-            self._publish(batch)
+            self._publish(*batch)
+
+    def _convert(self, datagrams: list[ax.Datagram]) -> tuple[PlotBatch, cdr.ReferenceColumns | None]:
+        """Plots and (with references configured) CAT021 reports of a burst of datagrams."""
+        if self.references is None:
+            return self.pipeline.process_many(datagrams), None
+        blocks: list = []
+        batch = self.pipeline.process_many(datagrams, blocks)
+        return batch, self.references.process_blocks(blocks)
 
     def _due(self, feed: float | None) -> bool:
         """Pace the replay: feed time (capture, else newest plot) against the wall clock."""
@@ -199,7 +230,10 @@ class AsterixBridge(Node):
             self._clock0 = (now, feed)
         return now >= self._clock0[0] + (feed - self._clock0[1]) / self.replay_rate
 
-    def _publish(self, batch: PlotBatch) -> None:
+    def _publish(self, batch: PlotBatch, references: cdr.ReferenceColumns | None = None) -> None:
+        if references is not None and len(references):
+            self.reference_publisher.publish(cdr.encode_reference_columns(references))
+            self.reference_messages += 1
         ids = self.network.radar_ids
         for k, part in ax.split_by_radar(batch):
             stamps = cdr.seconds_to_ns(part.time)
@@ -227,6 +261,11 @@ class AsterixBridge(Node):
                   **{f"skipped.{k}": v for k, v in skipped.items()},
                   **{f"plots.{rid}": int(n) for rid, n in zip(self.network.radar_ids, self.per_radar)},
                   "last_data_age_s": "never" if age is None else f"{age:.1f}"}
+        if self.references is not None:
+            ref = self.references.counts
+            values.update({"cat021_blocks": ref["cat021_blocks"], "cat021_records": ref["cat021_records"],
+                           "references": ref["references"], "reference_messages": self.reference_messages,
+                           **{f"skipped.cat021.{k}": v for k, v in c21.skipped(ref).items()}})
         self.diagnostics.publish(diagnostic_array(self, [diagnostic("asterix_bridge: feed", level, message, values)]))
 
     def close(self) -> None:
