@@ -1,0 +1,239 @@
+"""Reference reports (ADS-B, multilateration): unbiased positions that join a straight segment.
+
+A reference report j of the aircraft of a segment, at its own time t_j (GNSS time, no time
+bias), position z_j in Π with σ_j per coordinate, observes the motion only:
+
+    z_j = x0 + v0 (t_j − t0) + σ_j w,   w ~ N(0, I₂),
+
+so it adds the whitened rows (z_j − x0 − v0 (t_j − t0))/σ_j per axis, with no bias columns.
+In normal-equation form it adds H_jᵀH_j/σ_j² to the motion block of the segment's information
+(H_j = [I₂, (t_j − t0) I₂]), H_jᵀ z_j/σ_j² to its vector and |z_j|²/σ_j² to Σ zᵀWz. Whatever the
+bias unknowns after the motion block are, the rows are the same: the function below takes the
+size of the segment's unknowns and fills the first MOTION.
+
+Why it matters: with the motion pinned by an unbiased source, a radar seen alone informs its
+own biases (its plots' rotation about the site is no longer free), and a time bias common to
+all radars of a segment is no longer a mere shift of x0 along v0.
+
+Gating (reference_gate): after the joint fit of plots and references, report j's residual
+r_j = z_j − H_j ŷ has covariance S_j = σ_j² I − H_j P_mm H_jᵀ, and d²_j = r_jᵀ S_j⁻¹ r_j is χ²₂ for
+a good report (the deletion diagnostic: the same d² as fitting without j and predicting it).
+The worst report above the gate is dropped and the fit redone, until none is above: one gross
+error cannot drag the fit far enough to hide itself or condemn good neighbours.
+
+A source whose reports keep failing (SourceHealth) is named on /diagnostics: over its last
+`window` reports, a rejected share above `max_rejected` after `min_reports`.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import chdtri
+
+from .gls import MOTION, estimable_solve
+
+REJECTION_REASONS = ("non_finite", "bad_sigma", "unknown_source", "reference_gate")
+
+
+@dataclass
+class ReferenceBatch:
+    """Reference reports as arrays: time (N,) [s]; source (N,) int index into reference_ids;
+    target (N,) str; x, y (N,) [m] in Π; sigma (N,) [m] 1-σ per coordinate."""
+
+    time: np.ndarray
+    source: np.ndarray
+    target: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    sigma: np.ndarray
+
+    def __len__(self) -> int:
+        return int(np.shape(self.time)[0])
+
+    def __getitem__(self, idx) -> "ReferenceBatch":
+        return ReferenceBatch(self.time[idx], self.source[idx], self.target[idx], self.x[idx], self.y[idx],
+                              self.sigma[idx])
+
+    @staticmethod
+    def empty() -> "ReferenceBatch":
+        f = np.empty(0)
+        return ReferenceBatch(f, np.empty(0, np.int64), np.empty(0, dtype="<U1"), f, f.copy(), f.copy())
+
+    @staticmethod
+    def concatenate(parts: "list[ReferenceBatch]") -> "ReferenceBatch":
+        if not parts:
+            return ReferenceBatch.empty()
+        return ReferenceBatch(*(np.concatenate([getattr(p, f) for p in parts])
+                                for f in ("time", "source", "target", "x", "y", "sigma")))
+
+
+def validate_references(reference_ids, time, source_id, target, x, y, sigma) -> tuple[ReferenceBatch, Counter]:
+    """Columns of decoded reports → ReferenceBatch of the usable ones, and the rejections by reason:
+    non_finite (time or position), bad_sigma (σ not finite and > 0: no usable accuracy),
+    unknown_source (source_id not in reference_ids). Vectorised."""
+    time, x, y, sigma = (np.asarray(a, dtype=float).reshape(-1) for a in (time, x, y, sigma))
+    source_id = np.asarray(source_id).astype(str).reshape(-1)
+    target = np.asarray(target).astype(str).reshape(-1)
+    index = {rid: k for k, rid in enumerate(reference_ids)}
+    uniq, inverse = np.unique(source_id, return_inverse=True)
+    source = np.array([index.get(u, -1) for u in uniq.tolist()], np.int64)[inverse.reshape(-1)] \
+        if len(source_id) else np.empty(0, np.int64)
+    rejected: Counter = Counter()
+    bad = ~(np.isfinite(time) & np.isfinite(x) & np.isfinite(y))
+    rejected["non_finite"] = int(bad.sum())
+    bad_sigma = ~bad & ~(np.isfinite(sigma) & (sigma > 0))
+    rejected["bad_sigma"] = int(bad_sigma.sum())
+    unknown = ~bad & ~bad_sigma & (source < 0)
+    rejected["unknown_source"] = int(unknown.sum())
+    keep = ~(bad | bad_sigma | unknown)
+    rejected = Counter({k: v for k, v in rejected.items() if v})
+    return ReferenceBatch(time[keep], source[keep], target[keep], x[keep], y[keep], sigma[keep]), rejected
+
+
+def reference_equations(time, x, y, sigma, t0: float, size: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Σ HᵀH/σ², Σ Hᵀz/σ², Σ |z|²/σ² of reports (N,) as (size, size), (size,), scalar, in the
+    layout of a segment's unknowns (motion x0, y0 [m] at t0 [s], vx, vy [m/s] first; the
+    bias unknowns after them get nothing)."""
+    t = np.asarray(time, float) - t0
+    w = 1.0 / np.square(np.asarray(sigma, float))
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    s0, s1, s2 = w.sum(), (w * t).sum(), (w * t * t).sum()
+    info = np.zeros((size, size))
+    info[0, 0] = info[1, 1] = s0
+    info[0, 2] = info[2, 0] = info[1, 3] = info[3, 1] = s1
+    info[2, 2] = info[3, 3] = s2
+    vec = np.zeros(size)
+    vec[0:4] = [(w * x).sum(), (w * y).sum(), (w * t * x).sum(), (w * t * y).sum()]
+    return info, vec, float((w * (x * x + y * y)).sum())
+
+
+def gate_threshold(alpha: float) -> float:
+    """χ²₂ quantile at 1 − α: the d² above which a report is rejected."""
+    return float(chdtri(2, alpha))
+
+
+def reference_gate(information: np.ndarray, vector: np.ndarray, time, x, y, sigma, t0: float,
+                   alpha: float = 1e-4, max_rounds: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """Which reports of a segment fit its leg: (accepted (N,) bool, d² (N,) at the final fit).
+
+    information, vector: the segment's plot normal equations (any unknowns after the motion);
+    reports (N,) as in reference_equations. Rejected one at a time, worst first, while the worst
+    d² exceeds the χ²₂ gate at 1 − alpha (module docstring). Reports whose fit cannot be judged
+    (motion not estimable) are accepted.
+    """
+    time, x, y, sigma = (np.asarray(a, float) for a in (time, x, y, sigma))
+    n = len(time)
+    keep = np.ones(n, bool)
+    d2 = np.zeros(n)
+    gate = gate_threshold(alpha)
+    size = information.shape[0]
+    t = time - t0
+    for _ in range(max_rounds if n else 0):
+        ri, rv, _ = reference_equations(time[keep], x[keep], y[keep], sigma[keep], t0, size)
+        est = estimable_solve(information + ri, vector + rv)
+        if not np.all(est.estimable[:MOTION]):
+            return keep, np.zeros(n)
+        m = est.solution[:MOTION]
+        p = est.covariance[:MOTION, :MOTION]
+        rx = x - (m[0] + m[2] * t)
+        ry = y - (m[1] + m[3] * t)
+        # H P Hᵀ for H = [I, t I]: a 2×2 per report from the 4×4 motion covariance
+        a = p[0, 0] + 2 * t * p[0, 2] + t * t * p[2, 2]
+        b = p[1, 1] + 2 * t * p[1, 3] + t * t * p[3, 3]
+        c = p[0, 1] + t * (p[0, 3] + p[1, 2]) + t * t * p[2, 3]
+        s2 = sigma * sigma
+        # residual covariance: σ²I − HPHᵀ for reports in the fit, σ²I + HPHᵀ for those left out
+        sign = np.where(keep, -1.0, 1.0)
+        sxx, syy, sxy = s2 + sign * a, s2 + sign * b, sign * c
+        det = np.maximum(sxx * syy - sxy * sxy, 1e-300)
+        d2 = (syy * rx * rx - 2 * sxy * rx * ry + sxx * ry * ry) / det
+        worst = int(np.argmax(np.where(keep, d2, -np.inf)))
+        if not keep[worst] or d2[worst] <= gate:
+            break
+        keep[worst] = False
+    return keep, d2
+
+
+class SourceHealth:
+    """Per reference source: recent outcomes (accepted / rejected) and totals, for diagnostics."""
+
+    def __init__(self, reference_ids, window: int = 200, min_reports: int = 20, max_rejected: float = 0.2) -> None:
+        self.reference_ids = list(reference_ids)
+        self.window, self.min_reports, self.max_rejected = window, min_reports, max_rejected
+        self._recent = [deque(maxlen=window) for _ in self.reference_ids]
+        self.accepted = np.zeros(len(self.reference_ids), np.int64)
+        self.rejected = np.zeros(len(self.reference_ids), np.int64)
+
+    def record(self, source: np.ndarray, accepted: np.ndarray) -> None:
+        """Outcomes of reports (N,) of sources (N,) int, in time order."""
+        source, accepted = np.asarray(source, np.int64), np.asarray(accepted, bool)
+        np.add.at(self.accepted, source[accepted], 1)
+        np.add.at(self.rejected, source[~accepted], 1)
+        for k in np.unique(source).tolist():
+            self._recent[k].extend(accepted[source == k].tolist())
+
+    def rejected_share(self) -> np.ndarray:
+        """(K,) share of the recent reports rejected (NaN before any)."""
+        return np.array([1.0 - np.mean(r) if r else np.nan for r in self._recent])
+
+    def failing(self) -> list[str]:
+        """Sources whose recent reports keep failing the gate."""
+        share = self.rejected_share()
+        return [rid for rid, r, s in zip(self.reference_ids, self._recent, share)
+                if len(r) >= self.min_reports and s > self.max_rejected]
+
+
+class ReferenceBuffer:
+    """Reference reports held per aircraft until the segment that spans them closes.
+
+    add(batch) stores; take(target, t_min, t_max) removes and returns that aircraft's reports
+    in [t_min, t_max]; expire(before) drops (and counts) reports older than `before` [s].
+    """
+
+    def __init__(self) -> None:
+        self._by_target: dict[str, ReferenceBatch] = {}
+        self.expired = 0
+
+    def add(self, batch: ReferenceBatch) -> None:
+        if not len(batch):
+            return
+        order = np.argsort(batch.target, kind="stable")
+        targets, starts = np.unique(batch.target[order], return_index=True)
+        for tid, idx in zip(targets.tolist(), np.split(order, starts[1:])):
+            part = batch[idx]
+            old = self._by_target.get(tid)
+            merged = part if old is None else ReferenceBatch.concatenate([old, part])
+            self._by_target[tid] = merged[np.argsort(merged.time, kind="stable")]
+
+    def take(self, target: str, t_min: float, t_max: float) -> ReferenceBatch:
+        held = self._by_target.get(target)
+        if held is None:
+            return ReferenceBatch.empty()
+        inside = (held.time >= t_min) & (held.time <= t_max)
+        rest = held[~inside & (held.time > t_max)]
+        self.expired += int(np.count_nonzero(held.time < t_min))
+        if len(rest):
+            self._by_target[target] = rest
+        else:
+            del self._by_target[target]
+        return held[inside]
+
+    def expire(self, before: float) -> int:
+        dropped = 0
+        for tid in list(self._by_target):
+            held = self._by_target[tid]
+            old = held.time < before
+            if old.any():
+                dropped += int(old.sum())
+                if old.all():
+                    del self._by_target[tid]
+                else:
+                    self._by_target[tid] = held[~old]
+        self.expired += dropped
+        return dropped
+
+    def __len__(self) -> int:
+        return sum(len(b) for b in self._by_target.values())
