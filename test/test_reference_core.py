@@ -156,7 +156,8 @@ def test_synthetic_adsb_reports():
     assert np.all(err[truth.gross & ~truth.offset] > 1800) and 0.004 < truth.gross.mean() < 0.02
     assert len(set(batch.target[truth.offset])) == 1
     assert np.median(err[truth.offset & ~truth.gross]) == pytest.approx(500.0, rel=0.1)
-    # consecutive spans give the report times of one long span
+    # consecutive spans give the reports of one long span, noise included
     a, _ = ads.reports(0.0, 100.0)
     b, _ = ads.reports(100.0, 300.0)
     np.testing.assert_allclose(np.concatenate([a.time, b.time]), batch.time)
+    np.testing.assert_array_equal(np.concatenate([a.x, b.x]), batch.x)

@@ -12,6 +12,10 @@ read it. The ground truth goes beside the bag, in BAG/ground_truth.json:
      "topic": "/radar_plots", "plots": n, "messages": n, "start_time": s, "end_time": s,
      "legs": {target_id: [{"leg": n, "start": s, "end": s, "kind": "straight"|"turn"}, ...]}}
 
+With --adsb SHARE, that share of the aircraft also broadcast ADS-B (core.reference_sim: --adsb-rate
+Hz, --adsb-sigma m per coordinate, --adsb-gross-error-probability of 2 km errors), written as one
+ReferencePlotArray per second on --adsb-topic; the ground truth then has an "adsb" entry.
+
 Defaults come from the config file's `synthetic_radars` node section (true_azimuth_bias [rad],
 n_targets, seed, turn_fraction, detection_probability, gross_error_probability,
 sectors_per_scan, start_time), then the options given here.
@@ -52,6 +56,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"], help="mcap chunks")
     p.add_argument("--overwrite", action="store_true", help="replace an existing bag directory")
     p.add_argument("--json", action="store_true", help="print a summary as one JSON object")
+    p.add_argument("--adsb", type=float, default=None, metavar="SHARE",
+                   help="share of aircraft broadcasting ADS-B, in [0, 1] [default: none]")
+    p.add_argument("--adsb-rate", type=float, default=1.0, help="ADS-B reports per second [1]")
+    p.add_argument("--adsb-sigma", type=float, default=30.0, help="ADS-B σ per coordinate [m; 30]")
+    p.add_argument("--adsb-gross-error-probability", type=float, default=0.0,
+                   help="share of ADS-B reports off by 2 km [0]")
+    p.add_argument("--adsb-topic", default="/adsb/plots", help="ReferencePlotArray topic [/adsb/plots]")
 
 
 def _true_bias(args: argparse.Namespace, params: dict, m: int) -> np.ndarray:
@@ -124,8 +135,10 @@ def _prepare_out(out: Path, overwrite: bool) -> None:
 
 
 def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression: str = "zstd",
-              overwrite: bool = False) -> dict:
-    """Simulate and write the bag and BAG/ground_truth.json; returns the ground-truth document."""
+              overwrite: bool = False, adsb=None, adsb_topic: str = "/adsb/plots") -> dict:
+    """Simulate and write the bag and BAG/ground_truth.json; returns the ground-truth document.
+
+    adsb: core.reference_sim.AdsbSettings, or None for radar plots only."""
     from ..core.simulator import Simulator, scan_batches
     from ..io import cdr
     from ..io.bag import BagWriter
@@ -138,10 +151,20 @@ def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression
     plots = messages = 0
     t_first, t_last = math.inf, -math.inf
     meter = Progress("plots simulated")
+    sim = Simulator(scenario)
+    reporter = None
+    if adsb is not None:
+        from ..core.reference_sim import AdsbSimulator
+
+        reporter = AdsbSimulator(sim, adsb)
+    reports = 0
     with BagWriter(out, compression=compression, overwrite=overwrite,
                    custom_data={"source": "radar-bias simulate", "seed": str(scenario.seed)}) as writer:
-        for batch, truth in Simulator(scenario).chunks(CHUNK, until=scenario.duration):
+        for i, (batch, truth) in enumerate(sim.chunks(CHUNK, until=scenario.duration)):
             _merge_legs(legs, truth)
+            if reporter is not None:
+                reports += _write_adsb(writer, reporter, adsb, adsb_topic, i * CHUNK,
+                                       min((i + 1) * CHUNK, scenario.duration))
             for k, b in scan_batches(batch, network, sectors):
                 stamps = cdr.seconds_to_ns(b.time)
                 data = cdr.encode_plot_array(stamps, np.full(len(b), ids[k]), b.target, b.range, b.azimuth,
@@ -160,8 +183,31 @@ def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression
            "topic": topic, "config": str(cfg.path), "plots": plots, "messages": messages,
            "start_time": t_first if plots else None, "end_time": t_last if plots else None,
            "legs": _legs_as_lists(legs)}
+    if reporter is not None:
+        doc["adsb"] = {"topic": adsb_topic, "reports": reports, "share": adsb.share, "rate": adsb.rate,
+                       "sigma": adsb.sigma, "gross_error_probability": adsb.gross_probability,
+                       "gross_error_magnitude": adsb.gross_magnitude, "source_id": adsb.source_id,
+                       "equipped": sorted(str(t) for t in sim.target_ids[reporter.equipped])}
     (out / GROUND_TRUTH).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     return doc
+
+
+def _write_adsb(writer, reporter, settings, topic: str, ta: float, tb: float) -> int:
+    """ADS-B reports of [ta, tb) as one ReferencePlotArray per whole second, logged at its newest."""
+    from ..io import cdr
+
+    batch, _ = reporter.reports(ta, tb)
+    if not len(batch):
+        return 0
+    stamps = cdr.seconds_to_ns(batch.time)
+    second = np.floor(batch.time)
+    bounds = np.flatnonzero(np.r_[True, np.diff(second) != 0, True])
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        cols = cdr.ReferenceColumns(stamps[a:b], np.full(b - a, settings.source_id), batch.target[a:b],
+                                    batch.x[a:b], batch.y[a:b], batch.sigma[a:b], np.full(b - a, ""),
+                                    header_stamp_ns=int(stamps[b - 1]))
+        writer.write_references(topic, int(stamps[b - 1]), cols)
+    return len(batch)
 
 
 def _merge_legs(legs: dict, truth) -> None:
@@ -193,11 +239,19 @@ def load_ground_truth(bag: Path) -> dict | None:
 
 def run(args: argparse.Namespace) -> int:
     cfg, scenario, sectors = build_scenario(args)
+    adsb = None
+    if args.adsb is not None:
+        from ..core.reference_sim import AdsbSettings
+
+        adsb = AdsbSettings(share=args.adsb, rate=args.adsb_rate, sigma=args.adsb_sigma,
+                            gross_probability=args.adsb_gross_error_probability, seed=scenario.seed)
     doc = write_bag(cfg, scenario, sectors, args.out, args.topic, compression=args.compression,
-                    overwrite=args.overwrite)
+                    overwrite=args.overwrite, adsb=adsb, adsb_topic=args.adsb_topic)
     summary = {"out": str(args.out), "plots": doc["plots"], "messages": doc["messages"],
                "ground_truth": str(args.out / GROUND_TRUTH), "seed": scenario.seed,
                "azimuth_bias": doc["azimuth_bias"]}
+    if "adsb" in doc:
+        summary["adsb_reports"] = doc["adsb"]["reports"]
     if args.json:
         print(json.dumps(summary))
     else:

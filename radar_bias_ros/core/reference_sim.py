@@ -81,15 +81,36 @@ class AdsbSimulator:
         step = np.arange(len(target)) - first + np.repeat(k0, counts)
         tau = self.phase[target] + step * period
         order = np.lexsort((target, tau))
-        target, tau = target[order], tau[order]
+        target, tau, step = target[order], tau[order], step[order]
         position, _ = _Fleet(self.sim.tracks, max(ta - period, 0.0), tb + period).at(target, tau)
-        # noise seeded by the span start: the same spans give the same reports
-        rng = np.random.default_rng([s.seed, self.sim.sc.seed, 22, int(round(ta * 1e3))])
-        z = position + s.sigma * rng.standard_normal((len(tau), 2)) + self.offset_vector[target]
-        gross = rng.uniform(size=len(tau)) < s.gross_probability
-        angle = rng.uniform(0.0, 2 * np.pi, len(tau))
+        # noise of each report from its own identity (target, step): any split into spans gives
+        # the same reports (counter-based, vectorised)
+        key = _mix(np.uint64(s.seed) * np.uint64(1_000_003) + np.uint64(self.sim.sc.seed))
+        ident = _mix(key ^ (target.astype(np.uint64) << np.uint64(40)) ^ step.astype(np.int64).astype(np.uint64))
+        u = [_uniform(ident, j) for j in range(4)]
+        radius = np.sqrt(-2.0 * np.log(u[0]))
+        noise = np.column_stack([radius * np.cos(2 * np.pi * u[1]), radius * np.sin(2 * np.pi * u[1])])
+        z = position + s.sigma * noise + self.offset_vector[target]
+        gross = u[2] < s.gross_probability
+        angle = 2 * np.pi * u[3]
         z[gross] += s.gross_magnitude * np.column_stack([np.sin(angle[gross]), np.cos(angle[gross])])
         batch = ReferenceBatch(self.sim.sc.t0 + tau, np.zeros(len(tau), np.int64), self.sim.target_ids[target],
                                z[:, 0].copy(), z[:, 1].copy(), np.full(len(tau), s.sigma))
         wrong = np.any(self.offset_vector[target] != 0, axis=1)
         return batch, AdsbTruth(position, gross, wrong)
+
+
+def _mix(x) -> np.ndarray:
+    """splitmix64 finaliser of uint64 values (a counter-based random stream)."""
+    with np.errstate(over="ignore"):
+        x = np.asarray(x, np.uint64) + np.uint64(0x9E3779B97F4A7C15)
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return x ^ (x >> np.uint64(31))
+
+
+def _uniform(ident: np.ndarray, j: int) -> np.ndarray:
+    """The j-th uniform in (0, 1) of each identity: 53 bits of mix(ident + j)."""
+    with np.errstate(over="ignore"):
+        bits = _mix(ident + np.uint64(j + 1)) >> np.uint64(11)
+    return (bits.astype(np.float64) + 0.5) / float(1 << 53)

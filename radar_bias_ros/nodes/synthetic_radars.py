@@ -4,6 +4,8 @@ Rotating antennas, aircraft on straight legs joined by coordinated turns, exact 
 configured true biases (core.simulator). Seeded, so a run is reproducible. Simulated time runs
 `time_scale` times faster than the wall clock; plot stamps are simulated time from `start_time`.
 The true biases are published latched on `true_bias` (BiasEstimate, zero covariance).
+With adsb_share > 0, that share of the aircraft broadcast ADS-B (core.reference_sim), published
+as one ReferencePlotArray per simulated second on `adsb_topic`.
 """
 
 from __future__ import annotations
@@ -16,9 +18,10 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 
-from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
+from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray, ReferencePlotArray
 
 from ..core.plots import PlotBatch
+from ..core.reference_sim import AdsbSettings, AdsbSimulator
 from ..core.simulator import Scenario, Simulator, scan_batches
 from ..io import cdr
 from .common import DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, declare, declare_network, describe, diagnostic, \
@@ -62,6 +65,10 @@ class SyntheticRadars(Node):
         self.simulator = Simulator(scenario)
         self.chunks = self.simulator.chunks(chunk_duration=CHUNK, until=self.duration or None)
         self.pending: deque[tuple[int, PlotBatch]] = deque()
+        self.adsb = self._declare_adsb(scenario.seed)
+        self.pending_references: deque[tuple[float, bytes]] = deque()  # (newest time [s], CDR)
+        self.references_published = 0
+        self._chunk_start = 0.0
         self.publishers_ = ([self.create_publisher(RadarPlotArray, f"{topic}/{rid}", PLOT_QOS)
                              for rid in self.network.radar_ids] if per_radar
                             else [self.create_publisher(RadarPlotArray, topic, PLOT_QOS)] * m)
@@ -73,6 +80,8 @@ class SyntheticRadars(Node):
         self.published = 0
         self.finished = False
         self._wall = time.monotonic()
+        if self.adsb is not None:
+            self.reference_publisher = self.create_publisher(ReferencePlotArray, self._adsb_topic, PLOT_QOS)
         self.create_timer(0.01, self._tick)
         self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(f"simulating {scenario.n_targets} aircraft for {', '.join(self.network.radar_ids)}"
@@ -95,8 +104,22 @@ class SyntheticRadars(Node):
             self.publishers_[k].publish(self._encode(k, batch))
             self.published += len(batch)
             budget -= len(batch)
+        while self.pending_references and self.pending_references[0][0] - self.t0 <= self.sim_time:
+            self.reference_publisher.publish(self.pending_references.popleft()[1])
+            self.references_published += 1
         if self.duration and self.finished and not self.pending:
             self.sim_time = min(self.sim_time, self.duration)
+
+    def _declare_adsb(self, seed: int) -> AdsbSimulator | None:
+        share = declare(self, "adsb_share", 0.0, "Share of aircraft broadcasting ADS-B [0, 1]; 0 = none")
+        rate = declare(self, "adsb_rate", 1.0, "ADS-B reports per second per aircraft [Hz]", minimum=0.0)
+        sigma = declare(self, "adsb_sigma", 30.0, "ADS-B σ per coordinate [m]", minimum=0.0)
+        gross = declare(self, "adsb_gross_error_probability", 0.0, "Share of ADS-B reports off by 2 km")
+        self._adsb_topic = declare(self, "adsb_topic", "adsb/plots", "ReferencePlotArray topic of the ADS-B")
+        if share <= 0:
+            return None
+        return AdsbSimulator(self.simulator, AdsbSettings(share=share, rate=rate, sigma=sigma,
+                                                          gross_probability=gross, seed=seed))
 
     def _refill(self) -> bool:
         chunk = next(self.chunks, None)
@@ -104,7 +127,25 @@ class SyntheticRadars(Node):
             self.finished = True
             return False
         self.pending.extend(scan_batches(chunk[0], self.network, self.sectors))
+        ta = self._chunk_start
+        self._chunk_start = tb = ta + CHUNK if not self.duration else min(ta + CHUNK, self.duration)
+        if self.adsb is not None:
+            self._queue_references(ta, tb)
         return True
+
+    def _queue_references(self, ta: float, tb: float) -> None:
+        """ADS-B of [ta, tb) as one message per simulated second, queued in time order."""
+        batch, _ = self.adsb.reports(ta, tb)
+        if not len(batch):
+            return
+        stamps = cdr.seconds_to_ns(batch.time)
+        bounds = np.flatnonzero(np.r_[True, np.diff(np.floor(batch.time)) != 0, True])
+        source = self.adsb.settings.source_id
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            data = cdr.encode_reference_array(stamps[a:b], np.full(b - a, source), batch.target[a:b],
+                                              batch.x[a:b], batch.y[a:b], batch.sigma[a:b],
+                                              header_stamp_ns=int(stamps[b - 1]))
+            self.pending_references.append((float(batch.time[b - 1]), data))
 
     def _encode(self, k: int, batch: PlotBatch) -> bytes:
         stamps = cdr.seconds_to_ns(batch.time)
@@ -115,7 +156,8 @@ class SyntheticRadars(Node):
         done = self.finished and not self.pending
         status = diagnostic("synthetic_radars", DiagnosticStatus.OK, "finished" if done else "publishing",
                             {"plots_published": self.published, "simulated_time_s": f"{self.sim_time:.1f}",
-                             "pending_messages": len(self.pending)})
+                             "pending_messages": len(self.pending),
+                             "reference_messages_published": self.references_published})
         self.diagnostics.publish(diagnostic_array(self, [status]))
 
 
