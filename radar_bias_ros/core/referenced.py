@@ -1,0 +1,346 @@
+"""Segments led by a reference track: an aircraft with ADS-B gives its own straight legs.
+
+For an aircraft with reference reports (core.reference: unbiased, σ ≈ 10–50 m, ≈ 1 Hz) the
+straight legs are found on those reports, far more finely than on the radars' plots, and its
+radar plots inside a leg join it (this works for a single radar too):
+
+1. legs (reference_legs): the reports are taken in time order; each is predicted from the
+   straight-line fit of the leg so far (per axis x = x0 + v t, weights 1/σ²) and tested with
+   d² = rᵀS⁻¹r against the χ²₂ gate at 1 − gate (S = σ²I + prediction covariance). A failing
+   report is a gross error (counted ``reference_gate``) when all but one of the next `lookahead`
+   reports pass (after a slight heading change the misfit grows: most of them fail);
+   otherwise a manoeuvre began there: the leg ends `trim` seconds before it (a turn's first
+   seconds stay below the gate) and the next leg starts at it. A silence of max_gap or a leg of
+   max_duration also ends it. Legs shorter than min_duration or with fewer than min_reports
+   reports are dropped.
+2. the segment (segment_equations): the plots of that aircraft inside [t_first, t_last] of the
+   leg give their rows (gls.normal_equations_batch, with v̄ and r̄ of the τ and g columns taken
+   from the reference fit, which is independent of the plots: no errors in variables); the
+   leg's accepted reports add theirs (core.reference.reference_equations), no bias columns.
+   The motion is then determined by the references alone, so every radar seen is free —
+   a lone radar included, and the time bias common to the segment's radars too (absolute τ).
+   The motion is eliminated (Schur complement) into SegmentInformation over θ.
+3. consistency (inconsistent_targets): a reference source steadily wrong for one aircraft
+   (a wrong antenna offset: 500 m) shifts its legs' plots in a way their own biases absorb, so
+   no per-report gate can see it. Across aircraft it shows: each aircraft's summed information
+   is tested against the solution of all the others, d² = δᵀ(P_t + P_rest)⁺δ on the estimable
+   parameters, χ²_rank at 1 − consistency; the worst failing aircraft is set aside and the test
+   repeated, so one wrong aircraft cannot make good ones look wrong.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import chdtri
+
+from .gls import MOTION, SegmentInformation, estimable_solve, normal_equations_batch
+from .model import BiasModel
+from .network import Network
+from .plots import PlotBatch
+from .reference import ReferenceBatch, gate_threshold, reference_equations
+
+
+@dataclass
+class ReferenceLegSettings:
+    """gate: false-alarm probability of the per-report χ²₂ gate; lookahead: reports that must pass
+    after a failing one for it to be a gross error; trim [s] dropped before a manoeuvre;
+    max_gap, max_duration, min_duration [s]; min_reports per leg; consistency: false-alarm
+    probability of the per-aircraft consistency test."""
+
+    gate: float = 1e-4
+    lookahead: int = 5
+    trim: float = 4.0
+    max_gap: float = 30.0
+    max_duration: float = 300.0
+    min_duration: float = 30.0
+    min_reports: int = 10
+    consistency: float = 1e-4
+
+
+@dataclass
+class ReferenceLeg:
+    """One straight leg of a reference track: indices of its accepted reports into the target's
+    time-sorted reports, and its straight-line fit: t0 [s], state (x0, y0, vx, vy)."""
+
+    index: np.ndarray
+    t_first: float
+    t_last: float
+    t0: float
+    state: np.ndarray
+
+
+def _line_fit(t, x, y, w) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted straight-line fit per axis about t0 = weighted mean time: state (x0, y0, vx, vy)
+    at t0 and its covariance; t, x, y, w (n,)."""
+    s0 = w.sum()
+    t0 = (w * t).sum() / s0
+    d = t - t0
+    s2 = max((w * d * d).sum(), 1e-300)
+    vx, vy = (w * d * x).sum() / s2, (w * d * y).sum() / s2
+    x0, y0 = (w * x).sum() / s0, (w * y).sum() / s0
+    cov = np.diag([1 / s0, 1 / s0, 1 / s2, 1 / s2])
+    return np.array([t0, x0, y0, vx, vy]), cov
+
+
+def _d2(fit, cov, t, x, y, sigma) -> np.ndarray:
+    """d² of reports against a line fit (σ²I + prediction covariance per axis; axes independent)."""
+    t0, x0, y0, vx, vy = fit
+    d = t - t0
+    var = sigma * sigma + cov[0, 0] + d * d * cov[2, 2]
+    return ((x - x0 - vx * d) ** 2 + (y - y0 - vy * d) ** 2) / var
+
+
+def reference_legs(refs: ReferenceBatch, settings: ReferenceLegSettings, counts: Counter,
+                   rejected: list | None = None) -> list[ReferenceLeg]:
+    """Straight legs of ONE aircraft's time-sorted reports (module docstring, step 1).
+
+    Gross errors found are counted in counts["reference_gate"]; their indices are absent from
+    every leg (and appended to `rejected` when given). The loop is per report (an aircraft's few hundred reports per leg) with O(1) work
+    each: running weighted sums, not refits.
+    """
+    t, x, y, s = refs.time, refs.x, refs.y, refs.sigma
+    w = 1.0 / (s * s)
+    gate = gate_threshold(settings.gate)
+    n = len(t)
+    legs: list[ReferenceLeg] = []
+    leg: list[int] = []
+    i = 0
+    while i < n:
+        if leg and (t[i] - t[leg[-1]] > settings.max_gap or t[i] - t[leg[0]] > settings.max_duration):
+            _close(legs, leg, refs, w, settings)
+            leg = []
+        if len(leg) < 4:
+            leg.append(i)
+            i += 1
+            if len(leg) == 4:
+                leg = _clean_start(leg, t, x, y, s, w, gate, counts, rejected)
+            continue
+        idx = np.asarray(leg)
+        fit, cov = _line_fit(t[idx], x[idx], y[idx], w[idx])
+        ahead = np.arange(i, min(i + 1 + settings.lookahead, n))
+        d2 = _d2(fit, cov, t[ahead], x[ahead], y[ahead], s[ahead])
+        if d2[0] <= gate:
+            leg.append(i)
+            i += 1
+            continue
+        if len(ahead) > 1 and np.sum(d2[1:] <= gate) >= max(len(ahead) - 2, 1):
+            counts["reference_gate"] += 1  # a gross error: the reports after it still fit
+            if rejected is not None:
+                rejected.append(i)
+            i += 1
+            continue
+        # a manoeuvre starts at i: end the leg trim seconds before it, start the next at i
+        keep = [j for j in leg if t[j] <= t[i] - settings.trim]
+        _close(legs, keep, refs, w, settings)
+        leg = []
+    _close(legs, leg, refs, w, settings)
+    return legs
+
+
+def _clean_start(leg: list[int], t, x, y, s, w, gate: float, counts: Counter, rejected: list | None) -> list[int]:
+    """The first four reports of a leg, less one that does not fit the other three (a gross
+    error there would otherwise steer the predictions that judge every later report)."""
+    idx = np.asarray(leg)
+    worst, worst_d2 = -1, gate
+    for j in range(4):
+        rest = np.delete(idx, j)
+        fit, cov = _line_fit(t[rest], x[rest], y[rest], w[rest])
+        d2 = float(_d2(fit, cov, t[idx[j:j + 1]], x[idx[j:j + 1]], y[idx[j:j + 1]], s[idx[j:j + 1]])[0])
+        if d2 > worst_d2:
+            worst, worst_d2 = j, d2
+    if worst < 0:
+        return leg
+    counts["reference_gate"] += 1
+    if rejected is not None:
+        rejected.append(leg[worst])
+    return [k for n, k in enumerate(leg) if n != worst]
+
+
+def _close(legs: list, leg: list[int], refs: ReferenceBatch, w: np.ndarray, settings: ReferenceLegSettings) -> None:
+    if len(leg) < max(settings.min_reports, 3):
+        return
+    idx = np.asarray(leg)
+    t = refs.time[idx]
+    if t[-1] - t[0] < settings.min_duration:
+        return
+    fit, _ = _line_fit(t, refs.x[idx], refs.y[idx], w[idx])
+    legs.append(ReferenceLeg(idx, float(t[0]), float(t[-1]), float(fit[0]), fit[1:].copy()))
+
+
+def segment_equations(network: Network, model: BiasModel, leg: ReferenceLeg, refs: ReferenceBatch,
+                      plots: PlotBatch, reference_bias=None) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """Normal equations (4+P, 4+P), (4+P,), Σ zᵀWz and plot_count (M,) of a leg's plots and
+    accepted reports (module docstring, step 2); plots: the aircraft's plots inside the leg."""
+    m = len(network)
+    size = MOTION + model.size
+    info, vec, wsq = np.zeros((size, size)), np.zeros(size), 0.0
+    count = np.bincount(np.asarray(plots.radar, np.int64), minlength=m) if len(plots) else np.zeros(m, np.int64)
+    if len(plots):
+        x0, y0, vx, vy = leg.state
+        pos = np.column_stack([x0 + vx * (plots.time - leg.t0), y0 + vy * (plots.time - leg.t0)])
+        track_range = np.hypot(*(pos - network.sites[plots.radar]).T)
+        velocity = np.broadcast_to(np.array([vx, vy]), (len(plots), 2))
+        info, vec, wsq = normal_equations_batch(network, plots.time, plots.radar, plots.range, plots.azimuth,
+                                                leg.t0, reference_bias, model, velocity, track_range)
+        wsq = float(wsq)
+    r = refs[leg.index]
+    ri, rv, rw = reference_equations(r.time, r.x, r.y, r.sigma, leg.t0, size)
+    return info + ri, vec + rv, wsq + rw, count
+
+
+def eliminate_referenced(model: BiasModel, info: np.ndarray, vec: np.ndarray, wsq: float, plot_count: np.ndarray,
+                         t_first: float, t_last: float, reference_bias=None, n_references: int = 0
+                         ) -> SegmentInformation:
+    """SegmentInformation over θ of a referenced segment: the motion eliminated by the Schur
+    complement, every radar with plots free (the references determine the motion). vector is
+    about the absolute biases (reference_bias added back, as gls.eliminate_batch does)."""
+    m = model.radar_count
+    free = np.flatnonzero(np.isin(model.radar_of(), np.flatnonzero(plot_count > 0)))
+    fi = MOTION + free
+    mo = np.arange(MOTION)
+    out_i, out_v = np.zeros((model.size, model.size)), np.zeros(model.size)
+    k = np.linalg.solve(info[np.ix_(mo, mo)], info[np.ix_(mo, fi)])
+    schur = info[np.ix_(fi, fi)] - info[np.ix_(fi, mo)] @ k
+    out_i[np.ix_(free, free)] = 0.5 * (schur + schur.T)
+    out_v[free] = vec[fi] - k.T @ vec[mo]
+    ref = np.zeros(m) if reference_bias is None else np.asarray(reference_bias, float)
+    out_v = out_v + out_i @ model.expand(ref)
+    est = estimable_solve(info, vec)
+    chi2 = max(wsq - est.quadratic, 0.0)
+    dof = int(2 * (plot_count.sum() + n_references) - est.rank)
+    return SegmentInformation(out_i, out_v, plot_count.astype(np.int64), float(t_first), float(t_last), chi2, dof)
+
+
+def inconsistent_targets(per_target: dict[str, tuple[np.ndarray, np.ndarray]], alpha: float = 1e-4,
+                         prior: np.ndarray | None = None) -> dict[str, float]:
+    """Aircraft whose summed segment information (I_t, v_t) disagrees with all the others'
+    (module docstring, step 3): {target: d²} of those set aside, worst first.
+
+    prior (P, P): information added to every solve (the gauge of a common time bias, if any).
+    """
+    names = list(per_target)
+    if len(names) < 3:
+        return {}
+    info = np.array([per_target[n][0] for n in names])
+    vec = np.array([per_target[n][1] for n in names])
+    extra = 0.0 if prior is None else prior
+    active = np.ones(len(names), bool)
+    out: dict[str, float] = {}
+    while active.sum() >= 3:
+        total_i, total_v = info[active].sum(axis=0), vec[active].sum(axis=0)
+        worst, worst_p, worst_d2 = -1, 1.0, 0.0
+        for j in np.flatnonzero(active):
+            rest = estimable_solve(total_i - info[j] + extra, total_v - vec[j])
+            mine = estimable_solve(info[j] + extra, vec[j])
+            ok = rest.estimable & mine.estimable
+            if not ok.any():
+                continue
+            delta = mine.solution[ok] - rest.solution[ok]
+            cov = mine.covariance[np.ix_(ok, ok)] + rest.covariance[np.ix_(ok, ok)]
+            w, q = np.linalg.eigh(0.5 * (cov + cov.T))
+            keep = w > 1e-12 * w.max()
+            proj = q[:, keep].T @ delta
+            d2 = float(np.sum(proj * proj / w[keep]))
+            p = _chi2_sf(d2, int(keep.sum()))
+            if p < worst_p or (p == worst_p and d2 > worst_d2):  # p underflows to 0: rank by d²
+                worst, worst_p, worst_d2 = j, p, d2
+        if worst < 0 or worst_p >= alpha:
+            break
+        active[worst] = False
+        out[names[worst]] = worst_d2
+    return out
+
+
+def _chi2_sf(d2: float, dof: int) -> float:
+    from scipy.special import chdtrc
+
+    return float(chdtrc(max(dof, 1), d2))
+
+
+def threshold(alpha: float, dof: int) -> float:
+    """χ²_dof quantile at 1 − α."""
+    return float(chdtri(max(dof, 1), alpha))
+
+
+def referenced_segments(network: Network, model: BiasModel, plots: PlotBatch, refs: ReferenceBatch,
+                        settings: ReferenceLegSettings | None = None, reference_bias=None
+                        ) -> tuple[dict[str, list[SegmentInformation]], Counter]:
+    """Offline: every referenced segment of every aircraft with reports, {target: [segments]},
+    and the counts (reference_gate, legs, plots used). plots: all plots (those of aircraft
+    without reports are left alone: the plot segmenter's)."""
+    settings = settings or ReferenceLegSettings()
+    counts: Counter = Counter()
+    out: dict[str, list[SegmentInformation]] = {}
+    if not len(refs):
+        return out, counts
+    order = np.lexsort((refs.time, refs.target))
+    refs = refs[order]
+    targets, starts = np.unique(refs.target, return_index=True)
+    bounds = list(starts) + [len(refs)]
+    porder = np.lexsort((plots.time, plots.target))
+    sorted_plots = plots[porder]
+    for tid, a, b in zip(targets.tolist(), bounds[:-1], bounds[1:]):
+        mine = refs[np.arange(a, b)]
+        lo = np.searchsorted(sorted_plots.target, tid, side="left")
+        hi = np.searchsorted(sorted_plots.target, tid, side="right")
+        tplots = sorted_plots[np.arange(lo, hi)]
+        for leg in reference_legs(mine, settings, counts):
+            inside = (tplots.time >= leg.t_first) & (tplots.time <= leg.t_last)
+            p = tplots[inside]
+            info, vec, wsq, count = segment_equations(network, model, leg, mine, p, reference_bias)
+            seg = eliminate_referenced(model, info, vec, wsq, count, leg.t_first, leg.t_last, reference_bias,
+                                       len(leg.index))
+            out.setdefault(tid, []).append(seg)
+            counts["legs"] += 1
+            counts["plots"] += len(p)
+            counts["references"] += len(leg.index)
+    return out, counts
+
+
+@dataclass
+class ReferencedResult:
+    """solution (information.BiasSolution); segments {target: [SegmentInformation]} used;
+    set_aside {target: d²} of the aircraft failing the consistency test; counts: legs, plots,
+    references used, reference_gate, reference_inconsistent (reports of set-aside aircraft)."""
+
+    solution: object
+    segments: dict
+    set_aside: dict
+    counts: Counter
+
+
+def referenced_solution(network: Network, model: BiasModel, plots: PlotBatch, refs: ReferenceBatch,
+                        settings: ReferenceLegSettings | None = None, iterations: int = 2,
+                        extra: tuple[np.ndarray, np.ndarray] | None = None) -> ReferencedResult:
+    """Offline bias estimate from the referenced segments of every aircraft with reports.
+
+    iterations: passes, each de-rotating the plots by the previous pass's λ̂ (the rotation r λ e2
+    is linear in λ only to first order: at 0.3° and 100 km the rest is metres, many σ of b).
+    extra: (information, vector) of other segments (the plot segmenter's) to add before solving.
+    """
+    from .information import solve_information
+
+    settings = settings or ReferenceLegSettings()
+    ids = list(network.radar_ids)
+    reference = np.zeros(len(network))
+    for _ in range(max(iterations, 1)):
+        segments, counts = referenced_segments(network, model, plots, refs, settings, reference)
+        per_target = {t: (sum(s.information for s in v), sum(s.vector for s in v)) for t, v in segments.items()}
+        aside = inconsistent_targets(per_target, settings.consistency)
+        info, vec = np.zeros((model.size, model.size)), np.zeros(model.size)
+        if extra is not None:
+            info, vec = info + extra[0], vec + extra[1]
+        used = [t for t in per_target if t not in aside]
+        for t in used:
+            info, vec = info + per_target[t][0], vec + per_target[t][1]
+        n_seg = sum(len(segments[t]) for t in used)
+        n_plots = int(sum(s.plot_count.sum() for t in used for s in segments[t]))
+        solution = solve_information(info, vec, ids, n_seg, n_plots, kinds=model.kinds)
+        lam = np.asarray(solution.azimuth_bias, float)
+        reference = np.where(np.isfinite(lam), lam, reference)
+    if aside:
+        counts["reference_inconsistent"] = int(np.isin(refs.target, list(aside)).sum())
+    return ReferencedResult(solution, {t: segments[t] for t in used}, aside, counts)
