@@ -137,3 +137,36 @@ def test_consistency_needs_three_aircraft_and_sets_aside_the_worst():
     assert inconsistent_targets({"a": good, "b": bad}) == {}
     out = inconsistent_targets({"a": good, "b": good, "c": bad, "d": good})
     assert list(out) == ["c"]
+
+
+def test_online_estimator_with_references_gives_the_offline_estimate():
+    """Plots per scan sector and reports per second, interleaved as a live feed: the same legs and
+    the same estimate as the offline route; plots of aircraft without ADS-B still use the plot
+    segmenter."""
+    from radar_bias_ros.core.referenced_online import ReferencedEstimator
+    from radar_bias_ros.core.simulator import scan_batches
+
+    _, plots, _, refs, _ = scenario(ONE, [np.radians(0.3)], [0.0], [0.0], 1, 10)
+    offline = referenced_solution(ONE, BiasModel(1), plots, refs).solution
+    est = ReferencedEstimator(ONE)
+    refs = refs[np.argsort(refs.time, kind="stable")]
+    sent = 0
+    for _, batch in scan_batches(plots, ONE, 8):
+        upto = int(np.searchsorted(refs.time, batch.time.max()))
+        if upto > sent:
+            est.add_reference_columns(refs.time[sent:upto], np.full(upto - sent, "ADSB"), refs.target[sent:upto],
+                                      refs.x[sent:upto], refs.y[sent:upto], refs.sigma[sent:upto])
+            sent = upto
+        est.add(batch)
+    est.add_references(refs[np.arange(sent, len(refs))])
+    est.flush()
+    sol = est.solve()
+    assert sol.segment_count == offline.segment_count > 50
+    np.testing.assert_allclose(sol.azimuth_bias, offline.azimuth_bias, rtol=1e-9)
+    np.testing.assert_allclose(sol.covariance, offline.covariance, rtol=1e-9)
+    stats = est.statistics()
+    assert stats["references"]["received"] == len(refs) and stats["failing_sources"] == []
+    r = stats["references"]
+    assert r["used"] + r["unused"] + r["reference_gate"] == len(refs)
+    bad = est.add_reference_columns([1.0, 2.0], ["ADSB", "OTHER"], ["A", "B"], [0.0, 0.0], [0.0, 0.0], [0.0, 30.0])
+    assert bad == [] and est.reference_counts["bad_sigma"] == 1 and est.reference_counts["unknown_source"] == 1

@@ -98,49 +98,120 @@ def reference_legs(refs: ReferenceBatch, settings: ReferenceLegSettings, counts:
     """Straight legs of ONE aircraft's time-sorted reports (module docstring, step 1).
 
     Gross errors found are counted in counts["reference_gate"]; their indices are absent from
-    every leg (and appended to `rejected` when given). The loop is per report (an aircraft's few hundred reports per leg) with O(1) work
-    each: running weighted sums, not refits.
-    """
-    t, x, y, s = refs.time, refs.x, refs.y, refs.sigma
-    w = 1.0 / (s * s)
-    gate = gate_threshold(settings.gate)
-    n = len(t)
-    legs: list[ReferenceLeg] = []
-    leg: list[int] = []
-    i = 0
-    while i < n:
-        if leg and (t[i] - t[leg[-1]] > settings.max_gap or t[i] - t[leg[0]] > settings.max_duration):
-            _close(legs, leg, refs, w, settings)
-            leg = []
-        if len(leg) < 4:
-            leg.append(i)
-            i += 1
-            if len(leg) == 4:
-                leg = _clean_start(leg, t, x, y, s, w, gate, counts, rejected)
-            continue
-        idx = np.asarray(leg)
-        fit, cov = _line_fit(t[idx], x[idx], y[idx], w[idx])
-        ahead = np.arange(i, min(i + 1 + settings.lookahead, n))
-        d2 = _d2(fit, cov, t[ahead], x[ahead], y[ahead], s[ahead])
-        if d2[0] <= gate:
-            leg.append(i)
-            i += 1
-            continue
-        if len(ahead) > 1 and np.sum(d2[1:] <= gate) >= max(len(ahead) - 2, 1):
-            counts["reference_gate"] += 1  # a gross error: the reports after it still fit
-            if rejected is not None:
-                rejected.append(i)
-            i += 1
-            continue
-        # a manoeuvre starts at i: end the leg trim seconds before it, start the next at i
-        keep = [j for j in leg if t[j] <= t[i] - settings.trim]
-        _close(legs, keep, refs, w, settings)
-        leg = []
-    _close(legs, leg, refs, w, settings)
+    every leg (and appended to `rejected` when given)."""
+    finder = LegFinder(settings)
+    legs = finder.run(refs, final=True)
+    counts["reference_gate"] += len(finder.rejected)
+    if rejected is not None:
+        rejected += finder.rejected
     return legs
 
 
-def _clean_start(leg: list[int], t, x, y, s, w, gate: float, counts: Counter, rejected: list | None) -> list[int]:
+class LegFinder:
+    """The leg search of reference_legs, resumable: run() again after reports were appended goes
+    on where it stopped (it waits for `lookahead` reports before judging one, unless final).
+    The loop is per report with O(1) work each: running weighted sums, not refits."""
+
+    def __init__(self, settings: ReferenceLegSettings) -> None:
+        self.settings = settings
+        self.gate = gate_threshold(settings.gate)
+        self.legs: list[ReferenceLeg] = []
+        self.rejected: list[int] = []
+        self.leg: list[int] = []
+        self.i = 0
+        self.n_seen = -1
+        self.sums = _Sums()  # of the open leg, kept across runs
+
+    def run(self, refs: ReferenceBatch, final: bool = False) -> list[ReferenceLeg]:
+        """Legs found so far (with final, the open one closed too); refs: the same reports as the
+        previous call, maybe with more appended."""
+        st = self.settings
+        n = len(refs)
+        if n == self.n_seen and not final:
+            return list(self.legs)  # nothing new to judge
+        self.n_seen = n
+        t, x, y, s = (a.tolist() for a in (refs.time, refs.x, refs.y, refs.sigma))
+        w = 1.0 / (refs.sigma * refs.sigma)
+        sums = self.sums
+        sums.bind(t, x, y, w.tolist())
+        i, leg, gate = self.i, self.leg, self.gate
+        while i < n and (final or i + st.lookahead < n):
+            if leg and (t[i] - t[leg[-1]] > st.max_gap or t[i] - t[leg[0]] > st.max_duration):
+                _close(self.legs, leg, refs, w, st)
+                leg = []
+            if len(leg) < 4:
+                leg.append(i)
+                i += 1
+                if len(leg) == 4:
+                    leg = _clean_start(leg, refs.time, refs.x, refs.y, refs.sigma, w, gate, self.rejected)
+                    sums.reset(leg)
+                continue
+            fit = sums.fit()
+            d2 = [_d2_one(fit, t[j], x[j], y[j], s[j]) for j in range(i, min(i + 1 + st.lookahead, n))]
+            if d2[0] <= gate:
+                leg.append(i)
+                sums.add(i)
+                i += 1
+                continue
+            if len(d2) > 1 and sum(v <= gate for v in d2[1:]) >= max(len(d2) - 2, 1):
+                self.rejected.append(i)  # a gross error: the reports after it still fit
+                i += 1
+                continue
+            # a manoeuvre starts at i: end the leg trim seconds before it, start the next at i
+            _close(self.legs, [j for j in leg if t[j] <= t[i] - st.trim], refs, w, st)
+            leg = []
+        self.i, self.leg = i, leg
+        if final and i >= n:
+            out = list(self.legs)
+            _close(out, leg, refs, w, st)
+            return out
+        return list(self.legs)
+
+
+class _Sums:
+    """Running weighted sums of a leg's reports (times about the leg's first report) and the
+    straight-line fit they give: per axis x = x0 + v (t − t0), t0 the weighted mean time."""
+
+    def __init__(self) -> None:
+        self.ref = 0.0
+        self.s = [0.0] * 7
+
+    def bind(self, t, x, y, w) -> None:
+        """The report columns (lists) the indices refer to."""
+        self.t, self.x, self.y, self.w = t, x, y, w
+
+    def reset(self, leg: list[int]) -> None:
+        self.ref = self.t[leg[0]]
+        self.s = [0.0] * 7
+        for j in leg:
+            self.add(j)
+
+    def add(self, j: int) -> None:
+        w, d, x, y = self.w[j], self.t[j] - self.ref, self.x[j], self.y[j]
+        s = self.s
+        s[0] += w
+        s[1] += w * d
+        s[2] += w * d * d
+        s[3] += w * x
+        s[4] += w * y
+        s[5] += w * d * x
+        s[6] += w * d * y
+
+    def fit(self) -> tuple:
+        """(t0, x0, y0, vx, vy, var of x0, var of v)."""
+        s0, s1, s2, sx, sy, sdx, sdy = self.s
+        c = s1 / s0
+        s2c = max(s2 - s1 * c, 1e-300)
+        return (self.ref + c, sx / s0, sy / s0, (sdx - c * sx) / s2c, (sdy - c * sy) / s2c, 1.0 / s0, 1.0 / s2c)
+
+
+def _d2_one(fit: tuple, t: float, x: float, y: float, sigma: float) -> float:
+    t0, x0, y0, vx, vy, p0, pv = fit
+    d = t - t0
+    return ((x - x0 - vx * d) ** 2 + (y - y0 - vy * d) ** 2) / (sigma * sigma + p0 + d * d * pv)
+
+
+def _clean_start(leg: list[int], t, x, y, s, w, gate: float, rejected: list) -> list[int]:
     """The first four reports of a leg, less one that does not fit the other three (a gross
     error there would otherwise steer the predictions that judge every later report)."""
     idx = np.asarray(leg)
@@ -153,9 +224,7 @@ def _clean_start(leg: list[int], t, x, y, s, w, gate: float, counts: Counter, re
             worst, worst_d2 = j, d2
     if worst < 0:
         return leg
-    counts["reference_gate"] += 1
-    if rejected is not None:
-        rejected.append(leg[worst])
+    rejected.append(leg[worst])
     return [k for n, k in enumerate(leg) if n != worst]
 
 
