@@ -3,6 +3,9 @@
 Subscribes RadarPlotArray on each of `plot_topics` (raw CDR, decoded vectorised), feeds the
 core's OnlineEstimator (straight segments -> GLS information -> sliding window) and publishes
 `bias_estimate` (latched) on a period and as soon as a segment closes. Health on /diagnostics.
+With `reference_ids` set, it also subscribes ReferencePlotArray on each of `reference_topics`
+(ADS-B) and runs core.referenced_online.ReferencedEstimator: aircraft with reference reports
+get segments led by them (a lone radar's biases become observable).
 """
 
 from __future__ import annotations
@@ -16,9 +19,10 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
+from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray, ReferencePlotArray
 
 from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
+from ..core.referenced_online import ReferencedEstimator
 from ..io import cdr
 from ..io.state import StateFile
 from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, checked_number, declare, declare_network, describe,
@@ -49,7 +53,9 @@ class BiasEstimatorNode(Node):
         super().__init__("bias_estimator")
         self.network = declare_network(self).network
         self.settings = self._declare_settings()
-        self.core = OnlineEstimator(self.network, self.settings)
+        self.reference_ids = [r for r in self.declare_parameter("reference_ids", [""], describe(
+            "Reference sources (ReferencePlot.source_id, e.g. ADSB); [] = radars only", read_only=True)).value if r]
+        self.core = self._new_core()
         self.state_file = StateFile(self.get_parameter("state_file").value)
         self._resume()
         self.publisher = self.create_publisher(BiasEstimate, "bias_estimate", LATCHED_QOS)
@@ -57,6 +63,12 @@ class BiasEstimatorNode(Node):
         topics = list(self.get_parameter("plot_topics").value)
         self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._on_plots, PLOT_QOS, raw=True)
                                for t in topics]
+        ref_topics = [t for t in self.declare_parameter("reference_topics", [""], describe(
+            "ReferencePlotArray topics to subscribe (with reference_ids)", read_only=True)).value if t]
+        if ref_topics and not self.reference_ids:
+            raise ValueError("reference_topics given but reference_ids is empty: name the reference sources")
+        self.subscriptions_ += [self.create_subscription(ReferencePlotArray, t, self._on_references, PLOT_QOS,
+                                                         raw=True) for t in ref_topics]
         self._dirty = False
         self._unpublished = False  # closed segments not yet in a published estimate
         self._deferred = None      # one-shot timer publishing them once min_publish_interval allows
@@ -116,7 +128,25 @@ class BiasEstimatorNode(Node):
             self._publish_timer = self.create_timer(values["publish_period"], self._on_timer)
         return SetParametersResult(successful=True)
 
+    def _new_core(self) -> OnlineEstimator:
+        if self.reference_ids:
+            return ReferencedEstimator(self.network, self.settings, self.reference_ids)
+        return OnlineEstimator(self.network, self.settings)
+
     # -- data -------------------------------------------------------------------------------
+    def _on_references(self, raw: bytes) -> None:
+        try:
+            columns = cdr.decode_reference_array(raw)
+        except ValueError as exc:
+            self.core.reference_counts["undecodable_message"] += 1
+            self.get_logger().warn(f"undecodable ReferencePlotArray: {exc}", throttle_duration_sec=5.0)
+            return
+        if self.core.add_reference_columns(columns.time, columns.source_id, columns.target_id, columns.x,
+                                           columns.y, columns.sigma):
+            self._dirty = self._unpublished = True
+            self._last_update = time.monotonic()
+            self._publish()
+
     def _on_plots(self, raw: bytes) -> None:
         try:
             columns = cdr.decode_plot_array(raw)
@@ -175,7 +205,7 @@ class BiasEstimatorNode(Node):
         except ValueError as exc:
             moved = self.state_file.set_aside()
             self.get_logger().error(f"state file not trusted ({exc}); moved to {moved}, starting empty")
-            self.core = OnlineEstimator(self.network, self.settings)
+            self.core = self._new_core()
             return
         self.get_logger().info(f"resumed {self.core.segment_count} segments from {self.state_file.path}")
 
@@ -211,7 +241,23 @@ class BiasEstimatorNode(Node):
                               f"{len(observable)}/{len(solution.radar_ids)} radars observable",
                               {"observable": ",".join(observable) or "none",
                                "last_update_age_s": f"{age:.1f}", "accuracy_rad2": solution.accuracy})
-        self.diagnostics.publish(diagnostic_array(self, [plots, segments, estimate, self._radar_health()]))
+        statuses = [plots, segments, estimate, self._radar_health()]
+        if "references" in stats:
+            statuses.append(self._reference_health(stats))
+        self.diagnostics.publish(diagnostic_array(self, statuses))
+
+    @staticmethod
+    def _reference_health(stats: dict) -> DiagnosticStatus:
+        """Reference reports used and rejected by reason; WARN naming a source whose reports keep
+        failing the gate, or aircraft set aside as steadily wrong."""
+        counts, failing, aside = stats["references"], stats["failing_sources"], stats["set_aside"]
+        problems = ([f"failing: {', '.join(failing)}"] if failing else []) + \
+            ([f"set aside: {', '.join(sorted(aside))}"] if aside else [])
+        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        message = "; ".join(problems) or f"{counts.get('used', 0)} of {counts.get('received', 0)} reports used"
+        values = {k: v for k, v in sorted(counts.items())}
+        values.update({"failing_sources": ",".join(failing) or "none", "set_aside": ",".join(sorted(aside)) or "none"})
+        return diagnostic("bias_estimator: references", level, message, values)
 
     def _radar_health(self) -> DiagnosticStatus:
         """A radar silent for several antenna turns (in plot time) while others report: WARN."""
