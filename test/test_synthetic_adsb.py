@@ -72,3 +72,21 @@ def test_synthetic_radars_publish_adsb():
         syn.kill()
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def test_simulate_then_estimate_one_radar_with_adsb(tmp_path, capsys):
+    """The offline route end to end: the lone radar's λ observable, within 3σ of the truth."""
+    one = ROOT / "config" / "one_radar_adsb.yaml"
+    out = tmp_path / "bag"
+    assert main(["simulate", "--config", str(one), "--duration", "900", "--out", str(out), "--adsb", "1",
+                 "--json"]) == 0
+    truth = json.loads(capsys.readouterr().out)["azimuth_bias"][0]
+    assert main(["estimate", str(out), "--config", str(one), "--json", "--quiet"]) == 0
+    est = json.loads(capsys.readouterr().out)
+    assert est["observable"] == [True] and est["segment_count"] > 30
+    assert abs(est["azimuth_bias"][0] - truth) < 3 * np.sqrt(est["covariance"][0][0])
+    # without the reference reports the same plots say nothing about the lone radar
+    plain = tmp_path / "plain.yaml"
+    plain.write_text(one.read_text().replace('reference_ids: ["ADSB"]', "reference_ids: []"))
+    assert main(["estimate", str(out), "--config", str(plain), "--json", "--quiet"]) == 0
+    assert json.loads(capsys.readouterr().out)["observable"] == [False]

@@ -87,14 +87,19 @@ def _unknown_ids(network, radar_id: np.ndarray, into: dict) -> None:
 
 
 def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overwrite: bool = False,
-                 flush: bool = True, progress: bool = True) -> OfflineResult:
-    """Run OnlineEstimator over every plot message of `bag` in log order (see module doc)."""
+                 flush: bool = True, progress: bool = True, reference_ids=()) -> OfflineResult:
+    """Run OnlineEstimator over every plot message of `bag` in log order (see module doc).
+
+    reference_ids: with reference sources, the bag's ReferencePlotArray/ReferencePlot messages
+    go in too, in log order among the plots (core.referenced_online.ReferencedEstimator)."""
     from ..core.estimator import OnlineEstimator
+    from ..core.referenced_online import ReferencedEstimator
     from ..io import cdr
     from ..io.bag import BagWarning, BagWriter, open_bag
 
     reader = open_bag(bag)
-    core = OnlineEstimator(network, settings)
+    core = ReferencedEstimator(network, settings, list(reference_ids)) if reference_ids \
+        else OnlineEstimator(network, settings)
     writer = BagWriter(out, overwrite=overwrite, custom_data={"source": f"radar-bias estimate {bag}"}) \
         if out is not None else None
     result = OfflineResult(None, None, {})
@@ -109,7 +114,10 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", BagWarning)  # reported once each, as one line, below
-            for m in reader.plot_messages(progress=progress):
+            messages = reader.plot_messages(progress=progress)
+            if reference_ids:
+                messages = _with_references(reader, core, messages, emit)
+            for m in messages:
                 t0 = time.perf_counter()
                 unknown_before = core.rejected["unknown_radar"]
                 closed = core.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range,
@@ -134,6 +142,25 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
     result.statistics = core.statistics()
     result.warnings = list(reader.warnings)
     return result
+
+
+def _with_references(reader, core, messages, emit):
+    """The plot messages, feeding the log's reference messages to `core` in log order among them."""
+    refs = reader.reference_messages()
+    pending = next(refs, None)
+
+    def feed(until: float) -> None:
+        nonlocal pending
+        while pending is not None and pending[1] <= until:
+            cols = pending[2]
+            if core.add_reference_columns(cols.time, cols.source_id, cols.target_id, cols.x, cols.y, cols.sigma):
+                emit()
+            pending = next(refs, None)
+
+    for m in messages:
+        feed(m.log_time_ns)
+        yield m
+    feed(float("inf"))
 
 
 # --------------------------------------------------------------------------- output
@@ -187,8 +214,9 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, node_name="bias_estimator")
     settings = estimator_settings(cfg.parameters, args.window)
+    reference_ids = [str(r) for r in (cfg.parameters or {}).get("reference_ids") or [] if r]
     result = estimate_bag(args.bag, cfg.network, settings, out=args.out, overwrite=args.overwrite,
-                          flush=not args.no_flush, progress=not args.quiet)
+                          flush=not args.no_flush, progress=not args.quiet, reference_ids=reference_ids)
     for w in result.warnings:
         print(f"radar-bias estimate: warning: {w}", file=sys.stderr)
     if result.unknown_radars and args.json:
