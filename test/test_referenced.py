@@ -143,12 +143,13 @@ def test_online_estimator_with_references_gives_the_offline_estimate():
     """Plots per scan sector and reports per second, interleaved as a live feed: the same legs and
     the same estimate as the offline route; plots of aircraft without ADS-B still use the plot
     segmenter."""
+    from radar_bias_ros.core.estimator import EstimatorSettings
     from radar_bias_ros.core.referenced_online import ReferencedEstimator
     from radar_bias_ros.core.simulator import scan_batches
 
     _, plots, _, refs, _ = scenario(ONE, [np.radians(0.3)], [0.0], [0.0], 1, 10)
     offline = referenced_solution(ONE, BiasModel(1), plots, refs).solution
-    est = ReferencedEstimator(ONE)
+    est = ReferencedEstimator(ONE, EstimatorSettings(estimate=("azimuth_bias",)))
     refs = refs[np.argsort(refs.time, kind="stable")]
     sent = 0
     for _, batch in scan_batches(plots, ONE, 8):

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from .information import BiasSolution, InformationWindow
+from .model import DEFAULT_ESTIMATE, DEFAULT_TIME_BIAS_PRIOR, BiasModel, checked_kinds
 from .network import Network
 from .plots import PlotBatch
 from .segmenter import ClosedSegment, Segmenter, SegmenterConfig
@@ -32,13 +33,25 @@ class EstimatorSettings:
     one plot with a bogus future stamp must not expire the window nor make its aircraft's
     next plots look out of order, so plots more than a few scans ahead of the newest are
     rejected ("time_jump") unless a run of them shows the clock moved (a feed back after an
-    outage). A stamp less than max_time_jump ahead cannot be told from a real plot."""
+    outage). A stamp less than max_time_jump ahead cannot be told from a real plot.
+    estimate: the bias kinds solved for, for every radar (model.KINDS; ("azimuth_bias",) is the
+    paper's model); time_bias_prior: σ [s] of the weak zero-mean prior on the radars' mean time
+    bias, which radars alone cannot observe (information.py)."""
 
     window_length: float = 3600.0
     segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
     derotate: bool = True
     max_time_jump: float = 60.0    # plots this far [s] ahead of the newest are rejected ...
     jump_confirm: int = 200        # ... until this many in a row show the feed's clock really moved
+    estimate: tuple = DEFAULT_ESTIMATE
+    time_bias_prior: float = DEFAULT_TIME_BIAS_PRIOR
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "estimate", checked_kinds(self.estimate))
+        prior = float(self.time_bias_prior)
+        if not (prior > 0 and math.isfinite(prior)):
+            raise ValueError(f"time_bias_prior must be a positive number of seconds, got {self.time_bias_prior}")
+        object.__setattr__(self, "time_bias_prior", prior)
 
     def with_updates(self, window_length: float | None = None, segmenter: dict | None = None,
                      derotate: bool | None = None) -> "EstimatorSettings":
@@ -55,10 +68,44 @@ class EstimatorSettings:
         if unknown:
             raise ValueError(f"unknown segment parameters {unknown} (known: {', '.join(SEGMENT_KEYS)})")
         base = cls()
-        for name in ("max_time_jump", "jump_confirm"):
+        for name in ("max_time_jump", "jump_confirm", "time_bias_prior"):
             if params.get(name) is not None:
                 base = replace(base, **{name: type(getattr(base, name))(params[name])})
+        if params.get("estimate") is not None:
+            base = replace(base, estimate=params["estimate"])
         return base.with_updates(params.get("window_length"), seg, params.get("derotate"))
+
+
+def solution_vector(solution: BiasSolution, model: BiasModel) -> np.ndarray:
+    """θ̂ (P,) of a solution in the model's order (λ̂ (M,) for the paper's); NaN where not estimable."""
+    if model.is_paper:
+        return np.where(solution.observable, solution.azimuth_bias, np.nan)
+    parts = {"azimuth_bias": np.where(solution.observable, solution.azimuth_bias, np.nan),
+             "range_bias": solution.range_bias, "range_gain": solution.range_gain, "time_bias": solution.time_bias}
+    return np.concatenate([np.asarray(parts[k], dtype=float) for k in model.kinds])
+
+
+def trusted_vector(solution: BiasSolution, model: BiasModel, network: Network) -> np.ndarray:
+    """θ̂ (P,) where it may serve as the reference new runs are corrected by, NaN elsewhere.
+
+    λ̂ as soon as it is observable (the paper's de-rotation). b̂, ĝ, τ̂ only once their σ is
+    below what a plot can show: σ_b < σr, σ_g·REFERENCE_RANGE < σr, σ_τ·REFERENCE_SPEED < σr.
+    Early on b and g are nearly one direction (few ranges seen) and their estimates can be off
+    by kilometres in opposite senses: correcting plots by them would spoil the χ² tests of the
+    segmenter (the information itself is linear in b and g and does not care)."""
+    theta = solution_vector(solution, model)
+    if model.is_paper:
+        return theta
+    sd = np.sqrt(np.abs(np.diagonal(solution.full_covariance)))
+    if model.has("time_bias"):  # τ: its σ about the mean (the mean's own σ is the prior's)
+        sd[model.block("time_bias")] = solution.relative_time_bias()[1]
+    scale = {"azimuth_bias": np.inf, "range_bias": 1.0, "range_gain": REFERENCE_RANGE, "time_bias": REFERENCE_SPEED}
+    limit = np.concatenate([network.sigma_range / scale[k] for k in model.kinds])
+    return np.where(sd < limit, theta, np.nan)
+
+
+REFERENCE_RANGE = 400e3  # [m] a far plot: ĝ must be good to σr there before plots are corrected by it
+REFERENCE_SPEED = 300.0  # [m/s] a fast aircraft: likewise for τ̂
 
 
 def _typed(values: dict) -> dict:
@@ -73,9 +120,11 @@ class OnlineEstimator:
     def __init__(self, network: Network, settings: EstimatorSettings | None = None) -> None:
         self.network = network
         self.settings = settings or EstimatorSettings()
-        self.segmenter = Segmenter(network, self.settings.segmenter)
-        self.window = InformationWindow(network.radar_ids, self.settings.window_length)
-        self.reference = np.zeros(len(network))
+        self.model = BiasModel(len(network), self.settings.estimate)
+        self.segmenter = Segmenter(network, self.settings.segmenter, self.model)
+        self.window = InformationWindow(network.radar_ids, self.settings.window_length, kinds=self.model.kinds,
+                                        time_bias_prior=self.settings.time_bias_prior)
+        self.reference = np.zeros(len(network) if self.model.is_paper else self.model.size)  # λ_ref, or θ_ref
         self.rejected: Counter = Counter()
         self.accepted = 0
         self.closed: Counter = Counter()  # segments that entered the window, by closing reason
@@ -128,8 +177,8 @@ class OnlineEstimator:
         if closed or expired:
             self._solution = None
             if self.settings.derotate:
-                sol = self.solve()
-                self.reference = np.where(sol.observable, sol.azimuth_bias, self.reference)
+                theta = trusted_vector(self.solve(), self.model, self.network)
+                self.reference = np.where(np.isfinite(theta), theta, self.reference)
         return closed
 
     def count_rejected(self, reason: str, n: int = 1) -> None:
@@ -189,14 +238,17 @@ class OnlineEstimator:
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise ValueError("not an estimator state")
         window = InformationWindow.from_state(state.get("window"), self.network.radar_ids,
-                                              self.settings.window_length)
+                                              self.settings.window_length, self.model.kinds,
+                                              self.settings.time_bias_prior)
         old_ids = state.get("radar_ids") or []
-        ref = np.zeros(len(self.network))
+        kinds = len(self.model.kinds) if not self.model.is_paper else 1
+        ref = np.zeros((kinds, len(self.network)))
         old_ref = np.asarray(state.get("reference", []), dtype=float)
-        if old_ref.shape != (len(old_ids),) or not np.all(np.isfinite(old_ref)):
+        if old_ref.shape != (kinds * len(old_ids),) or not np.all(np.isfinite(old_ref)):
             raise ValueError("state reference bias malformed")
-        for rid, value in zip(old_ids, old_ref):
-            ref[self.network.index(rid)] = value
+        for k, rid in enumerate(old_ids):
+            ref[:, self.network.index(rid)] = old_ref.reshape(kinds, -1)[:, k]
+        ref = ref.reshape(-1)
         newest = state.get("newest_time")
         if newest is not None and not math.isfinite(float(newest)):
             raise ValueError("state newest_time malformed")

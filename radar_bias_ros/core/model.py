@@ -22,7 +22,7 @@ import numpy as np
 KINDS = ("azimuth_bias", "range_bias", "range_gain", "time_bias")
 UNITS = {"azimuth_bias": "rad", "range_bias": "m", "range_gain": "1", "time_bias": "s"}
 PAPER = ("azimuth_bias",)
-DEFAULT_ESTIMATE = ("azimuth_bias", "range_bias", "time_bias")  # chosen by measurement: README
+DEFAULT_ESTIMATE = KINDS  # all four, chosen by measurement: README "Which biases are estimated"
 DEFAULT_TIME_BIAS_PRIOR = 1.0  # σ [s] of the weak zero-mean prior on the radars' mean time bias
 
 
@@ -85,10 +85,27 @@ class BiasModel:
         per = len(self.kinds) * seen - (1 if self.has("time_bias") else 0)
         return np.where(seen >= 2, per, 0)
 
+    def active(self, plot_count: np.ndarray, min_plots: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Which bias unknowns a fit determines, (k, P) bool, and how many (k,), for fits with
+        plot_count (k, M) plots per radar: λ of the radars seen when two or more are; the other
+        kinds of the radars with at least min_plots plots (two radars seen), all of their time
+        biases but one (the common shift)."""
+        counts = np.asarray(plot_count)
+        seen = counts > 0.5
+        two = (seen.sum(axis=1) >= 2)[:, None]
+        lam = seen & two
+        rich = (counts >= min_plots - 0.5) & lam
+        active = np.concatenate([lam if kind == "azimuth_bias" else rich for kind in self.kinds], axis=1)
+        n = active.sum(axis=1)
+        if self.has("time_bias"):
+            n = n - (rich.sum(axis=1) > 0)
+        return active, n
+
     def expand(self, azimuth_bias: np.ndarray) -> np.ndarray:
-        """θ (..., P) holding λ (..., M) in its λ block and zeros elsewhere (the references)."""
+        """θ (..., P) holding λ (..., M) in its λ block and zeros elsewhere (the references);
+        a θ (..., P) is returned as it is."""
         azimuth_bias = np.asarray(azimuth_bias, dtype=float)
-        if self.is_paper:
+        if self.is_paper or azimuth_bias.shape[-1] == self.size:  # already θ
             return azimuth_bias
         out = np.zeros(azimuth_bias.shape[:-1] + (self.size,))
         out[..., self.block("azimuth_bias")] = azimuth_bias

@@ -25,7 +25,7 @@ from .network import Network
 from .plots import PlotBatch
 from .reference import ReferenceBatch, SourceHealth, validate_references
 from .referenced import LegFinder, ReferenceLegSettings, eliminate_referenced, inconsistent_targets, segment_equations
-from .estimator import EstimatorSettings, OnlineEstimator
+from .estimator import EstimatorSettings, OnlineEstimator, trusted_vector
 
 
 class ReferencedEstimator(OnlineEstimator):
@@ -136,7 +136,7 @@ class ReferencedEstimator(OnlineEstimator):
     def _segment(self, tid: str, leg, refs: ReferenceBatch) -> SegmentInformation:
         plots = self._plots.get(tid, PlotBatch.empty())
         inside = (plots.time >= leg.t_first) & (plots.time <= leg.t_last)
-        ref = self.reference if self.settings.derotate else None
+        ref = self.reference[:len(self.network)] if self.settings.derotate else None  # λ_ref of θ_ref
         info, vec, wsq, count = segment_equations(self.network, self.model, leg, refs, plots[inside], ref)
         seg = eliminate_referenced(self.model, info, vec, wsq, count, leg.t_first, leg.t_last, ref, len(leg.index))
         self.window.add(seg)
@@ -184,8 +184,8 @@ class ReferencedEstimator(OnlineEstimator):
         self.set_aside = inconsistent_targets(per_target, self.legs.consistency)
         self._solution = None
         if self.settings.derotate:
-            sol = self.solve()
-            self.reference = np.where(sol.observable, sol.azimuth_bias, self.reference)
+            theta = trusted_vector(self.solve(), self.model, self.network)
+            self.reference = np.where(np.isfinite(theta), theta, self.reference)
 
     def solve(self) -> BiasSolution:
         if self._solution is None:

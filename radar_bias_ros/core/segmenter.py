@@ -28,6 +28,19 @@ aircraft's last processed plot are rejected and counted. Plots wait `reorder_win
 (behind the newest plot seen) so that batches of different radars may interleave; they are
 processed in steps of `release_step` seconds on a fixed time grid, so the same batch sequence
 always gives the same segments (and so does any batching of the same plots, when none is late).
+
+With more biases estimated than λ (model.BiasModel), the reference is the full θ_ref (b, g, τ
+beside λ, from the running estimate): a run latches it and its plots are corrected by it
+(range ρ − b − g·ρ, time t − τ, azimuth de-rotated by λ). The χ² tests fit λ, b and τ per
+segment (the τ column about a local velocity of each radar's own plots, a straight-line fit
+over ±LOCAL_SPAN antenna turns), but not g, which a segment determines so poorly that, left
+free, it absorbs heading changes. Measured on 40 aircraft over 25 min of 4 radars with
+b, g, τ biases (λ known), accepted segments spanning two legs: g free 166 of 571; λ, b, τ
+free 73 of 539; λ free, b, τ only corrected by the reference 13 of 191, but straight legs
+were cut until the reference converged (σ 1.45× the true legs') and the legs that passed
+with an uncorrected τ biased τ̂ by 8σ (selection by the test). The paper's model on
+bias-free plots: 47 of 531. An accepted segment's information is rebuilt with the full
+model about θ_ref and about leave-one-radar-out tracks (gls.linearised_normal_equations).
 """
 
 from __future__ import annotations
@@ -38,12 +51,16 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import chdtri
 
-from .gls import MOTION, SegmentInformation, eliminate_batch, fit_chi2, normal_equations_batch
+from .geometry import unit_vectors
+from .gls import (LINEARISED, MOTION, SegmentInformation, eliminate_batch, fit_chi2, linearised_normal_equations,
+                  normal_equations_batch)
+from .model import BiasModel
 from .network import Network
 from .plots import PlotBatch
 
 TWO_PI = 2.0 * np.pi
 REASONS = ("gap", "duration", "range_change", "direction_change")  # run-closing reasons, by priority
+LOCAL_SPAN = 3.0  # antenna turns either side of a plot in its local velocity (τ column of the χ² tests)
 
 
 @dataclass
@@ -69,7 +86,8 @@ class SegmenterConfig:
     reorder_window: plots are held this long [s] behind the newest plot seen, so interleaved
         batches of different radars are put in time order; later arrivals are out of order.
     release_step: held plots are processed in steps of this length [s] (fixed time grid).
-    reference_bias: (M,) λ_ref [rad] the plots are de-rotated by (None: 0); add() may update it.
+    reference_bias: (M,) λ_ref [rad] the plots are de-rotated by (None: 0), or the full θ_ref (P,)
+        of the bias model (model.BiasModel order); add() may update it.
     """
 
     epsilon: float = 0.3
@@ -144,9 +162,13 @@ class Segmenter:
     _RunStore. Runs that close during one release step are split together (_split_runs).
     """
 
-    def __init__(self, network: Network, config: SegmenterConfig | None = None) -> None:
+    def __init__(self, network: Network, config: SegmenterConfig | None = None,
+                 model: BiasModel | None = None) -> None:
         self.network, self.config = network, config or SegmenterConfig()
         self.m = len(network)
+        self.model = BiasModel(self.m) if model is None else model
+        self.test_model = BiasModel(self.m, tuple(k for k in self.model.kinds if k != "range_gain"))
+        self.d = MOTION + self.test_model.size  # unknowns of the χ² tests' GLS
         self.reference = self._checked_reference(self.config.reference_bias)
         self.stats: Counter = Counter()
         self._pending: list[PlotBatch] = []
@@ -197,12 +219,13 @@ class Segmenter:
         self._free.append(s)
 
     def _checked_reference(self, ref) -> np.ndarray | None:
+        """None, or λ_ref (M,) for the paper's model, θ_ref (P,) otherwise (λ_ref expanded)."""
         if ref is None:
             return None
         ref = np.asarray(ref, dtype=float).reshape(-1)
-        if ref.shape != (self.m,) or not np.all(np.isfinite(ref)):
-            raise ValueError(f"reference_bias must be {self.m} finite values [rad]")
-        return ref
+        if ref.shape not in ((self.m,), (self.model.size,)) or not np.all(np.isfinite(ref)):
+            raise ValueError(f"reference_bias must be {self.m} (λ) or {self.model.size} (θ) finite values")
+        return ref if ref.shape == (self.model.size,) else self.model.expand(ref)
 
     @property
     def open_count(self) -> int:
@@ -403,10 +426,11 @@ class Segmenter:
 
     def _fits(self, sums: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """χ² (k,), dof (k,) and χ²-test outcome (k,) of k plot sets given as packed sums (k, K)."""
-        d = MOTION + self.m
+        d = self.d
         dd = d * d
         chi2, dof = fit_chi2(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d],
-                             sums[:, dd + d + 1:])
+                             sums[:, dd + d + 1:], None if self.test_model.is_paper else self.test_model,
+                             self.config.min_plots_per_radar)
         return chi2, dof, (dof <= 0) | (chi2 <= self._threshold(dof))
 
     def _window_ok(self, increment: np.ndarray, dof: np.ndarray) -> np.ndarray:
@@ -483,13 +507,20 @@ class _SplitBatch:
         self.seg, m = seg, seg.m
         lengths = np.diff(bounds)
         n, runs = int(bounds[-1]), len(closing)
-        t0 = np.repeat(cols["time"][bounds[:-1]], lengths)
         refs = [c[3] for c in closing]
-        ref = None
+        ref = None  # per plot: λ_ref (N, M), or θ_ref (N, P)
         if any(r is not None for r in refs):
-            ref = np.repeat(np.stack([np.zeros(m) if r is None else r for r in refs]), lengths, axis=0)
-        info, vec, wsq = normal_equations_batch(seg.network, cols["time"][:, None], cols["radar"][:, None],
-                                                cols["range"][:, None], cols["azimuth"][:, None], t0[:, None], ref)
+            size = m if seg.model.is_paper else seg.model.size
+            ref = np.repeat(np.stack([np.zeros(size) if r is None else r for r in refs]), lengths, axis=0)
+        self.cols, self.ref = _corrected(seg.model, cols, ref), ref
+        self.t0 = t0 = np.repeat(self.cols["time"][bounds[:-1]], lengths)
+        lam_ref = None if ref is None else ref[:, :m]
+        c = self.cols
+        tm = seg.test_model
+        velocity = _local_velocity(seg.network, c, bounds, lam_ref)[:, None, :] if tm.has("time_bias") else None
+        info, vec, wsq = normal_equations_batch(seg.network, c["time"][:, None], c["radar"][:, None],
+                                                c["range"][:, None], c["azimuth"][:, None], t0[:, None], lam_ref,
+                                                None if tm.is_paper else tm, velocity)
         self.parts = np.concatenate([info.reshape(n, -1), vec, wsq[:, None], np.eye(m)[cols["radar"]]], axis=1)
         self.offset = bounds[:-1]  # run r's plots (parts, buffers) start here ...
         self.base = self.offset + np.arange(runs)  # ... and its cumulative sums (with a leading 0 row) here
@@ -578,14 +609,87 @@ class _SplitBatch:
         pieces = [(sp, piece) for sp in self.splitters for piece in sp.pieces]
         if not pieces:
             return []
-        d = MOTION + self.seg.m
-        dd = d * d
+        model = self.seg.model
+        d = self.seg.d
         sums = np.stack([piece[2] for _, piece in pieces])
-        counts = np.rint(sums[:, dd + d + 1:]).astype(np.int64)
+        counts = np.rint(sums[:, d * d + d + 1:]).astype(np.int64)
         ref = np.stack([sp.reference for sp, _ in pieces])
+        if not model.is_paper:
+            d = MOTION + model.size
+            sums = self._relinearised(pieces)
+        dd = d * d
         infos = eliminate_batch(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d], counts,
-                                np.array([p[3] for _, p in pieces]), np.array([p[4] for _, p in pieces]), ref)
+                                np.array([p[3] for _, p in pieces]), np.array([p[4] for _, p in pieces]), ref,
+                                None if model.is_paper else model)
         return [ClosedSegment(sp.target, info, piece[1]) for (sp, piece), info in zip(pieces, infos)]
+
+    def _relinearised(self, pieces: list) -> np.ndarray:
+        """Packed sums (S, K) of the accepted pieces rebuilt with the full bias model, about the
+        same t0 and reference, the g and τ columns about leave-one-radar-out tracks
+        (gls.linearised_normal_equations)."""
+        rows, seg = [], []
+        for i, (sp, piece) in enumerate(pieces):
+            a, b = piece[5], piece[0]
+            idx = int(self.offset[sp.run]) + np.flatnonzero(sp.keep[a:b]) + a
+            rows.append(idx)
+            seg.append(np.full(idx.size, i))
+        idx, seg = np.concatenate(rows), np.concatenate(seg)
+        c = self.cols
+        ref = None if self.ref is None else self.ref[idx, :self.seg.m]
+        info, vec, wsq = linearised_normal_equations(self.seg.network, self.seg.model, c["time"][idx], c["radar"][idx],
+                                                     c["range"][idx], c["azimuth"][idx], self.t0[idx], ref, seg)
+        parts = np.concatenate([info.reshape(len(idx), -1), vec, wsq[:, None], np.eye(self.seg.m)[c["radar"][idx]]],
+                               axis=1)
+        out = np.zeros((len(pieces), parts.shape[1]))
+        np.add.at(out, seg, parts)
+        return out
+
+
+def _local_velocity(network: Network, cols: dict, bounds: np.ndarray, ref: np.ndarray | None) -> np.ndarray:
+    """(N, 2) [m/s] velocity of each plot from a straight-line fit of its own radar's plots of the
+    same run within ±LOCAL_SPAN antenna turns (the τ column of the χ² tests: independent of the
+    other radars' biases, and it follows turns). Plots are placed de-rotated by the reference."""
+    n = len(cols["time"])
+    run = np.repeat(np.arange(len(bounds) - 1), np.diff(bounds))
+    radar = cols["radar"]
+    az = cols["azimuth"] - (0.0 if ref is None else np.take_along_axis(ref, radar[:, None], axis=1)[:, 0])
+    pos = network.sites[radar] + cols["range"][:, None] * unit_vectors(az)[0]
+    order = np.lexsort((cols["time"], radar, run))
+    group = (run * len(network) + radar)[order]
+    t = cols["time"][order]
+    t = t - t[np.r_[0, np.flatnonzero(np.diff(group)) + 1][np.cumsum(np.r_[True, np.diff(group) != 0]) - 1]]
+    half = LOCAL_SPAN * network.rotation_period[radar[order]]
+    key = group * (2.0 * (t.max() + half.max()) + 1.0) + t  # group-major, time-minor
+    lo = np.searchsorted(key, key - half, side="left")
+    hi = np.searchsorted(key, key + half, side="right")
+    x = pos[order]
+    cum = np.zeros((n + 1, 7))
+    np.cumsum(np.column_stack([np.ones(n), t, t * t, x, t[:, None] * x]), axis=0, out=cum[1:])
+    s = cum[hi] - cum[lo]
+    s0, st, stt = s[:, 0], s[:, 1], s[:, 2]
+    den = s0 * stt - st * st
+    ok = den > 1e-9 * np.maximum(s0 * stt, 1e-300)
+    v = np.where(ok[:, None], (s0[:, None] * s[:, 5:7] - st[:, None] * s[:, 3:5]) / np.where(ok, den, 1.0)[:, None], 0.0)
+    out = np.empty((n, 2))
+    out[order] = v
+    return out
+
+
+def _corrected(model: BiasModel, cols: dict, ref: np.ndarray | None) -> dict:
+    """Plot columns corrected by the range and time biases of θ_ref (N, P): range ρ − b − g·ρ,
+    time t − τ (the azimuth is de-rotated where the rows are built). Unchanged for λ only."""
+    if ref is None or model.is_paper or not any(model.has(k) for k in ("range_bias", "range_gain", "time_bias")):
+        return cols
+    out, radar = dict(cols), cols["radar"]
+    pick = lambda kind: np.take_along_axis(ref[:, model.block(kind)], radar[:, None], axis=1)[:, 0]  # noqa: E731
+    if model.has("range_bias"):
+        out["range"] = out["range"] - pick("range_bias")
+    if model.has("range_gain"):
+        out["range"] = out["range"] - pick("range_gain") * cols["range"]
+    out["range"] = np.where(out["range"] > 0, out["range"], cols["range"])  # a plot at the site: left as measured
+    if model.has("time_bias"):
+        out["time"] = cols["time"] - pick("time_bias")
+    return out
 
 
 class _RunSplitter:
@@ -602,7 +706,8 @@ class _RunSplitter:
     def __init__(self, batch: _SplitBatch, run: int, target: str, reason: str, ref: np.ndarray | None,
                  time: np.ndarray) -> None:
         self.seg, self.run, self.target, self.reason, self.time = batch.seg, run, target, reason, time
-        self.reference = np.zeros(batch.seg.m) if ref is None else ref
+        self.reference = np.zeros(batch.seg.m if batch.seg.model.is_paper else batch.seg.model.size) \
+            if ref is None else ref
         n = self.n = len(time)
         a, c = int(batch.offset[run]), int(batch.base[run])
         self.parts, self.cum = batch.parts[a:a + n], batch.cum[c:c + n + 1]
@@ -728,7 +833,7 @@ class _RunSplitter:
         t_min, t_max = self._span(a, b)
         stats["accepted"] += 1
         stats["used"] += int(np.rint(sums[-self.seg.m:]).sum())
-        self.pieces.append((b, reason, sums, t_min, t_max))
+        self.pieces.append((b, reason, sums, t_min, t_max, a))
 
     def _span(self, a: int, b: int) -> tuple[float, float] | None:
         """Time of the first and last kept plot of [a, b), None if none is kept."""
