@@ -16,3 +16,19 @@ def test_demo_runs_and_writes_pictures(tmp_path):
     assert "TOLMACHEVO_1" in out.stdout and "error/σ" in out.stdout
     for name in ("convergence.png", "accuracy_map.png"):
         assert (tmp_path / name).stat().st_size > 10_000
+
+
+@requires_ros
+def test_demo_one_radar_with_adsb(tmp_path):
+    """The ADS-B variant: one radar alone, every bias estimated (τ absolute), no accuracy map."""
+    out = subprocess.run([str(Path(sys.prefix) / "bin" / "radar-bias"), "demo", "--config",
+                          str(ROOT / "config" / "one_radar_adsb.yaml"), "--duration", "600", "--time-scale", "100",
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    last = out.stdout[out.stdout.rfind("simulated t"):]
+    rows = {line.split()[1]: line.split() for line in last.splitlines()[2:] if line.startswith("TOLMACHEVO_1")}
+    assert set(rows) == {"λ", "b", "g", "τ"}, last
+    for name in ("λ", "b", "τ"):
+        assert abs(float(rows[name][5])) < 3, last  # error/σ
+    assert (tmp_path / "convergence.png").stat().st_size > 10_000
+    assert "accuracy map not drawn" in out.stderr

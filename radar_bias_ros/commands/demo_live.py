@@ -32,7 +32,15 @@ def stamp_seconds(msg) -> float:
 
 
 KIND_ROWS = (("azimuth_bias", "λ", "deg", 180.0 / math.pi, 4), ("range_bias", "b", "m", 1.0, 2),
-             ("range_gain", "g", "ppm", 1e6, 2), ("time_bias", "τ−τ̄", "ms", 1e3, 2))
+             ("range_gain", "g", "ppm", 1e6, 2), ("time_bias", "τ−τ̄", "ms", 1e3, 2),
+             ("time_bias_absolute", "τ", "ms", 1e3, 2))
+ABSOLUTE_TIME_SIGMA = 0.1  # [s] τ̂ known this well is absolute (an unbiased reference, ADS-B, fixes it)
+
+
+def _absolute_time(sol) -> bool:
+    """τ_k itself is observable: every σ(τ_k) far below the weak gauge prior's (1 s)."""
+    sd = sol.sigma("time_bias")
+    return bool(len(sd)) and bool(np.all(np.isfinite(sd) & (sd < ABSOLUTE_TIME_SIGMA)))
 
 
 def solution_of(msg: BiasEstimate):
@@ -52,13 +60,20 @@ def solution_of(msg: BiasEstimate):
 
 def estimates(sol, truth: dict | None) -> dict:
     """kind -> (estimate (M,), σ (M,), truth (M,) or None) of the kinds estimated, in their units
-    of KIND_ROWS; time biases relative to their mean (all radars alone observe)."""
+    of KIND_ROWS; time biases relative to their mean (all radars alone observe), or absolute
+    when a reference makes them observable (_absolute_time)."""
     out = {}
+    absolute = any(p.endswith("/time_bias") for p in sol.parameters) and _absolute_time(sol)
     for kind, *_ in KIND_ROWS:
-        if not any(p.endswith("/" + kind) for p in sol.parameters):
+        base = "time_bias" if kind == "time_bias_absolute" else kind
+        if not any(p.endswith("/" + base) for p in sol.parameters):
             continue
-        tv = None if truth is None else truth.get(kind)
-        if kind == "time_bias":
+        tv = None if truth is None else truth.get(base)
+        if base == "time_bias" and absolute != (kind == "time_bias_absolute"):
+            continue
+        if kind == "time_bias_absolute":
+            est, sd = np.asarray(sol.time_bias, float), sol.sigma("time_bias")
+        elif kind == "time_bias":
             est, sd = sol.relative_time_bias()
             if tv is not None:
                 tv, ok = np.asarray(tv, float), np.isfinite(est)
@@ -168,7 +183,10 @@ class DemoSession:
         if self.monitor is not None and self.monitor.history:
             paths.append(convergence_plot(self.monitor.history, self.monitor.truth,
                                           self.cfg.network.radar_ids, out / "convergence.png", START_TIME))
-        paths.append(render_accuracy_map(self.cfg, out / "accuracy_map.png", title_source=self.config))
+        try:
+            paths.append(render_accuracy_map(self.cfg, out / "accuracy_map.png", title_source=self.config))
+        except ValueError as exc:  # e.g. one radar: the radars-only map (eq. 8) is empty
+            print(f"accuracy map not drawn: {exc}", file=sys.stderr)
         return paths
 
 
