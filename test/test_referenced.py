@@ -172,3 +172,26 @@ def test_online_estimator_with_references_gives_the_offline_estimate():
     assert r["used"] + r["unused"] + r["reference_gate"] == len(refs)
     bad = est.add_reference_columns([1.0, 2.0], ["ADSB", "OTHER"], ["A", "B"], [0.0, 0.0], [0.0, 0.0], [0.0, 30.0])
     assert bad == [] and est.reference_counts["bad_sigma"] == 1 and est.reference_counts["unknown_source"] == 1
+
+
+def test_a_source_whose_reports_keep_failing_is_named():
+    """Half the aircraft report through a second source with 25 % gross errors: it is named as
+    failing, the good source is not, and the estimate stays within 3σ."""
+    from radar_bias_ros.core.estimator import EstimatorSettings
+    from radar_bias_ros.core.referenced_online import ReferencedEstimator
+
+    lam = [np.radians(0.3)]
+    _, plots, _, refs, _ = scenario(ONE, lam, [0.0], [0.0], 1, 10)
+    _, _, _, noisy, _ = scenario(ONE, lam, [0.0], [0.0], 1, 10, gross_probability=0.25)
+    second = np.unique(refs.target)[5:]
+    both = ReferenceBatch.concatenate([refs[np.flatnonzero(~np.isin(refs.target, second))],
+                                       noisy[np.flatnonzero(np.isin(noisy.target, second))]])
+    source = np.where(np.isin(both.target, second), "MLAT", "ADSB")
+    est = ReferencedEstimator(ONE, EstimatorSettings(estimate=("azimuth_bias",)), ["ADSB", "MLAT"])
+    est.add_reference_columns(both.time, source, both.target, both.x, both.y, both.sigma)
+    est.add(plots)
+    est.flush()
+    stats = est.statistics()
+    assert stats["failing_sources"] == ["MLAT"] and est.health.rejected_share()[0] < 0.01
+    sol = est.solve()
+    assert abs(sol.azimuth_bias[0] - lam[0]) < 3 * np.sqrt(sol.covariance[0, 0])
