@@ -59,4 +59,8 @@
 #     dedupe: true             # drop records repeated by redundant feeds (LAN A/B)
 #     source_map: [""]         # extra "sac/sic=radar_id" entries beside radars.<id>.sac/sic
 #     topic: "radar_plots"     # RadarPlotArray topic
+#     reference_ids: [""]      # CAT021 (ADS-B) sources, e.g. ["ADSB"]; empty = CAT021 counted other_category
+#     reference_topics: [""]   # ReferencePlotArray topic: CAT021 reports are published on the first
+#     reference_source_map: [""]  # "sac/sic=ADSB" entries; empty with one reference id = every CAT021 source
+#     cat021_edition: "2"      # "2" (editions 2.x) or "0.26" (the older time and quality items)
 #     diagnostics_period: 1.0  # [s]
