@@ -163,8 +163,14 @@ class ReferencedEstimator(OnlineEstimator):
             self._refs[tid] = refs[np.arange(end, len(refs))]
         plots = self._plots.get(tid)
         if plots is not None:
-            cut = float(refs.time[end - 1]) if end else -np.inf
+            # an aircraft whose reports are all used up keeps no plots (it is the plot segmenter's
+            # again once its reports are max_gap old); plots outside every leg are counted
+            cut = float(refs.time[end - 1]) if end and tid in self._refs else np.inf
             keep = plots.time > cut
+            inside = np.zeros(len(plots), bool)
+            for leg in legs:
+                inside |= (plots.time >= leg.t_first) & (plots.time <= leg.t_last)
+            self.reference_counts["plots_outside_legs"] += int(np.count_nonzero(~keep & ~inside))
             if keep.any():
                 self._plots[tid] = plots[keep]
             else:
