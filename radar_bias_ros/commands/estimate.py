@@ -211,6 +211,10 @@ def report_lines(result: OfflineResult, truth: dict | None = None) -> list[str]:
     lines.append(f"read {result.messages} messages, {result.plots} plots; accepted {stats['accepted']}; "
                  f"segments closed: {closed}; open at the end: {stats['open_segments']}")
     lines.append(f"rejected plots: {rejected}")
+    if "references" in stats:  # reference sources configured (ADS-B)
+        refs = ", ".join(f"{k} {v}" for k, v in sorted(stats["references"].items()) if v) or "none"
+        lines.append(f"reference reports: {refs}; failing sources: {', '.join(stats['failing_sources']) or 'none'}"
+                     f"; aircraft set aside: {', '.join(sorted(stats['set_aside'])) or 'none'}")
     if result.unknown_radars:
         ids = ", ".join(f"{rid!r} ({n})" for rid, n in sorted(result.unknown_radars.items()))
         lines.append(f"unknown radar ids (plots rejected): {ids}")
