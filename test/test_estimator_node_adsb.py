@@ -48,6 +48,22 @@ def test_one_radar_with_adsb_over_dds():
         assert abs(last.azimuth_bias[0] - TRUE) < 3 * sigma and sigma < 1e-4
         ref = status["bias_estimator: references"]
         assert int(ref["used"]) > 1000 and ref["failing_sources"] == "none"
+        # bad reference input is counted, never fatal, and leaves the estimate alone
+        from radar_bias_msgs.msg import ReferencePlotArray
+        from radar_bias_ros.io import cdr
+        from radar_bias_ros.nodes.common import PLOT_QOS
+
+        pub = node.create_publisher(ReferencePlotArray, "adsb/plots", PLOT_QOS)
+        wait_for(lambda: pub.get_subscription_count() >= 1, 10.0, spin, "the estimator's subscription", procs)
+        pub.publish(b"\x00\x01\x00\x00\xff\xff")  # truncated CDR
+        pub.publish(cdr.encode_reference_array([int(START * 1e9)] * 3, ["ADSB", "ADSB", "SPOOF"], ["A", "B", "C"],
+                                               [float("nan"), 1.0, 1.0], [0.0, 1.0, 1.0], [30.0, 0.0, 30.0]))
+        wait_for(lambda: int(status["bias_estimator: references"].get("undecodable_message", 0)) == 1
+                 and int(status["bias_estimator: references"].get("non_finite", 0)) == 1, 10.0, spin,
+                 "bad reference input counted", procs)
+        bad = status["bias_estimator: references"]
+        assert int(bad["bad_sigma"]) == 1 and int(bad["unknown_source"]) == 1
+        assert est.alive()
         for p in procs:
             assert p.stop() == 0, p.output()[-2000:]
     finally:
