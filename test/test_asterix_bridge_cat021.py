@@ -7,7 +7,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 from conftest import requires_ros
 from launch_utils import NodeProcess, wait_for
 from test_asterix_bridge import CONFIG, PCAP, Probe, expected_plots, free_port, stop_all

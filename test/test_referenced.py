@@ -6,7 +6,6 @@ from __future__ import annotations
 from collections import Counter
 
 import numpy as np
-import pytest
 
 from radar_bias_ros.core.model import BiasModel
 from radar_bias_ros.core.network import Network, Radar

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
 
 from conftest import ROOT, requires_ros
 from radar_bias_ros.cli import main

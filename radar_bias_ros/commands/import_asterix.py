@@ -101,9 +101,11 @@ def run(args: argparse.Namespace) -> int:
         report.update({"references": int(rc["references"]), "cat021_records": int(rc["cat021_records"]),
                        "skipped_cat021": c21.skipped(rc)})
     if writer is None:
-        cat021 = (f"; {report['cat021_records']} CAT021 records, skipped {report['skipped_cat021']}"
-                  if refs is not None else "")
-        raise UserError(f"{args.file}: no plot for the configured radars{' and no reference report' if refs is not None else ''} "
+        cat021, what = "", "no plot for the configured radars"
+        if refs is not None:
+            cat021 = f"; {report['cat021_records']} CAT021 records, skipped {report['skipped_cat021']}"
+            what += " and no reference report"
+        raise UserError(f"{args.file}: {what} "
                         f"({report['cat048_records']} CAT048 records; skipped {report['skipped']}{cat021})")
     if args.json:
         print(json.dumps(report))

@@ -139,7 +139,8 @@ class AsterixBridge(Node):
                 "ReferencePlotArray topic: CAT021 reports are published on the first", True)),
             "reference_source_map": p("reference_source_map", [""], describe(
                 "CAT021 SAC/SIC → reference id entries 'sac/sic=id'; [] with one reference id = every source", True)),
-            "cat021_edition": p("cat021_edition", "2", describe("CAT021 edition of the feed: '2' (2.x) or '0.26'", True)),
+            "cat021_edition": p("cat021_edition", "2", describe(
+                "CAT021 edition of the feed: '2' (2.x) or '0.26'", True)),
             "diagnostics_period": p("diagnostics_period", 1.0, describe(
                 "Period of /diagnostics [s]", True, floating_point_range=[_range(0.01, 3600.0)])),
         }
