@@ -104,7 +104,9 @@ class AsterixBridge(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(f"bridging ASTERIX CAT048 from {self.source} {where} for "
                                f"{', '.join(f'{a}/{b}={r}' for (a, b), r in sorted(sources.items()))} "
-                               f"onto {self.publisher.topic_name}")
+                               f"onto {self.publisher.topic_name}"
+                               + (f"; CAT021 edition {self.references.edition} onto "
+                                  f"{self.reference_publisher.topic_name}" if self.references is not None else ""))
 
     # -- parameters -------------------------------------------------------------------------
     def _declare_settings(self) -> dict:
@@ -256,6 +258,9 @@ class AsterixBridge(Node):
         else:
             level = DiagnosticStatus.OK
             message = f"{counts['plots']} plots from {counts['cat048_records']} CAT048 records"
+            if self.references is not None:
+                ref = self.references.counts
+                message += f", {ref['references']} reports from {ref['cat021_records']} CAT021 records"
         values = {"datagrams": counts["datagrams"], "cat048_records": counts["cat048_records"],
                   "cat034_blocks": counts["cat034_blocks"], "plots": counts["plots"],
                   "messages": self.messages, "skipped": sum(skipped.values()),
