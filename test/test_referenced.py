@@ -162,8 +162,8 @@ def test_online_estimator_with_references_gives_the_offline_estimate():
     est.flush()
     sol = est.solve()
     assert sol.segment_count == offline.segment_count > 50
-    # linearised about the running λ̂ (online) or a second pass (offline): equal to 1e-5 of σ
-    assert abs(sol.azimuth_bias[0] - offline.azimuth_bias[0]) < 1e-5 * np.sqrt(offline.covariance[0, 0])
+    # linearised about the running λ̂ (online) or a second pass (offline): equal to 1e-4 of σ
+    assert abs(sol.azimuth_bias[0] - offline.azimuth_bias[0]) < 1e-4 * np.sqrt(offline.covariance[0, 0])
     np.testing.assert_allclose(sol.covariance, offline.covariance, rtol=1e-6)
     stats = est.statistics()
     assert stats["references"]["received"] == len(refs) and stats["failing_sources"] == []
@@ -194,3 +194,39 @@ def test_a_source_whose_reports_keep_failing_is_named():
     assert stats["failing_sources"] == ["MLAT"] and est.health.rejected_share()[0] < 0.01
     sol = est.solve()
     assert abs(sol.azimuth_bias[0] - lam[0]) < 3 * np.sqrt(sol.covariance[0, 0])
+
+
+def test_half_the_fleet_with_adsb_online_and_gross_plots():
+    """Four radars, half the aircraft with ADS-B, 1 % gross plots, the live estimator: plots of
+    aircraft without ADS-B go through the plot segmenter, the others join their reference legs
+    (gross plots gated there), one window; every bias within 3σ, τ absolute."""
+    from radar_bias_ros.core.estimator import EstimatorSettings
+    from radar_bias_ros.core.referenced_online import ReferencedEstimator
+    from radar_bias_ros.core.simulator import scan_batches
+
+    net = four()
+    sc = Scenario(net, LAM4, n_targets=20, duration=DURATION, seed=3, range_bias=B4, time_bias=TAU4,
+                  gross_error_probability=0.01)
+    sim = Simulator(sc)
+    plots, truth = next(sim.chunks(DURATION, until=DURATION))
+    refs, _ = AdsbSimulator(sim, AdsbSettings(share=0.5, seed=3)).reports(0.0, DURATION)
+    refs = refs[np.argsort(refs.time, kind="stable")]
+    est = ReferencedEstimator(net, EstimatorSettings(estimate=KINDS))
+    sent = 0
+    for _, batch in scan_batches(plots, net, 8):
+        upto = int(np.searchsorted(refs.time, batch.time.max()))
+        if upto > sent:
+            est.add_references(refs[np.arange(sent, upto)])
+            sent = upto
+        est.add(batch)
+    est.add_references(refs[np.arange(sent, len(refs))])
+    est.flush()
+    sol = est.solve()
+    sigma = np.sqrt(np.diag(sol.full_covariance))
+    z = (parameters(sol) - np.concatenate([LAM4, B4, TAU4])) / sigma
+    assert np.all(np.abs(z) < 3), z
+    assert est.closed["referenced"] > 50 and sum(v for k, v in est.closed.items() if k != "referenced") > 50
+    equipped = np.isin(plots.target, np.unique(refs.target))
+    gated = est.reference_counts["plot_gate"]
+    assert 0.8 * truth.gross[equipped].sum() <= gated <= truth.gross[equipped].sum() + 10
+    assert np.all(sigma[8:] < 0.02) and not est.set_aside

@@ -283,6 +283,64 @@ def eliminate_referenced(model: BiasModel, info: np.ndarray, vec: np.ndarray, ws
     return SegmentInformation(out_i, out_v, plot_count.astype(np.int64), float(t_first), float(t_last), chi2, dof)
 
 
+def referenced_segment(network: Network, model: BiasModel, leg: ReferenceLeg, refs: ReferenceBatch,
+                       plots: PlotBatch, reference_bias=None, reference_sigma=None, plot_gate: float = 1e-4,
+                       counts: Counter | None = None) -> SegmentInformation:
+    """The SegmentInformation of a leg (segment_equations, eliminate_referenced), in two passes.
+
+    First pass: the plots' and reports' fit; plots whose χ² at it exceeds the χ²₂ gate at
+    1 − plot_gate are gross errors, dropped worst first with a refit each time (counted
+    ``plot_gate``). Second pass: the plots de-rotated about the better of λ_ref (σ
+    reference_sigma (M,), inf = unknown) and the segment's OWN λ̂ (with the motion pinned by the
+    references every radar seen has its λ from this segment alone). The rotation r λ e2 is linear
+    in λ to first order only: linearised at λ₀ the range row is off by r (λ − λ₀)²/2, always the
+    same sign, which b absorbs (at λ = 0.3° about 0 and 100 km: 1.4 m, about 1σ of b per segment).
+    """
+    m = len(network)
+    ref = np.zeros(m) if reference_bias is None else np.asarray(reference_bias, float)[:m]
+    ref_sd = np.full(m, np.inf) if reference_sigma is None else np.asarray(reference_sigma, float)[:m]
+    if not len(plots):
+        info, vec, wsq, count = segment_equations(network, model, leg, refs, plots, ref)
+        return eliminate_referenced(model, info, vec, wsq, count, leg.t_first, leg.t_last, ref, len(leg.index))
+    keep, own = _gate_plots(network, model, leg, refs, plots, ref, gate_threshold(plot_gate))
+    if counts is not None and not keep.all():
+        counts["plot_gate"] += int(np.count_nonzero(~keep))
+    plots = plots[keep]
+    sd = np.sqrt(np.abs(np.diagonal(own.covariance)))[MOTION:MOTION + m]
+    better = own.estimable[MOTION:MOTION + m] & (sd < ref_sd)
+    ref = np.where(better, ref + np.nan_to_num(own.solution[MOTION:MOTION + m]), ref)
+    info, vec, wsq, count = segment_equations(network, model, leg, refs, plots, ref)
+    return eliminate_referenced(model, info, vec, wsq, count, leg.t_first, leg.t_last, ref, len(leg.index))
+
+
+def _gate_plots(network: Network, model: BiasModel, leg: ReferenceLeg, refs: ReferenceBatch, plots: PlotBatch,
+                ref: np.ndarray, gate: float, max_rounds: int = 20):
+    """(kept (N,) bool, EstimableSolution of the kept plots and the reports): each plot's normal
+    equations once (plot sets of one, vectorised), then the worst plot above the gate dropped and
+    the sums refitted until none is above (one gross plot must not condemn its neighbours)."""
+    x0, y0, vx, vy = leg.state
+    n = len(plots)
+    track = np.column_stack([x0 + vx * (plots.time - leg.t0), y0 + vy * (plots.time - leg.t0)])
+    info, vec, wsq = normal_equations_batch(
+        network, plots.time[:, None], plots.radar[:, None], plots.range[:, None], plots.azimuth[:, None],
+        np.full((n, 1), leg.t0), ref, model, np.broadcast_to(np.array([vx, vy]), (n, 1, 2)),
+        np.hypot(*(track - network.sites[plots.radar]).T)[:, None])
+    r = refs[leg.index]
+    ri, rv, _ = reference_equations(r.time, r.x, r.y, r.sigma, leg.t0, info.shape[-1])
+    keep = np.ones(n, bool)
+    for _ in range(max_rounds):
+        fit = estimable_solve(ri + info[keep].sum(axis=0), rv + vec[keep].sum(axis=0))
+        if not np.all(fit.estimable[:MOTION]):
+            break
+        y = np.nan_to_num(fit.solution)
+        chi2 = np.where(keep, wsq - 2.0 * vec @ y + np.einsum("i,nij,j->n", y, info, y), -np.inf)
+        worst = int(np.argmax(chi2))
+        if chi2[worst] <= gate:
+            break
+        keep[worst] = False
+    return keep, fit
+
+
 def inconsistent_targets(per_target: dict[str, tuple[np.ndarray, np.ndarray]], alpha: float = 1e-4,
                          prior: np.ndarray | None = None) -> dict[str, float]:
     """Aircraft whose summed segment information (I_t, v_t) disagrees with all the others'
@@ -335,7 +393,7 @@ def threshold(alpha: float, dof: int) -> float:
 
 
 def referenced_segments(network: Network, model: BiasModel, plots: PlotBatch, refs: ReferenceBatch,
-                        settings: ReferenceLegSettings | None = None, reference_bias=None
+                        settings: ReferenceLegSettings | None = None, reference_bias=None, reference_sigma=None
                         ) -> tuple[dict[str, list[SegmentInformation]], Counter]:
     """Offline: every referenced segment of every aircraft with reports, {target: [segments]},
     and the counts (reference_gate, legs, plots used). plots: all plots (those of aircraft
@@ -359,9 +417,7 @@ def referenced_segments(network: Network, model: BiasModel, plots: PlotBatch, re
         for leg in reference_legs(mine, settings, counts):
             inside = (tplots.time >= leg.t_first) & (tplots.time <= leg.t_last)
             p = tplots[inside]
-            info, vec, wsq, count = segment_equations(network, model, leg, mine, p, reference_bias)
-            seg = eliminate_referenced(model, info, vec, wsq, count, leg.t_first, leg.t_last, reference_bias,
-                                       len(leg.index))
+            seg = referenced_segment(network, model, leg, mine, p, reference_bias, reference_sigma, counts=counts)
             out.setdefault(tid, []).append(seg)
             counts["legs"] += 1
             counts["plots"] += len(p)
@@ -386,17 +442,17 @@ def referenced_solution(network: Network, model: BiasModel, plots: PlotBatch, re
                         extra: tuple[np.ndarray, np.ndarray] | None = None) -> ReferencedResult:
     """Offline bias estimate from the referenced segments of every aircraft with reports.
 
-    iterations: passes, each de-rotating the plots by the previous pass's λ̂ (the rotation r λ e2
-    is linear in λ only to first order: at 0.3° and 100 km the rest is metres, many σ of b).
+    iterations: passes; each after the first de-rotates the plots about the previous pass's λ̂
+    where it is better known than a segment's own (referenced_segment).
     extra: (information, vector) of other segments (the plot segmenter's) to add before solving.
     """
     from .information import solve_information
 
     settings = settings or ReferenceLegSettings()
     ids = list(network.radar_ids)
-    reference = np.zeros(len(network))
+    reference, reference_sd = np.zeros(len(network)), np.full(len(network), np.inf)
     for _ in range(max(iterations, 1)):
-        segments, counts = referenced_segments(network, model, plots, refs, settings, reference)
+        segments, counts = referenced_segments(network, model, plots, refs, settings, reference, reference_sd)
         per_target = {t: (sum(s.information for s in v), sum(s.vector for s in v)) for t, v in segments.items()}
         aside = inconsistent_targets(per_target, settings.consistency)
         info, vec = np.zeros((model.size, model.size)), np.zeros(model.size)
@@ -410,6 +466,7 @@ def referenced_solution(network: Network, model: BiasModel, plots: PlotBatch, re
         solution = solve_information(info, vec, ids, n_seg, n_plots, kinds=model.kinds)
         lam = np.asarray(solution.azimuth_bias, float)
         reference = np.where(np.isfinite(lam), lam, reference)
+        reference_sd = np.where(np.isfinite(lam), np.sqrt(np.abs(np.diag(solution.covariance))), np.inf)
     if aside:
         counts["reference_inconsistent"] = int(np.isin(refs.target, list(aside)).sum())
     return ReferencedResult(solution, {t: segments[t] for t in used}, aside, counts)

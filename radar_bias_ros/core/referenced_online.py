@@ -24,7 +24,7 @@ from .information import BiasSolution, solve_information
 from .network import Network
 from .plots import PlotBatch
 from .reference import ReferenceBatch, SourceHealth, validate_references
-from .referenced import LegFinder, ReferenceLegSettings, eliminate_referenced, inconsistent_targets, segment_equations
+from .referenced import LegFinder, ReferenceLegSettings, inconsistent_targets, referenced_segment
 from .estimator import EstimatorSettings, OnlineEstimator, trusted_vector
 
 
@@ -136,9 +136,14 @@ class ReferencedEstimator(OnlineEstimator):
     def _segment(self, tid: str, leg, refs: ReferenceBatch) -> SegmentInformation:
         plots = self._plots.get(tid, PlotBatch.empty())
         inside = (plots.time >= leg.t_first) & (plots.time <= leg.t_last)
-        ref = self.reference[:len(self.network)] if self.settings.derotate else None  # λ_ref of θ_ref
-        info, vec, wsq, count = segment_equations(self.network, self.model, leg, refs, plots[inside], ref)
-        seg = eliminate_referenced(self.model, info, vec, wsq, count, leg.t_first, leg.t_last, ref, len(leg.index))
+        m = len(self.network)
+        ref, ref_sd = None, None
+        if self.settings.derotate:  # the window's λ̂ and how well it knows it
+            sol = self.solve()
+            ref = np.where(sol.observable, np.nan_to_num(sol.azimuth_bias), self.reference[:m])
+            ref_sd = np.where(sol.observable, np.sqrt(np.abs(np.diag(sol.covariance))), np.inf)
+        seg = referenced_segment(self.network, self.model, leg, refs, plots[inside], ref, ref_sd,
+                                 counts=self.reference_counts)
         self.window.add(seg)
         self._by_target.setdefault(tid, []).append(seg)
         self.closed["referenced"] += 1
