@@ -89,3 +89,32 @@ def test_udp_cat021_and_cat048_interleaved(shared_data, request):
     finally:
         stop_all([bridge])
         probe.close()
+
+
+def test_file_replay_with_cat021(shared_data, tmp_path, request):
+    """A raw recording of CAT048 and CAT021 replayed at once: every report of the file published."""
+    from radar_bias_msgs.msg import ReferencePlotArray
+    from radar_bias_ros.nodes.common import PLOT_QOS
+    from test_asterix_bridge import asterix
+
+    rng = np.random.default_rng(1)
+    good, n_good, _, rejected = cat021_datagrams(rng, shared_data)
+    blocks48 = ax.split_blocks(Path(asterix.get_sample_file("cat048.raw")).read_bytes())
+    path = tmp_path / "mixed.ast"
+    path.write_bytes(b"".join(blocks48[:5] + good + rejected + blocks48[5:]))
+    probe = Probe(f"/{request.node.name}")
+    references: list = []
+    probe.node.create_subscription(ReferencePlotArray, "adsb/plots", lambda m: references.extend(m.plots), PLOT_QOS)
+    bridge = NodeProcess("asterix_bridge", [CONFIG], remaps={"__ns": probe.node.get_namespace()}, params={
+        "source": "file", "file_path": str(path), "date": "2016-05-05", "replay_rate": 0.0,
+        "diagnostics_period": 0.2, "wait_for_subscribers": 1, "reference_ids": ["ADSB"],
+        "reference_topics": ["adsb/plots"]})
+    try:
+        wait_for(lambda: len(references) >= n_good and probe.value("asterix_bridge: feed", "cat021_records", 0)
+                 >= n_good + 2, 30.0, probe.spin, "replayed references", [bridge])
+        status = probe.status["asterix_bridge: feed"]
+        assert len(references) == n_good == int(status["references"])
+        assert int(status["skipped.cat021.no_accuracy"]) == 2 and bridge.alive()
+    finally:
+        stop_all([bridge])
+        probe.close()
