@@ -233,6 +233,22 @@ def normal_from_rows(h: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return ht @ h, (ht @ y[..., None])[..., 0], np.sum(y * y, axis=-1)
 
 
+def reference_rows(time: np.ndarray, position: np.ndarray, sigma, t0, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened rows of unbiased reference reports (e.g. ADS-B): (x − x0 − v0 (t − t0))/σ per axis.
+
+    time (N,) [s], position (N, 2) [m] in plane Π, sigma [m] scalar or (N,), t0 [s], size P of the
+    bias unknowns (their columns stay zero: a reference has no radar bias). Returns h (N, 2, 4+P),
+    y (N, 2); add them with normal_from_rows to a segment's plots of the same t0 and model.
+    """
+    time, position = np.asarray(time, dtype=float), np.asarray(position, dtype=float)
+    w = np.broadcast_to(1.0 / np.asarray(sigma, dtype=float), time.shape)
+    h = np.zeros(time.shape + (2, MOTION + size))
+    for axis in (0, 1):
+        h[..., axis, axis] = w
+        h[..., axis, 2 + axis] = (time - t0) * w
+    return h, position * w[..., None]
+
+
 def _bias_rows(model: BiasModel, radar, rng, e1, e2, wr, wa, sf, velocity, track_range) -> np.ndarray:
     """The bias columns (..., N, 2, P) of the whitened range and azimuth rows (module docstring)."""
     m = model.radar_count
@@ -429,6 +445,7 @@ class NormalEquations:
     t0: float = 0.0
     reference_bias: np.ndarray | None = None
     kinds: tuple = PAPER
+    referenced: bool = False  # holds rows of an unbiased reference (reference_rows): τ's mean is seen
 
     def __post_init__(self) -> None:
         m = len(self.plot_count)
@@ -464,7 +481,7 @@ class NormalEquations:
         return NormalEquations(self.information + other.information, self.vector + other.vector,
                                self.weighted_sq + other.weighted_sq, self.plot_count + other.plot_count,
                                min(self.t_min, other.t_min), max(self.t_max, other.t_max), self.t0,
-                               self.reference_bias, self.kinds)
+                               self.reference_bias, self.kinds, self.referenced or other.referenced)
 
     def __radd__(self, other):
         return self if isinstance(other, int) and other == 0 else NotImplemented  # sum([...])
@@ -517,17 +534,20 @@ class NormalEquations:
             raise ValueError("eliminate: reference_bias differs from the one the plots were de-rotated by")
         return eliminate_batch(self.information[None], self.vector[None], np.array([self.weighted_sq]),
                                self.plot_count[None], np.array([self.t_min]), np.array([self.t_max]),
-                               self.reference_bias[None], self.model)[0]
+                               self.reference_bias[None], self.model, np.array([self.referenced]))[0]
 
 
 def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray,
                     plot_count: np.ndarray, t_min: np.ndarray, t_max: np.ndarray,
-                    reference_bias: np.ndarray, model: BiasModel | None = None) -> list[SegmentInformation]:
+                    reference_bias: np.ndarray, model: BiasModel | None = None,
+                    referenced: np.ndarray | None = None) -> list[SegmentInformation]:
     """NormalEquations.eliminate of S segments at once (Schur complement of the motion block, eq. 5).
 
     information (S, 4+P, 4+P), vector (S, 4+P), weighted_sq (S,), plot_count (S, M), t_min,
     t_max (S,) [s], reference_bias (S, M) [rad] (λ_ref each segment's plots were de-rotated by),
-    model: the bias unknowns θ (None: λ only); all biases of the free radars are free.
+    model: the bias unknowns θ (None: λ only); all biases of the free radars are free;
+    referenced (S,) bool: the segment holds rows of an unbiased reference (reference_rows), so
+    its common time bias is observed and kept (else projected out, _without_common_time).
     Segments are grouped by their free radars (those with plots, when at least two have) and
     each group is solved as one stack of matrices:
       - chi2, dof of the segment's own fit (χ² = zᵀWz − bᵀΛ⁺b, dof = 2N − rank) on the free block;
@@ -557,7 +577,9 @@ def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np
         if fr.size:
             i_f, v_f = _schur_lambda(lam, b, MOTION + fr)
             if model.has("time_bias"):
-                i_f, v_f = _without_common_time(i_f, v_f, fr, model)
+                p_f, pv_f = _without_common_time(i_f, v_f, fr, model)
+                keep = np.zeros(len(rows), bool) if referenced is None else np.asarray(referenced, bool)[rows]
+                i_f, v_f = np.where(keep[:, None, None], i_f, p_f), np.where(keep[:, None], v_f, pv_f)
             info[np.ix_(rows, fr, fr)], vec[np.ix_(rows, fr)] = i_f, v_f
     vec = vec + (info @ model.expand(reference_bias)[..., None])[..., 0]
     return [SegmentInformation(info[i], vec[i], plot_count[i].copy(), float(t_min[i]), float(t_max[i]),
@@ -585,8 +607,10 @@ def _schur_lambda(lam: np.ndarray, b: np.ndarray, la: np.ndarray) -> tuple[np.nd
 def _without_common_time(info: np.ndarray, vec: np.ndarray, free: np.ndarray, model: BiasModel
                          ) -> tuple[np.ndarray, np.ndarray]:
     """Project the time bias common to a segment's radars out of its information (G, F, F) and
-    vector (G, F) over the free unknowns `free`: it is a shift of x0 along v0, exactly null in
-    the Schur complement, but rounding would leave noise there (and the gauge lives there)."""
+    vector (G, F) over the free unknowns `free`: it is a shift of x0 along v0, null in the
+    Schur complement but for rounding and for the slightly different v̄ each radar's τ column
+    is taken about (loo_tracks: up to 7·10⁻⁴ of its diagonal, measured), and the gauge lives
+    there. Segments holding rows of an unbiased reference are not projected (eliminate_batch)."""
     tb = model.block("time_bias")
     u = ((free >= tb.start) & (free < tb.stop)).astype(float)
     u /= np.sqrt(u.sum())
@@ -604,24 +628,28 @@ def fit_solution(information: np.ndarray, vector: np.ndarray) -> np.ndarray:
 
 
 LINEARISED = ("range_gain", "time_bias")  # kinds whose columns are taken about a fitted track
-ITERATIONS = 2  # refits of a segment about its fitted tracks (g and τ columns)
 
 
-def _group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
-    """Sums of rows of a (N, ...) by integer key (N,) in [0, count): (count, ...)."""
+def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
+    """Sums of rows of a (N, ...) by integer key (N,) in [0, count): (count, ...) (sorted
+    reduceat: np.add.at is an order of magnitude slower)."""
     out = np.zeros((count,) + a.shape[1:])
-    np.add.at(out, key, a)
+    if not len(key):
+        return out
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    out[k[starts]] = np.add.reduceat(a[order], starts, axis=0)
     return out
 
 
-def loo_tracks(network: Network, model: BiasModel, time: np.ndarray, radar: np.ndarray, t0: np.ndarray,
+def loo_tracks(network: Network, time: np.ndarray, radar: np.ndarray, t0: np.ndarray,
                segment: np.ndarray, information: np.ndarray, vector: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
     """Velocity (N, 2) [m/s] and range (N,) [m] the g and τ columns of each plot are taken about.
 
-    Plots (N,) of several segments (segment (N,) index), with their per-plot normal equations
-    information (N, D, D), vector (N, D) from the previous linearisation, and state time
-    origins t0 (N,) [s]. The track for the plots of radar k in a segment is the motion-only GLS
+    Plots (N,) of several segments (segment (N,) index), with the motion block of their per-plot
+    normal equations information (N, 4, 4), vector (N, 4), and state time origins t0 (N,) [s]. The track for the plots of radar k in a segment is the motion-only GLS
     fit of that segment's OTHER radars (leave one radar out), measured:
       - not radar k's own plots: their noise would enter radar k's columns (errors in
         variables), and with b, g and τ together a segment's bias information is so
@@ -630,19 +658,17 @@ def loo_tracks(network: Network, model: BiasModel, time: np.ndarray, radar: np.n
         undetermined (x0 off by 100 km in a noise-free segment, from the near-null directions).
     The track is then off by the other radars' uncorrected biases (< 1 km in r̄, v λ ≈ 1.5 m/s
     in v̄): g·δr̄ < 0.2 m and τ·δv̄ < 2 m, which measured noise-free moves no estimate by
-    more than 0.02 σ.
+    more than 0.02 σ. The motion block does not depend on the g and τ columns: one pass does.
     """
-    m, d = len(network), information.shape[-1]
+    m, d = len(network), MOTION
     seg_count = int(segment.max()) + 1 if segment.size else 0
     key = segment * m + radar
-    per = _group_sums(information, key, seg_count * m).reshape(seg_count, m, d, d)
-    vper = _group_sums(vector, key, seg_count * m).reshape(seg_count, m, d)
-    counts = _group_sums(np.ones(len(radar)), key, seg_count * m).reshape(seg_count, m)
+    per = group_sums(information, key, seg_count * m).reshape(seg_count, m, d, d)
+    vper = group_sums(vector, key, seg_count * m).reshape(seg_count, m, d)
+    counts = group_sums(np.ones(len(radar)), key, seg_count * m).reshape(seg_count, m)
     info = per.sum(axis=1, keepdims=True) - per  # (S, M, D, D): without radar k
     vec = vper.sum(axis=1, keepdims=True) - vper
-    mo = slice(0, MOTION)
-    sol = fit_solution(_c(info[..., mo, mo]).reshape(-1, MOTION, MOTION),
-                       _c(vec[..., mo]).reshape(-1, MOTION)).reshape(seg_count, m, MOTION)[segment, radar]
+    sol = fit_solution(info.reshape(-1, d, d), vec.reshape(-1, d)).reshape(seg_count, m, d)[segment, radar]
     v = sol[:, 2:4]
     x = sol[:, 0:2] + v * (time - t0)[:, None]
     dx = x - network.sites[radar]
@@ -654,20 +680,19 @@ def linearised_normal_equations(network: Network, model: BiasModel, time, radar,
                                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-plot normal equations (N, D, D), (N, D), (N,) of plots of several segments (segment
     (N,) index; t0 (N,) [s] and reference_bias (N, M) or (M,) [rad] per plot), with the g and τ
-    columns taken about leave-one-radar-out tracks (loo_tracks), refitted ITERATIONS times
-    from v̄ = 0 and the measured ranges. Models without g and τ are built once."""
+    columns taken about leave-one-radar-out tracks (loo_tracks)."""
     time, range_, azimuth, t0 = (np.asarray(a, dtype=float) for a in (time, range_, azimuth, t0))
     radar = np.asarray(radar, dtype=np.int64)
     ref = None if reference_bias is None else np.asarray(reference_bias, dtype=float)
-    velocity, track = np.zeros((len(time), 2)), None
-    rounds = ITERATIONS + 1 if any(model.has(k) for k in LINEARISED) else 1
-    for i in range(rounds):
-        info, vec, wsq = normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None],
-                                                azimuth[:, None], t0[:, None], ref, model,
-                                                velocity[:, None, :], None if track is None else track[:, None])
-        if i + 1 < rounds:
-            velocity, track = loo_tracks(network, model, time, radar, t0, segment, info, vec)
-    return info, vec, wsq
+    velocity, track = None, None
+    if any(model.has(k) for k in LINEARISED):
+        info, vec, _ = normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None],
+                                              azimuth[:, None], t0[:, None], ref)  # motion block: λ only
+        velocity, track = loo_tracks(network, time, radar, t0, segment, _c(info[:, :MOTION, :MOTION]),
+                                     _c(vec[:, :MOTION]))
+        velocity, track = velocity[:, None, :], track[:, None]
+    return normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None], azimuth[:, None],
+                                  t0[:, None], ref, model, velocity, track)
 
 
 def segment_information(network: Network, plots: PlotBatch, reference_bias=None,

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import chdtri
 
-from .gls import MOTION, estimable_solve
+from .gls import MOTION, estimable_solve, normal_from_rows, reference_rows
 
 REJECTION_REASONS = ("non_finite", "bad_sigma", "unknown_source", "reference_gate")
 
@@ -96,18 +96,11 @@ def validate_references(reference_ids, time, source_id, target, x, y, sigma) -> 
 def reference_equations(time, x, y, sigma, t0: float, size: int) -> tuple[np.ndarray, np.ndarray, float]:
     """Σ HᵀH/σ², Σ Hᵀz/σ², Σ |z|²/σ² of reports (N,) as (size, size), (size,), scalar, in the
     layout of a segment's unknowns (motion x0, y0 [m] at t0 [s], vx, vy [m/s] first; the
-    bias unknowns after them get nothing)."""
-    t = np.asarray(time, float) - t0
-    w = 1.0 / np.square(np.asarray(sigma, float))
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    s0, s1, s2 = w.sum(), (w * t).sum(), (w * t * t).sum()
-    info = np.zeros((size, size))
-    info[0, 0] = info[1, 1] = s0
-    info[0, 2] = info[2, 0] = info[1, 3] = info[3, 1] = s1
-    info[2, 2] = info[3, 3] = s2
-    vec = np.zeros(size)
-    vec[0:4] = [(w * x).sum(), (w * y).sum(), (w * t * x).sum(), (w * t * y).sum()]
-    return info, vec, float((w * (x * x + y * y)).sum())
+    bias unknowns after them get nothing): the rows of gls.reference_rows, summed."""
+    h, z = reference_rows(np.asarray(time, float), np.column_stack([np.asarray(x, float), np.asarray(y, float)]),
+                          np.asarray(sigma, float), t0, size - MOTION)
+    info, vec, wsq = normal_from_rows(h.reshape(-1, size), z.reshape(-1))
+    return info, vec, float(wsq)
 
 
 def gate_threshold(alpha: float) -> float:

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import chdtri
 
-from .gls import MOTION, SegmentInformation, estimable_solve, normal_equations_batch
+from .gls import MOTION, SegmentInformation, _schur_lambda, estimable_solve, normal_equations_batch
 from .model import BiasModel
 from .network import Network
 from .plots import PlotBatch
@@ -268,13 +268,10 @@ def eliminate_referenced(model: BiasModel, info: np.ndarray, vec: np.ndarray, ws
     about the absolute biases (reference_bias added back, as gls.eliminate_batch does)."""
     m = model.radar_count
     free = np.flatnonzero(np.isin(model.radar_of(), np.flatnonzero(plot_count > 0)))
-    fi = MOTION + free
-    mo = np.arange(MOTION)
     out_i, out_v = np.zeros((model.size, model.size)), np.zeros(model.size)
-    k = np.linalg.solve(info[np.ix_(mo, mo)], info[np.ix_(mo, fi)])
-    schur = info[np.ix_(fi, fi)] - info[np.ix_(fi, mo)] @ k
-    out_i[np.ix_(free, free)] = 0.5 * (schur + schur.T)
-    out_v[free] = vec[fi] - k.T @ vec[mo]
+    if free.size:
+        i_f, v_f = _schur_lambda(info[None], vec[None], MOTION + free)  # the one Schur complement
+        out_i[np.ix_(free, free)], out_v[free] = i_f[0], v_f[0]
     ref = np.zeros(m) if reference_bias is None else np.asarray(reference_bias, float)
     out_v = out_v + out_i @ model.expand(ref)
     est = estimable_solve(info, vec)
