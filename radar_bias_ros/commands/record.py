@@ -25,6 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out", type=Path, help="bag directory to create")
     p.add_argument("--topics", nargs="*", default=["radar_plots"],
                    help="RadarPlotArray topics to record [default radar_plots]; none: --topics with no name")
+    p.add_argument("--reference-topics", nargs="*", default=[],
+                   help="ReferencePlotArray topics to record (ADS-B, e.g. adsb/plots) [default none]")
     p.add_argument("--estimate-topic", default="bias_estimate",
                    help="BiasEstimate topic [default bias_estimate]; '' to skip")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many wall seconds [0: never]")
@@ -48,7 +50,7 @@ def record(args: argparse.Namespace, node, executor, writer, stop: _StopFlag | N
     """Subscribe, spin and write until a stop condition; returns messages per topic."""
     from ..io import cdr
     from ..nodes.common import LATCHED_QOS, PLOT_QOS
-    from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
+    from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray, ReferencePlotArray
 
     counts: dict[str, int] = {}
 
@@ -67,6 +69,8 @@ def record(args: argparse.Namespace, node, executor, writer, stop: _StopFlag | N
         subs.append(subscribe(BiasEstimate, args.estimate_topic, cdr.BIAS_ESTIMATE, LATCHED_QOS))
     for t in args.topics or []:
         subs.append(subscribe(RadarPlotArray, t, cdr.PLOT_ARRAY, PLOT_QOS))
+    for t in getattr(args, "reference_topics", None) or []:
+        subs.append(subscribe(ReferencePlotArray, t, cdr.REFERENCE_ARRAY, PLOT_QOS))
     if not subs:
         raise ValueError("nothing to record (no --topics and no --estimate-topic)")
     estimate_topic = node.resolve_topic_name(args.estimate_topic) if args.estimate_topic else None

@@ -5,6 +5,8 @@ split bag as one stream) is published as CDR bytes (publisher.publish(bytes), no
 objects) on its recorded topic (after --topic-prefix and --remap OLD:=NEW), with the plot QoS
 of the live nodes (nodes.common.PLOT_QOS: reliable, keep_last 1000). So bias_estimator can be
 fed from a log and sees the same messages, in the same order, as `radar-bias estimate`.
+Reference reports (ReferencePlotArray / ReferencePlot channels: ADS-B) go out too, on their own
+topics, in log order among the plots.
 
 Pacing: message i goes out at wall time  t_0 + (log_i − log_0) / rate  (--rate, default 1), or
 at once with --fast; in both cases never faster than --max-plot-rate plots per wall second
@@ -35,6 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--topic-prefix", default="", help="prepended to every recorded topic (e.g. /replay)")
     p.add_argument("--remap", action="append", default=[], metavar="OLD:=NEW",
                    help="publish recorded topic OLD on NEW (repeatable; applied before --topic-prefix)")
+    p.add_argument("--no-references", action="store_true",
+                   help="leave the log's reference channels (ReferencePlotArray: ADS-B) out")
     p.add_argument("--wait-subscribers", type=int, default=1,
                    help="subscribers each topic needs before publishing starts [default 1; 0: none]")
     p.add_argument("--wait-timeout", type=float, default=10.0, help="longest wait for them [s, default 10]")
@@ -106,7 +110,7 @@ def replay(args: argparse.Namespace, node) -> dict:
     from ..io.bag import BagWarning, open_bag
     from ..io.progress import Progress
     from ..nodes.common import PLOT_QOS
-    from radar_bias_msgs.msg import RadarPlot, RadarPlotArray
+    from radar_bias_msgs.msg import RadarPlot, RadarPlotArray, ReferencePlotArray
     from rclpy.duration import Duration
 
     reader = open_bag(args.bag)
@@ -114,11 +118,17 @@ def replay(args: argparse.Namespace, node) -> dict:
     kinds = {c.topic: c.type_name for c in reader.channels() if c.type_name in (cdr.PLOT_ARRAY, cdr.PLOT)}
     publishers = {t: node.create_publisher(RadarPlotArray if k == cdr.PLOT_ARRAY else RadarPlot, name(t), PLOT_QOS)
                   for t, k in kinds.items()}
+    ref_topics = [] if getattr(args, "no_references", False) else \
+        sorted({c.topic for c in reader.channels() if c.type_name in (cdr.REFERENCE_ARRAY, cdr.REFERENCE)})
+    ref_publishers = {t: node.create_publisher(ReferencePlotArray, name(t), PLOT_QOS) for t in ref_topics}
+    references = reader.reference_messages()
+    pending = next(references, None) if ref_publishers else None
     if args.wait_subscribers > 0:
-        _wait_subscribers({name(t): p for t, p in publishers.items()}, args.wait_subscribers, args.wait_timeout)
+        _wait_subscribers({name(t): p for t, p in {**publishers, **ref_publishers}.items()}, args.wait_subscribers,
+                          args.wait_timeout)
     pacer = Pacer(math.inf if args.fast else args.rate, args.max_plot_rate)
     meter = Progress("plots sent") if not args.quiet else None
-    messages = plots = 0
+    messages = plots = reference_messages = 0
     first_log = last_log = None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BagWarning)
@@ -128,6 +138,11 @@ def replay(args: argparse.Namespace, node) -> dict:
                 kind = RadarPlotArray if len(m.plots) != 1 or kinds.get(m.topic) != cdr.PLOT else RadarPlot
                 pub = publishers[m.topic] = node.create_publisher(kind, name(m.topic), PLOT_QOS)
                 kinds.setdefault(m.topic, cdr.PLOT_ARRAY)
+            while pending is not None and pending[1] <= m.log_time_ns:  # reports due before this message
+                pacer.wait(pending[1], plots)
+                ref_publishers[pending[0]].publish(cdr.encode_reference_columns(pending[2]))
+                reference_messages += 1
+                pending = next(references, None)
             pacer.wait(m.log_time_ns, plots)
             if kinds[m.topic] == cdr.PLOT:
                 c = m.plots
@@ -142,16 +157,22 @@ def replay(args: argparse.Namespace, node) -> dict:
             last_log = m.log_time_ns
             if meter:
                 meter.update(len(m.plots))
+    while pending is not None:
+        pacer.wait(pending[1], plots)
+        ref_publishers[pending[0]].publish(cdr.encode_reference_columns(pending[2]))
+        reference_messages += 1
+        pending = next(references, None)
     if meter:
         meter.close()
     elapsed = time.monotonic() - pacer.start if pacer.start is not None else 0.0
-    unacked = [name(t) for t, p in publishers.items()
+    unacked = [name(t) for t, p in {**publishers, **ref_publishers}.items()
                if args.wait_subscribers > 0 and not p.wait_for_all_acked(Duration(seconds=args.ack_timeout))]
     span = (last_log - first_log) * 1e-9 if messages else 0.0
     return {"messages": messages, "plots": plots, "elapsed_s": elapsed, "log_span_s": span,
             "plot_rate": plots / elapsed if elapsed > 0 else math.inf,
             "speed": span / elapsed if elapsed > 0 else math.inf, "warnings": list(reader.warnings),
-            "topics": sorted(name(t) for t in publishers), "unacknowledged": unacked}
+            "topics": sorted(name(t) for t in publishers), "unacknowledged": unacked,
+            "reference_messages": reference_messages}
 
 
 def run(args: argparse.Namespace) -> int:
