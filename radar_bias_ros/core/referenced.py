@@ -19,7 +19,8 @@ radar plots inside a leg join it (this works for a single radar too):
    leg's accepted reports add theirs (core.reference.reference_equations), no bias columns.
    The motion is then determined by the references alone, so every radar seen is free —
    a lone radar included, and the time bias common to the segment's radars too (absolute τ).
-   The motion is eliminated (Schur complement) into SegmentInformation over θ.
+   The motion is eliminated (Schur complement) into SegmentInformation over θ. Gross plots are
+   gated first, and the plots are de-rotated about the segment's own λ̂ (referenced_segment).
 3. consistency (inconsistent_targets): a reference source steadily wrong for one aircraft
    (a wrong antenna offset: 500 m) shifts its legs' plots in a way their own biases absorb, so
    no per-report gate can see it. Across aircraft it shows: each aircraft's summed information
@@ -34,7 +35,6 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import chdtri
 
 from .gls import MOTION, SegmentInformation, _schur_lambda, estimable_solve, normal_equations_batch
 from .model import BiasModel
@@ -45,8 +45,9 @@ from .reference import ReferenceBatch, gate_threshold, reference_equations
 
 @dataclass
 class ReferenceLegSettings:
-    """gate: false-alarm probability of the per-report χ²₂ gate; lookahead: reports that must pass
-    after a failing one for it to be a gross error; trim [s] dropped before a manoeuvre;
+    """gate: false-alarm probability of the per-report χ²₂ gate; lookahead: reports after a
+    failing one, all but one of which must pass for it to be a gross error; trim [s] dropped
+    before a manoeuvre;
     max_gap, max_duration, min_duration [s]; min_reports per leg; consistency: false-alarm
     probability of the per-aircraft consistency test."""
 
@@ -382,11 +383,6 @@ def _chi2_sf(d2: float, dof: int) -> float:
     from scipy.special import chdtrc
 
     return float(chdtrc(max(dof, 1), d2))
-
-
-def threshold(alpha: float, dof: int) -> float:
-    """χ²_dof quantile at 1 − α."""
-    return float(chdtri(max(dof, 1), alpha))
 
 
 def referenced_segments(network: Network, model: BiasModel, plots: PlotBatch, refs: ReferenceBatch,
