@@ -9,8 +9,7 @@ import pytest
 
 from radar_bias_ros.core.gls import MOTION, estimable_solve, normal_equations
 from radar_bias_ros.core.network import Network, Radar
-from radar_bias_ros.core.reference import (ReferenceBatch, ReferenceBuffer, SourceHealth, reference_equations,
-                                           reference_gate, validate_references)
+from radar_bias_ros.core.reference import SourceHealth, reference_equations, validate_references
 from radar_bias_ros.core.reference_sim import AdsbSettings, AdsbSimulator
 from radar_bias_ros.core.simulator import STRAIGHT, Scenario, Simulator
 
@@ -103,37 +102,13 @@ def test_lone_radar_leg_agrees_with_stacked_whitened_least_squares():
     assert mine[4] == pytest.approx(theirs[4], abs=2e-5)
 
 
-def test_gate_rejects_gross_errors_and_keeps_good_reports():
-    rng = np.random.default_rng(5)
-    n = 200
-    t = np.arange(n, dtype=float)
-    sigma = np.full(n, 30.0)
-    x = 2e4 + 220 * t + rng.normal(size=n) * 30
-    y = 1e4 - 40 * t + rng.normal(size=n) * 30
-    bad = np.array([17, 101, 150])
-    x[bad] += 2000.0
-    y[bad[1]] -= 1500.0
-    empty = np.zeros((MOTION + 2, MOTION + 2)), np.zeros(MOTION + 2)
-    keep, d2 = reference_gate(*empty, t, x, y, sigma, 100.0)
-    assert np.array_equal(np.flatnonzero(~keep), bad)
-    assert np.all(d2[bad] > 1000) and np.all(d2[keep] < 25)
-    keep, _ = reference_gate(*empty, t[:1], x[:1], y[:1], sigma[:1], 0.0)  # cannot be judged: kept
-    assert keep.all()
-
-
-def test_validate_buffer_and_health():
+def test_validate_and_health():
     batch, rejected = validate_references(["ADSB", "MLAT"], [1.0, 2.0, np.nan, 4.0, 5.0, 6.0],
                                           ["ADSB", "MLAT", "ADSB", "ADSB", "X", "ADSB"],
                                           ["A", "B", "A", "A", "A", "C"], [0, 1, 2, 3, 4, 5], [0, 1, 2, 3, 4, 5],
                                           [30, 30, 30, 0, 30, np.inf])
     assert list(batch.source) == [0, 1] and list(batch.target) == ["A", "B"]
     assert rejected == {"non_finite": 1, "bad_sigma": 2, "unknown_source": 1}
-    buf = ReferenceBuffer()
-    buf.add(ReferenceBatch(np.array([5.0, 1.0, 3.0, 2.0]), np.zeros(4, np.int64), np.array(["A", "A", "B", "A"]),
-                           np.zeros(4), np.zeros(4), np.ones(4)))
-    got = buf.take("A", 1.5, 6.0)
-    assert list(got.time) == [2.0, 5.0] and buf.expired == 1 and len(buf) == 1
-    assert buf.expire(10.0) == 1 and len(buf) == 0
     health = SourceHealth(["ADSB", "MLAT"], window=50, min_reports=20, max_rejected=0.2)
     health.record(np.zeros(40, np.int64), np.arange(40) % 10 != 0)   # 10 % rejected: fine
     health.record(np.ones(30, np.int64), np.arange(30) % 2 == 0)     # 50 % rejected: failing

@@ -15,11 +15,7 @@ Why it matters: with the motion pinned by an unbiased source, a radar seen alone
 own biases (its plots' rotation about the site is no longer free), and a time bias common to
 all radars of a segment is no longer a mere shift of x0 along v0.
 
-Gating (reference_gate): after the joint fit of plots and references, report j's residual
-r_j = z_j − H_j ŷ has covariance S_j = σ_j² I − H_j P_mm H_jᵀ, and d²_j = r_jᵀ S_j⁻¹ r_j is χ²₂ for
-a good report (the deletion diagnostic: the same d² as fitting without j and predicting it).
-The worst report above the gate is dropped and the fit redone, until none is above: one gross
-error cannot drag the fit far enough to hide itself or condemn good neighbours.
+Gating of the reports against their leg: core.referenced (legs found on the reports).
 
 A source whose reports keep failing (SourceHealth) is named on /diagnostics: over its last
 `window` reports, a rejected share above `max_rejected` after `min_reports`.
@@ -33,10 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import chdtri
 
-from .gls import MOTION, estimable_solve, normal_from_rows, reference_rows
-
-REJECTION_REASONS = ("non_finite", "bad_sigma", "unknown_source", "reference_gate")
-
+from .gls import MOTION, normal_from_rows, reference_rows
 
 @dataclass
 class ReferenceBatch:
@@ -108,48 +101,6 @@ def gate_threshold(alpha: float) -> float:
     return float(chdtri(2, alpha))
 
 
-def reference_gate(information: np.ndarray, vector: np.ndarray, time, x, y, sigma, t0: float,
-                   alpha: float = 1e-4, max_rounds: int = 50) -> tuple[np.ndarray, np.ndarray]:
-    """Which reports of a segment fit its leg: (accepted (N,) bool, d² (N,) at the final fit).
-
-    information, vector: the segment's plot normal equations (any unknowns after the motion);
-    reports (N,) as in reference_equations. Rejected one at a time, worst first, while the worst
-    d² exceeds the χ²₂ gate at 1 − alpha (module docstring). Reports whose fit cannot be judged
-    (motion not estimable) are accepted.
-    """
-    time, x, y, sigma = (np.asarray(a, float) for a in (time, x, y, sigma))
-    n = len(time)
-    keep = np.ones(n, bool)
-    d2 = np.zeros(n)
-    gate = gate_threshold(alpha)
-    size = information.shape[0]
-    t = time - t0
-    for _ in range(max_rounds if n else 0):
-        ri, rv, _ = reference_equations(time[keep], x[keep], y[keep], sigma[keep], t0, size)
-        est = estimable_solve(information + ri, vector + rv)
-        if not np.all(est.estimable[:MOTION]):
-            return keep, np.zeros(n)
-        m = est.solution[:MOTION]
-        p = est.covariance[:MOTION, :MOTION]
-        rx = x - (m[0] + m[2] * t)
-        ry = y - (m[1] + m[3] * t)
-        # H P Hᵀ for H = [I, t I]: a 2×2 per report from the 4×4 motion covariance
-        a = p[0, 0] + 2 * t * p[0, 2] + t * t * p[2, 2]
-        b = p[1, 1] + 2 * t * p[1, 3] + t * t * p[3, 3]
-        c = p[0, 1] + t * (p[0, 3] + p[1, 2]) + t * t * p[2, 3]
-        s2 = sigma * sigma
-        # residual covariance: σ²I − HPHᵀ for reports in the fit, σ²I + HPHᵀ for those left out
-        sign = np.where(keep, -1.0, 1.0)
-        sxx, syy, sxy = s2 + sign * a, s2 + sign * b, sign * c
-        det = np.maximum(sxx * syy - sxy * sxy, 1e-300)
-        d2 = (syy * rx * rx - 2 * sxy * rx * ry + sxx * ry * ry) / det
-        worst = int(np.argmax(np.where(keep, d2, -np.inf)))
-        if not keep[worst] or d2[worst] <= gate:
-            break
-        keep[worst] = False
-    return keep, d2
-
-
 class SourceHealth:
     """Per reference source: recent outcomes (accepted / rejected) and totals, for diagnostics."""
 
@@ -177,56 +128,3 @@ class SourceHealth:
         share = self.rejected_share()
         return [rid for rid, r, s in zip(self.reference_ids, self._recent, share)
                 if len(r) >= self.min_reports and s > self.max_rejected]
-
-
-class ReferenceBuffer:
-    """Reference reports held per aircraft until the segment that spans them closes.
-
-    add(batch) stores; take(target, t_min, t_max) removes and returns that aircraft's reports
-    in [t_min, t_max]; expire(before) drops (and counts) reports older than `before` [s].
-    """
-
-    def __init__(self) -> None:
-        self._by_target: dict[str, ReferenceBatch] = {}
-        self.expired = 0
-
-    def add(self, batch: ReferenceBatch) -> None:
-        if not len(batch):
-            return
-        order = np.argsort(batch.target, kind="stable")
-        targets, starts = np.unique(batch.target[order], return_index=True)
-        for tid, idx in zip(targets.tolist(), np.split(order, starts[1:])):
-            part = batch[idx]
-            old = self._by_target.get(tid)
-            merged = part if old is None else ReferenceBatch.concatenate([old, part])
-            self._by_target[tid] = merged[np.argsort(merged.time, kind="stable")]
-
-    def take(self, target: str, t_min: float, t_max: float) -> ReferenceBatch:
-        held = self._by_target.get(target)
-        if held is None:
-            return ReferenceBatch.empty()
-        inside = (held.time >= t_min) & (held.time <= t_max)
-        rest = held[~inside & (held.time > t_max)]
-        self.expired += int(np.count_nonzero(held.time < t_min))
-        if len(rest):
-            self._by_target[target] = rest
-        else:
-            del self._by_target[target]
-        return held[inside]
-
-    def expire(self, before: float) -> int:
-        dropped = 0
-        for tid in list(self._by_target):
-            held = self._by_target[tid]
-            old = held.time < before
-            if old.any():
-                dropped += int(old.sum())
-                if old.all():
-                    del self._by_target[tid]
-                else:
-                    self._by_target[tid] = held[~old]
-        self.expired += dropped
-        return dropped
-
-    def __len__(self) -> int:
-        return sum(len(b) for b in self._by_target.values())
