@@ -118,6 +118,10 @@ class ReferencedEstimator(OnlineEstimator):
             if not done:
                 if (stopped or final) and not legs:
                     self._consume(tid, refs, len(refs), [], finder.rejected)
+                elif not legs and finder.leg and finder.leg[0] > 0:
+                    # reports before the open leg belong to no leg (a turn): forget them now, so an
+                    # aircraft that keeps turning does not pile up reports
+                    self._consume(tid, refs, finder.leg[0], [], finder.rejected)
                 continue
             for leg in done:
                 out.append(self._segment(tid, leg, refs))
