@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from _oracle import true_leg_sigma
-from radar_bias_ros.core.estimator import EstimatorSettings, OnlineEstimator
-from radar_bias_ros.core.model import PAPER
+from radar_bias_ros.core.model import DEFAULT_ESTIMATE
+from radar_bias_ros.core.estimator import OnlineEstimator
 from radar_bias_ros.core.network import Network, Radar
 from radar_bias_ros.core.pipeline import estimate
 from radar_bias_ros.core.simulator import STRAIGHT, Scenario, scan_batches, simulate
@@ -49,9 +49,9 @@ def check_solution(solution, oracle_sigma):
 
 def test_online_estimator_against_truth(case):
     net, plots, truth, batches, off_leg = case
-    est = OnlineEstimator(net, EstimatorSettings(estimate=PAPER))  # the paper's model: a λ-only oracle
+    est = OnlineEstimator(net)
     closed = [c for b in batches for c in est.add(b)] + est.flush()
-    check_solution(est.solve(), true_leg_sigma(net, plots, truth))
+    check_solution(est.solve(), true_leg_sigma(net, plots, truth, kinds=DEFAULT_ESTIMATE))
     stats = est.segmenter.stats
     assert stats["plots"] == len(plots) and stats["accepted"] == len(closed) >= 40
     assert stats["used"] == sum(int(np.sum(c.information.plot_count)) for c in closed)
@@ -66,8 +66,8 @@ def test_online_estimator_against_truth(case):
 
 def test_pipeline_against_truth(case):
     net, plots, truth, batches, _ = case
-    solution, stats = estimate(net, batches, window_length=400.0, iterations=2, estimate=PAPER)
+    solution, stats = estimate(net, batches, window_length=400.0, iterations=2)
     # the window keeps the segments ending in the last 400 s: the oracle keeps those true legs
-    oracle = true_leg_sigma(net, plots, truth, ended_after=float(plots.time.max()) - 400.0)
+    oracle = true_leg_sigma(net, plots, truth, ended_after=float(plots.time.max()) - 400.0, kinds=DEFAULT_ESTIMATE)
     check_solution(solution, oracle)
     assert 0 < solution.segment_count < stats["accepted"] and solution.plot_count < stats["used"]

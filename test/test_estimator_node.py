@@ -78,8 +78,8 @@ def run_scenario(ros, tmp_path, *, duration, n_targets=30, turn_fraction=0.0, se
 
 def reference_sigma(duration, seed, n_targets, turn_fraction, t_from, t_to):
     """σ_k from the GLS over the true straight legs of the same plots (the yardstick, _oracle)."""
-    from radar_bias_ros.core.model import DEFAULT_ESTIMATE
-    from radar_bias_ros.core.simulator import Scenario, reference_information, simulate
+    from _oracle import true_leg_sigma
+    from radar_bias_ros.core.simulator import Scenario, simulate
     from radar_bias_ros.io.config import load_network
     from radar_bias_ros.nodes.synthetic_radars import CHUNK
 
@@ -87,8 +87,9 @@ def reference_sigma(duration, seed, n_targets, turn_fraction, t_from, t_to):
     scenario = Scenario(net, TRUE_BIAS, n_targets=n_targets, duration=duration, seed=seed,
                         turn_fraction=turn_fraction, t0=START)
     plots, truth = simulate(scenario, chunk_duration=CHUNK)
-    ref = reference_information(net, plots, truth, t_from, t_to, kinds=DEFAULT_ESTIMATE)  # the node's model
-    return np.sqrt(np.diag(ref.covariance))
+    # the node has not closed the legs still being flown at t_to: the oracle leaves them out too
+    from radar_bias_ros.core.model import DEFAULT_ESTIMATE  # the node's model
+    return true_leg_sigma(net, plots, truth, t_from, t_to, ended_by=t_to, kinds=DEFAULT_ESTIMATE)
 
 
 @pytest.mark.parametrize("turn_fraction", [0.0, 0.3])

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from _oracle import true_leg_sigma
+from radar_bias_ros.core.model import DEFAULT_ESTIMATE
 from radar_bias_ros.core.network import Network, Radar
 from radar_bias_ros.core.pipeline import estimate
 from radar_bias_ros.core.plots import PlotBatch
@@ -45,7 +46,7 @@ def check_against_truth(net, plots, truth, solution):
     sd = np.sqrt(np.diag(solution.covariance))
     assert solution.observable.all()
     assert np.all(np.abs(solution.azimuth_bias - BIAS) < 3 * sd)
-    ratio = sd / true_leg_sigma(net, plots, truth)
+    ratio = sd / true_leg_sigma(net, plots, truth, kinds=DEFAULT_ESTIMATE)  # the estimator's model
     assert np.all((ratio >= SIGMA_RATIO[0]) & (ratio <= SIGMA_RATIO[1])), ratio
     return ratio
 
@@ -201,5 +202,5 @@ def test_an_estimator_dropping_every_second_segment_fails_the_sigma_check(straig
     assert len(calls) >= 16 and solution.segment_count == (len(calls) + 1) // 2
     with pytest.raises(AssertionError):
         check_against_truth(net, plots, truth, solution)
-    ratio = np.sqrt(np.diag(solution.covariance)) / true_leg_sigma(net, plots, truth)
+    ratio = np.sqrt(np.diag(solution.covariance)) / true_leg_sigma(net, plots, truth, kinds=DEFAULT_ESTIMATE)
     assert np.all(ratio > SIGMA_RATIO[1]), ratio
