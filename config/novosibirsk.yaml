@@ -77,8 +77,9 @@
     # close (at most every min_publish_interval). Changeable at run time.
     publish_period: 1.0
     min_publish_interval: 0.05
-    # JSON file keeping the closed segments across restarts ('' = none). A corrupt file is
-    # reported and renamed *.corrupt-<time>, never trusted.
+    # JSON file keeping the closed segments across restarts ('' = none). A corrupt state file
+    # of ours is reported and renamed *.corrupt-<time>, never trusted; any other existing path
+    # (a directory, another file) stops the node and is never touched.
     state_file: ""
     # A plot stamped more than max_time_jump [s] ahead of the newest is rejected as a bogus
     # stamp (it would expire the window and make its aircraft's next plots look out of
@@ -116,6 +117,8 @@
       min_radars: 2             # radars a segment needs (one radar cannot see its own bias)
       reorder_window: 15.0      # plots wait this long [s] so batches of different radars interleave in order
       release_step: 5.0         # held plots are processed on a fixed 5 s grid (deterministic)
+      max_aircraft: 10000       # most aircraft followed at once (memory bound); beyond it the one heard
+                                # longest ago is evicted (closed.evicted on /diagnostics)
 
     # ---- synthetic_radars ----------------------------------------------------------------
     # True biases λ_k [rad] to simulate, in radar_ids order (0.3°, −0.2°, 0.25°, −0.35°).

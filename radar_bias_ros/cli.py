@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import re
 import sys
+from pathlib import Path
 
 COMMANDS = {
     "simulate": "simulate",
@@ -22,8 +25,38 @@ COMMANDS = {
 }
 
 
+# Arguments naming what a command reads, and the commands whose output is a bag directory
+# (whose old *.mcap and metadata.yaml --overwrite removes).
+INPUT_ARGS = ("bag", "config", "file")
+BAG_OUTPUTS = ("estimate", "simulate", "record", "import-asterix")
+
+
 class UserError(Exception):
     """A problem with the user's input: reported as one line, never a traceback."""
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return a.resolve() == b.resolve()
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """UserError when the output path is an input (or, for a bag directory, holds one or lies in
+    one): nothing the user gave as input is ever written over or removed."""
+    out = getattr(args, "out", None)
+    if not isinstance(out, Path):
+        return
+    for name in INPUT_ARGS:
+        inp = getattr(args, name, None)
+        if not isinstance(inp, Path):
+            continue
+        o, i = out.resolve(), inp.resolve()
+        nested = args.command in BAG_OUTPUTS and (o in i.parents or i in o.parents)
+        if _same(out, inp) or nested:
+            raise UserError(f"the output {out} {'is' if _same(out, inp) else 'overlaps'} the input {inp}; "
+                            "choose another output path")
 
 
 def _load(module: str):
@@ -48,15 +81,39 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Options whose value is a list of numbers, often negative (west or south of the origin)
+NUMBER_LIST_OPTIONS = ("--at", "--grid", "--true-bias")
+_NUMBERS = re.compile(r"^-[0-9.]")
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """`--at -5000,3000` as `--at=-5000,3000`: argparse would take -5000,3000 for an option."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] in NUMBER_LIST_OPTIONS and i + 1 < len(argv) and _NUMBERS.match(argv[i + 1]):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
     try:
+        check_outputs(args)
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         return 130
-    except (UserError, OSError, ValueError, KeyError) as exc:
+    except (UserError, OSError, ValueError, KeyError, OverflowError, RecursionError, MemoryError) as exc:
+        # the last three: a safety net for sizes nothing upstream bounded (a bug, but one line)
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"radar-bias {args.command}: error: {msg}", file=sys.stderr)
+        if isinstance(exc, (RecursionError, MemoryError)):
+            msg = f"input too large or too deeply nested ({type(exc).__name__})"
+        text = " ".join(str(msg).split())
+        print(f"radar-bias {args.command}: error: {text[:600]}", file=sys.stderr)
         return 2
 
 

@@ -53,7 +53,9 @@ def run(args: argparse.Namespace) -> int:
     from ..io import cat021 as c21
     from ..io.bag import BagWriter
     from ..io.config import load_config
+    from ..io.names import check_topic
 
+    check_topic(args.topic, "--topic")
     cfg = load_config(args.config)
     refs = _references(cfg, args)
     if not cfg.sources and refs is None:

@@ -18,10 +18,10 @@ from .model import DEFAULT_ESTIMATE, DEFAULT_TIME_BIAS_PRIOR, BiasModel, checked
 from .network import Network
 from .plots import PlotBatch
 from .segmenter import ClosedSegment, Segmenter, SegmenterConfig
-from .validation import validate_plots
+from .validation import checked_number, validate_plots
 
 SEGMENT_KEYS = tuple(f.name for f in fields(SegmenterConfig) if f.name != "reference_bias")
-PLOT_REJECTIONS = ("invalid", "duplicate", "out_of_order", "outlier")  # Segmenter counters of plots
+PLOT_REJECTIONS = ("invalid", "duplicate", "out_of_order", "outlier", "aircraft_limit")  # Segmenter counters of plots
 STATE_FORMAT = "radar_bias_ros.online_estimator"
 
 
@@ -61,12 +61,13 @@ class EstimatorSettings:
 
     @classmethod
     def from_parameters(cls, params: dict) -> "EstimatorSettings":
-        """From ROS-style parameters: window_length, derotate, segment: {epsilon, ...} (or segment.epsilon)."""
+        """From ROS-style parameters: window_length, derotate, segment: {epsilon, ...} (or segment.epsilon).
+
+        The one check of these settings, for the node and the command line alike (check_parameters):
+        ValueError naming the parameter on a wrong type, a value out of range or a typo."""
+        params = check_parameters(params)
         seg = dict(params.get("segment") or {})
         seg.update({k.split(".", 1)[1]: v for k, v in params.items() if k.startswith("segment.")})
-        unknown = sorted(set(seg) - set(SEGMENT_KEYS))
-        if unknown:
-            raise ValueError(f"unknown segment parameters {unknown} (known: {', '.join(SEGMENT_KEYS)})")
         base = cls()
         for name in ("max_time_jump", "jump_confirm", "time_bias_prior"):
             if params.get(name) is not None:
@@ -121,6 +122,40 @@ def displacement(delta: np.ndarray, model: BiasModel) -> float:
 
 REFERENCE_RANGE = 400e3  # [m] a far plot: ĝ must be good to σr there before plots are corrected by it
 REFERENCE_SPEED = 300.0  # [m/s] a fast aircraft: likewise for τ̂
+
+
+# name: (type, exclusive minimum) of the estimator's own parameters
+NUMBERS = {"window_length": (float, 0.0), "max_time_jump": (float, 0.0), "jump_confirm": (int, 0)}
+
+
+def check_parameters(params: dict) -> dict:
+    """The estimator parameters checked and typed (a copy): numbers finite, of their type (a
+    whole number for an int; 5 for 5.0 is fine) and in range, derotate a boolean, segment keys
+    known and of their SegmenterConfig type, min_duration <= max_duration."""
+    out = dict(params)
+    for name, (kind, low) in NUMBERS.items():
+        if out.get(name) is not None:
+            out[name] = checked_number(name, out[name], kind, minimum=low)
+    if out.get("derotate") is not None and not isinstance(out["derotate"], bool):
+        raise ValueError(f"parameter derotate must be true or false, got {str(out['derotate'])[:40]!r}")
+    seg = out.get("segment")
+    if seg is not None and not isinstance(seg, dict):
+        raise ValueError(f"parameter segment must be a mapping of {', '.join(SEGMENT_KEYS)}")
+    flat = {f"segment.{k}": v for k, v in (seg or {}).items()}
+    flat.update({k: v for k, v in out.items() if k.startswith("segment.")})
+    unknown = sorted(k.split(".", 1)[1] for k in flat if k.split(".", 1)[1] not in SEGMENT_KEYS)
+    if unknown:
+        raise ValueError(f"unknown segment parameters {unknown} (known: {', '.join(SEGMENT_KEYS)})")
+    kinds = {f.name: f.type for f in fields(SegmenterConfig)}
+    typed = {k.split(".", 1)[1]: checked_number(k, v, int if kinds[k.split(".", 1)[1]] in (int, "int") else float)
+             for k, v in flat.items()}
+    lo = typed.get("min_duration", SegmenterConfig.min_duration)
+    hi = typed.get("max_duration", SegmenterConfig.max_duration)
+    if lo > hi:
+        raise ValueError(f"parameter segment.min_duration ({lo:g} s) must not exceed segment.max_duration ({hi:g} s)")
+    out = {k: v for k, v in out.items() if not k.startswith("segment")}
+    out["segment"] = typed
+    return out
 
 
 def _typed(values: dict) -> dict:
@@ -276,7 +311,8 @@ class OnlineEstimator:
         return {"accepted": self.accepted - sum(seg.get(k, 0) for k in PLOT_REJECTIONS),
                 "rejected": rejected, "open_segments": self.segmenter.open_count,
                 "segments": Counter({"accepted": seg.get("accepted", 0), "too_short": seg.get("too_short", 0),
-                                     "manoeuvre": seg.get("manoeuvre", 0)})}
+                                     "manoeuvre": seg.get("manoeuvre", 0),
+                                     "evicted": seg.get("evicted", 0)})}
 
     # -- persistence ------------------------------------------------------------------------
     def snapshot(self) -> dict:
@@ -286,9 +322,18 @@ class OnlineEstimator:
                 "closed": dict(self.closed)}
 
     def restore(self, state: dict) -> None:
-        """Resume from snapshot(); ValueError (state untouched) when it does not fit this network."""
+        """Resume from snapshot(); ValueError (state untouched) when it does not fit this network
+        or holds content of the wrong shape (whatever the checksum says)."""
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise ValueError("not an estimator state")
+        try:
+            self._restore(state)
+        except ValueError:
+            raise
+        except (TypeError, KeyError, AttributeError, IndexError, OverflowError, RecursionError) as exc:
+            raise ValueError(f"estimator state malformed ({type(exc).__name__}: {str(exc)[:80]})") from None
+
+    def _restore(self, state: dict) -> None:
         window = InformationWindow.from_state(state.get("window"), self.network.radar_ids,
                                               self.settings.window_length, self.model.kinds,
                                               self.settings.time_bias_prior)
@@ -299,12 +344,19 @@ class OnlineEstimator:
         if old_ref.shape != (kinds * len(old_ids),) or not np.all(np.isfinite(old_ref)):
             raise ValueError("state reference bias malformed")
         for k, rid in enumerate(old_ids):
+            if not isinstance(rid, str) or rid not in self.network.radar_ids:
+                raise ValueError(f"state radar id {str(rid)[:40]!r} not in this network")
             ref[:, self.network.index(rid)] = old_ref.reshape(kinds, -1)[:, k]
         ref = ref.reshape(-1)
         newest = state.get("newest_time")
-        if newest is not None and not math.isfinite(float(newest)):
+        if newest is not None and (isinstance(newest, bool) or not isinstance(newest, (int, float))
+                                   or not math.isfinite(float(newest))):
             raise ValueError("state newest_time malformed")
+        closed = state.get("closed") or {}
+        if not isinstance(closed, dict) or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0
+                                                   for v in closed.values()):
+            raise ValueError("state closed counters malformed")
         self.window, self.reference = window, ref
         self.newest_time = None if newest is None else float(newest)
-        self.closed = Counter({str(k): int(v) for k, v in (state.get("closed") or {}).items()})
+        self.closed = Counter({str(k): int(v) for k, v in closed.items()})
         self._solution = None
