@@ -35,7 +35,7 @@ def test_replay_and_record_with_references(tmp_path):
     estimator = NodeProcess("bias_estimator", params_files=[CONFIG])
     recorded = tmp_path / "recorded"
     recorder = subprocess.Popen([str(RADAR_BIAS), "record", str(recorded), "--topics", "radar_plots",
-                                 "--reference-topics", "adsb/plots", "--estimate-topic", ""],
+                                 "--reference-topics", "adsb/plots"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ,
                                 start_new_session=True)
     listener = None

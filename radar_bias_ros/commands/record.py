@@ -69,7 +69,7 @@ def record(args: argparse.Namespace, node, executor, writer, stop: _StopFlag | N
         subs.append(subscribe(BiasEstimate, args.estimate_topic, cdr.BIAS_ESTIMATE, LATCHED_QOS))
     for t in args.topics or []:
         subs.append(subscribe(RadarPlotArray, t, cdr.PLOT_ARRAY, PLOT_QOS))
-    for t in getattr(args, "reference_topics", None) or []:
+    for t in args.reference_topics or []:
         subs.append(subscribe(ReferencePlotArray, t, cdr.REFERENCE_ARRAY, PLOT_QOS))
     if not subs:
         raise ValueError("nothing to record (no --topics and no --estimate-topic)")
@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io.bag import BagWriter
     from ..io.names import check_topic
 
-    for t in [*args.topics, args.estimate_topic]:
+    for t in [*args.topics, *args.reference_topics, args.estimate_topic]:
         check_topic(t, "record")
 
     if not (math.isfinite(args.duration) and args.duration >= 0):
