@@ -152,6 +152,8 @@ def build_scenario(args: argparse.Namespace):
         raise ValueError(f"{n_targets} aircraft for {args.duration:g} s is more than {MAX_AIRCRAFT_SECONDS:.0e} "
                          "aircraft-seconds: simulate less, or in pieces")
     check_topic(args.topic, "--topic")
+    if getattr(args, "adsb", None) is not None:
+        check_topic(args.adsb_topic, "--adsb-topic")
     scenario = Scenario(
         network=cfg.network, azimuth_bias=_true_bias(args, params, len(cfg.network)),
         range_bias=_true_values("--range-bias", args.range_bias, params, "true_range_bias", len(cfg.network)),
