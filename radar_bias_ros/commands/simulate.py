@@ -95,25 +95,6 @@ def _true_bias(args: argparse.Namespace, params: dict, m: int) -> np.ndarray:
     return bias
 
 
-def _true_values(option: str, text, params: dict, key: str, m: int) -> np.ndarray:
-    """(M,) true values from a comma list option or the config's `key`, else zeros."""
-    if text is not None:
-        try:
-            values = [float(v) for v in str(text).replace(" ", "").split(",") if v]
-        except ValueError:
-            raise ValueError(f"{option}: expected {m} numbers, got {text!r}") from None
-        if len(values) != m:
-            raise ValueError(f"{option}: expected {m} values (one per radar), got {len(values)}")
-        return np.asarray(values)
-    value = params.get(key)
-    if value is None:
-        return np.zeros(m)
-    arr = np.asarray(value, dtype=float).reshape(-1)
-    if arr.shape != (m,):
-        raise ValueError(f"synthetic_radars.{key}: expected {m} values, got {arr.size}")
-    return arr
-
-
 # Limits of a simulation (README "Bad input"): beyond them a run takes hours or wrecks stamps.
 MAX_START = 4e9                # [s since the epoch] (year 2096; int64 nanoseconds end in 2262)
 MAX_DURATION = 7 * 86400.0     # [s]
@@ -131,6 +112,25 @@ def _checked(what: str, value, low: float, high: float) -> float:
     if not (math.isfinite(v) and low < v <= high):
         raise ValueError(f"{what} must be in ({low:g}, {high:g}], got {v:g}")
     return v
+
+
+def _true_values(option: str, text, params: dict, key: str, m: int) -> np.ndarray:
+    """(M,) true values from a comma list option or the config's `key`, else zeros."""
+    if text is not None:
+        try:
+            values = [float(v) for v in str(text).replace(" ", "").split(",") if v]
+        except ValueError:
+            raise ValueError(f"{option}: expected {m} numbers, got {text!r}") from None
+        if len(values) != m:
+            raise ValueError(f"{option}: expected {m} values (one per radar), got {len(values)}")
+        return np.asarray(values)
+    value = params.get(key)
+    if value is None:
+        return np.zeros(m)
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (m,):
+        raise ValueError(f"synthetic_radars.{key}: expected {m} values, got {arr.size}")
+    return arr
 
 
 def _pick(cli, params: dict, key: str, default):

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from .information import BiasSolution, InformationWindow, solve_information
+from .information import BiasSolution, InformationWindow
 from .model import DEFAULT_ESTIMATE, DEFAULT_TIME_BIAS_PRIOR, BiasModel, checked_kinds
 from .network import Network
 from .plots import PlotBatch
@@ -71,11 +71,45 @@ class EstimatorSettings:
         base = cls()
         for name in ("max_time_jump", "jump_confirm", "time_bias_prior"):
             if params.get(name) is not None:
-                base = replace(base, **{name: type(getattr(base, name))(params[name])})
+                base = replace(base, **{name: params[name]})
         if params.get("estimate") is not None:
             base = replace(base, estimate=params["estimate"])
         return base.with_updates(params.get("window_length"), seg, params.get("derotate"))
 
+
+# name: (type, exclusive minimum) of the estimator's own parameters
+NUMBERS = {"window_length": (float, 0.0), "max_time_jump": (float, 0.0), "jump_confirm": (int, 0),
+           "time_bias_prior": (float, 0.0)}
+
+
+def check_parameters(params: dict) -> dict:
+    """The estimator parameters checked and typed (a copy): numbers finite, of their type (a
+    whole number for an int; 5 for 5.0 is fine) and in range, derotate a boolean, segment keys
+    known and of their SegmenterConfig type, min_duration <= max_duration."""
+    out = dict(params)
+    for name, (kind, low) in NUMBERS.items():
+        if out.get(name) is not None:
+            out[name] = checked_number(name, out[name], kind, minimum=low)
+    if out.get("derotate") is not None and not isinstance(out["derotate"], bool):
+        raise ValueError(f"parameter derotate must be true or false, got {str(out['derotate'])[:40]!r}")
+    seg = out.get("segment")
+    if seg is not None and not isinstance(seg, dict):
+        raise ValueError(f"parameter segment must be a mapping of {', '.join(SEGMENT_KEYS)}")
+    flat = {f"segment.{k}": v for k, v in (seg or {}).items()}
+    flat.update({k: v for k, v in out.items() if k.startswith("segment.")})
+    unknown = sorted(k.split(".", 1)[1] for k in flat if k.split(".", 1)[1] not in SEGMENT_KEYS)
+    if unknown:
+        raise ValueError(f"unknown segment parameters {unknown} (known: {', '.join(SEGMENT_KEYS)})")
+    kinds = {f.name: f.type for f in fields(SegmenterConfig)}
+    typed = {k.split(".", 1)[1]: checked_number(k, v, int if kinds[k.split(".", 1)[1]] in (int, "int") else float)
+             for k, v in flat.items()}
+    lo = typed.get("min_duration", SegmenterConfig.min_duration)
+    hi = typed.get("max_duration", SegmenterConfig.max_duration)
+    if lo > hi:
+        raise ValueError(f"parameter segment.min_duration ({lo:g} s) must not exceed segment.max_duration ({hi:g} s)")
+    out = {k: v for k, v in out.items() if not k.startswith("segment")}
+    out["segment"] = typed
+    return out
 
 def solution_vector(solution: BiasSolution, model: BiasModel) -> np.ndarray:
     """θ̂ (P,) of a solution in the model's order (λ̂ (M,) for the paper's); NaN where not estimable."""
@@ -122,40 +156,6 @@ def displacement(delta: np.ndarray, model: BiasModel) -> float:
 
 REFERENCE_RANGE = 400e3  # [m] a far plot: ĝ must be good to σr there before plots are corrected by it
 REFERENCE_SPEED = 300.0  # [m/s] a fast aircraft: likewise for τ̂
-
-
-# name: (type, exclusive minimum) of the estimator's own parameters
-NUMBERS = {"window_length": (float, 0.0), "max_time_jump": (float, 0.0), "jump_confirm": (int, 0)}
-
-
-def check_parameters(params: dict) -> dict:
-    """The estimator parameters checked and typed (a copy): numbers finite, of their type (a
-    whole number for an int; 5 for 5.0 is fine) and in range, derotate a boolean, segment keys
-    known and of their SegmenterConfig type, min_duration <= max_duration."""
-    out = dict(params)
-    for name, (kind, low) in NUMBERS.items():
-        if out.get(name) is not None:
-            out[name] = checked_number(name, out[name], kind, minimum=low)
-    if out.get("derotate") is not None and not isinstance(out["derotate"], bool):
-        raise ValueError(f"parameter derotate must be true or false, got {str(out['derotate'])[:40]!r}")
-    seg = out.get("segment")
-    if seg is not None and not isinstance(seg, dict):
-        raise ValueError(f"parameter segment must be a mapping of {', '.join(SEGMENT_KEYS)}")
-    flat = {f"segment.{k}": v for k, v in (seg or {}).items()}
-    flat.update({k: v for k, v in out.items() if k.startswith("segment.")})
-    unknown = sorted(k.split(".", 1)[1] for k in flat if k.split(".", 1)[1] not in SEGMENT_KEYS)
-    if unknown:
-        raise ValueError(f"unknown segment parameters {unknown} (known: {', '.join(SEGMENT_KEYS)})")
-    kinds = {f.name: f.type for f in fields(SegmenterConfig)}
-    typed = {k.split(".", 1)[1]: checked_number(k, v, int if kinds[k.split(".", 1)[1]] in (int, "int") else float)
-             for k, v in flat.items()}
-    lo = typed.get("min_duration", SegmenterConfig.min_duration)
-    hi = typed.get("max_duration", SegmenterConfig.max_duration)
-    if lo > hi:
-        raise ValueError(f"parameter segment.min_duration ({lo:g} s) must not exceed segment.max_duration ({hi:g} s)")
-    out = {k: v for k, v in out.items() if not k.startswith("segment")}
-    out["segment"] = typed
-    return out
 
 
 def _typed(values: dict) -> dict:

@@ -119,7 +119,7 @@ class BiasEstimatorNode(Node):
         self._refuse_unknown("segment.", {f"segment.{n}" for n in SEGMENT_KEYS})
         return EstimatorSettings.from_parameters({  # the check the command line makes too
             "window_length": window, "derotate": derotate, "max_time_jump": jump, "jump_confirm": confirm,
-            "estimate": tuple(kinds), "time_bias_prior": prior, **{f"segment.{n}": v for n, v in seg.items()}})
+            "estimate": list(kinds), "time_bias_prior": prior, **{f"segment.{n}": v for n, v in seg.items()}})
 
     def _plot_topics(self) -> list[str]:
         """plot_topics, each a valid topic name, none twice (a topic subscribed twice counts every
