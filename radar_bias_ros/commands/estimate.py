@@ -49,7 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress line (shown only on a terminal, > 2 s)")
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="partition the aircraft over N processes, every segment linearised about one "
-                        "fixed λ_ref (commands/estimate_jobs.py); the result is the same for any N")
+                        "fixed θ_ref (commands/estimate_jobs.py); the result is the same for any N")
 
 
 @dataclass
