@@ -45,7 +45,7 @@ from ..core.occupancy import occupancy_levels
 from ..core.network import Network
 from ..io.config import load_config, network_from_parameters, network_parameters
 from ..io.grid_cache import DEFAULT_CACHE_DIR, load_or_build_grid
-from .common import DIAGNOSTICS_QOS, LATCHED_QOS, describe, diagnostic, diagnostic_array, spin_node
+from .common import DIAGNOSTICS_QOS, LATCHED_QOS, check_overrides, describe, diagnostic, diagnostic_array, spin_node
 
 NETWORK_PREFIXES = ("origin.", "radars.")
 GRID_PARAMETERS = ("x_min", "x_max", "y_min", "y_max", "grid_margin", "resolution", "tolerance")
@@ -100,6 +100,7 @@ class AccuracyServer(Node):
             self._declare_network()
         except ParameterException as exc:  # e.g. an integer given for a double: one line, no traceback
             raise ValueError(f"accuracy_server: bad parameter: {exc}") from None
+        check_overrides(self)  # refused before the grid is built or anything is logged
         self.served = self.rejected = self.points_served = 0
         self.last_rejection = ""
         self._lock = threading.Lock()

@@ -30,7 +30,7 @@ from radar_bias_msgs.msg import RadarPlotArray
 from ..core.plots import PlotBatch
 from ..io import asterix as ax
 from ..io import cdr
-from .common import (DIAGNOSTICS_QOS, PLOT_QOS, declare_network, describe, diagnostic,
+from .common import (DIAGNOSTICS_QOS, PLOT_QOS, check_overrides, declare_network, describe, diagnostic,
                      diagnostic_array, spin_node)
 
 TICK = 0.02                 # [s] period of the socket drain / replay timer (plots wait ≤ this)
@@ -47,6 +47,7 @@ class AsterixBridge(Node):
         config = declare_network(self)
         self.network = config.network
         s = self._declare_settings()
+        check_overrides(self)  # refused before a socket or file is opened or anything is logged
         sources = dict(config.sources)
         sources.update(ax.parse_source_map(s["source_map"], self.network.radar_ids))
         if not sources:

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import math
+import os
+import re
 import sys
-from typing import Callable
+import tempfile
+from contextlib import contextmanager
+from typing import Callable, Iterator
 
 import rclpy
 import yaml
@@ -139,20 +143,69 @@ def check_command_line(node: Node, argv: list[str]) -> None:
                              + (" and not empty" if isinstance(value, (list, tuple)) else ""))
 
 
+@contextmanager
+def _stderr_held() -> Iterator[list]:
+    """Hold what is written to file descriptor 2 (rcl logs there, below Python) and write it out
+    at the end, unless the caller cleared the yielded list."""
+    sys.stderr.flush()
+    try:
+        tmp = tempfile.TemporaryFile()
+    except OSError:  # no writable temporary directory: let it through as it comes
+        yield []
+        return
+    saved = os.dup(2)
+    keep = [True]
+    os.dup2(tmp.fileno(), 2)
+    try:
+        yield keep
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+        if keep:
+            tmp.seek(0)
+            sys.stderr.buffer.write(tmp.read())
+            sys.stderr.flush()
+        tmp.close()
+
+
+def rcl_reason(text: str) -> str:
+    """rcl's error, one line, without its source locations ("..., at /project/src/x.c:12")."""
+    line = text.splitlines()[0] if text else "rcl error"
+    line = re.sub(r",? at /\S+:\d+", "", line).replace(". Error: error not set", "")
+    return line.removeprefix("failed to initialize rcl: ")[:250]
+
+
+_COMMAND_LINE: list[str] = []  # the running node's argv, kept by spin_node for check_overrides
+
+
+def check_overrides(node: Node) -> None:
+    """check_command_line on the node's own command line. Call it once every parameter is
+    declared and before the node reads a file, logs or creates anything: a refused start is
+    then exactly one line on stderr."""
+    check_command_line(node, _COMMAND_LINE)
+
+
 def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """rclpy.init, build the node, spin; quiet exit on Ctrl-C or external shutdown.
 
     A node that cannot start (invalid parameters) logs one line and exits with status 2.
     """
-    try:
-        rclpy.init(args=args)
-    except Exception as exc:  # e.g. RCLError: a missing or malformed --params-file
-        print(f"error: cannot start: {str(exc).splitlines()[0]}", file=sys.stderr)
+    _COMMAND_LINE[:] = sys.argv if args is None else args
+    refused = None
+    with _stderr_held() as held:
+        try:
+            rclpy.init(args=args)
+        except Exception as exc:  # e.g. RCLError: a missing or malformed --params-file, a bad -p or -r
+            held.clear()  # rcl's own "[ERROR] [rcl]: Failed to parse global arguments" is said below
+            refused = rcl_reason(str(exc))
+    if refused is not None:
+        print(f"error: cannot start: {refused}", file=sys.stderr)
         return 2
     node = None
     try:
         node = factory()
-        check_command_line(node, list(sys.argv if args is None else args))
+        check_overrides(node)  # again, for a node that declares parameters after its own check
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

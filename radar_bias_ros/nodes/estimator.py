@@ -21,8 +21,8 @@ from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
 from ..io import cdr
 from ..io.names import check_topic
 from ..io.state import NotAStateFile, StateFile
-from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, checked_number, declare, declare_network, describe,
-                     diagnostic, diagnostic_array, spin_node)
+from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, check_overrides, checked_number, declare,
+                     declare_network, describe, diagnostic, diagnostic_array, spin_node)
 
 SEGMENT_HELP = {
     "epsilon": "Segment closes when a radar's range changed by this fraction (paper's ε)",
@@ -56,12 +56,13 @@ class BiasEstimatorNode(Node):
         super().__init__("bias_estimator")
         self.network = declare_network(self).network
         self.settings = self._declare_settings()
+        topics = self._plot_topics()
+        check_overrides(self)  # every refusal before the state file is read or anything is logged
         self.core = OnlineEstimator(self.network, self.settings)
         self.state_file = StateFile(self.get_parameter("state_file").value)
         self._resume()
         self.publisher = self.create_publisher(BiasEstimate, "bias_estimate", LATCHED_QOS)
         self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
-        topics = self._plot_topics()
         self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._on_plots, PLOT_QOS, raw=True)
                                for t in topics]
         self._dirty = False

@@ -21,8 +21,8 @@ from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
 from ..core.plots import PlotBatch
 from ..core.simulator import Scenario, Simulator, scan_batches
 from ..io import cdr
-from .common import DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, declare, declare_network, describe, diagnostic, \
-    diagnostic_array, spin_node
+from .common import DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, check_overrides, declare, declare_network, describe, \
+    diagnostic, diagnostic_array, spin_node
 
 
 CHUNK = 30.0  # simulated seconds generated at a time (simulate(..., chunk_duration=CHUNK) gives the same plots)
@@ -57,6 +57,7 @@ class SyntheticRadars(Node):
             detection_probability=declare(self, "detection_probability", 1.0, "P_D per beam crossing"),
             gross_error_probability=declare(self, "gross_error_probability", 0.0, "Share of plots with a gross error"),
             t0=float(start) if start > 0 else float(math.floor(time.time())))
+        check_overrides(self)  # refused before anything is simulated, published or logged
         self.true_bias = scenario.azimuth_bias
         self.t0 = scenario.t0
         self.simulator = Simulator(scenario)
