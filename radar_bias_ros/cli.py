@@ -10,6 +10,7 @@ import argparse
 import importlib
 import os
 import re
+import signal
 import sys
 from pathlib import Path
 
@@ -100,11 +101,22 @@ def _join_negative_values(argv: list[str]) -> list[str]:
     return out
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that a half-written output is removed on the way out."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise _Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(_join_negative_values(list(sys.argv[1:] if argv is None else argv)))
+    old = signal.signal(signal.SIGTERM, _on_sigterm) if argv is None else None
     try:
         check_outputs(args)
         return int(args._run(args) or 0)
+    except _Terminated:
+        return 143
     except KeyboardInterrupt:
         return 130
     except (UserError, OSError, ValueError, KeyError, OverflowError, RecursionError, MemoryError) as exc:
@@ -115,6 +127,9 @@ def main(argv: list[str] | None = None) -> int:
         text = " ".join(str(msg).split())
         print(f"radar-bias {args.command}: error: {text[:600]}", file=sys.stderr)
         return 2
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
 
 
 if __name__ == "__main__":

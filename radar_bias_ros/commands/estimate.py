@@ -106,6 +106,7 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
             writer.write_estimate(ESTIMATE_TOPIC, msg.stamp_ns, msg)
             result.estimates_written += 1
 
+    done = False
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", BagWarning)  # reported once each, as one line, below
@@ -125,17 +126,33 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
             if flush and core.flush():
                 emit()
             result.estimate_s += time.perf_counter() - t0
+        if reader.stats.rejected_messages:  # counted with the plots' rejections, as the node counts them
+            core.count_rejected("undecodable_message", reader.stats.rejected_messages)
+        result.decode_s = time.perf_counter() - start - result.estimate_s
+        result.solution = core.solve()
+        result.newest_time = core.newest_time
+        result.statistics = core.statistics()
+        result.warnings = list(reader.warnings)
+        done = failure(result, bag) is None
     finally:
-        if writer is not None:
+        if writer is not None and done:
             writer.close()
-    if reader.stats.rejected_messages:  # counted with the plots' rejections, as the node counts them
-        core.count_rejected("undecodable_message", reader.stats.rejected_messages)
-    result.decode_s = time.perf_counter() - start - result.estimate_s
-    result.solution = core.solve()
-    result.newest_time = core.newest_time
-    result.statistics = core.statistics()
-    result.warnings = list(reader.warnings)
+        elif writer is not None:  # a run that fails leaves no --out bag (io.staging)
+            writer.abort()
     return result
+
+
+def failure(result: OfflineResult, bag: Path, config: Path | None = None) -> str | None:
+    """Why the run is an error though the log was read (exit 2, no --out bag), or None."""
+    undecodable = result.statistics["rejected"].get("undecodable_message", 0)
+    if undecodable and not result.plots:
+        return f"no plot in {bag}: {undecodable} plot messages could not be decoded"
+    if result.unknown_radars and not result.statistics["accepted"]:
+        # every plot belongs to radars the config does not know: surely the wrong config
+        return (f"no plot of {bag} is from a configured radar (the log has "
+                f"{', '.join(sorted(result.unknown_radars))}; {config or 'the config'} has "
+                f"{', '.join(result.solution.radar_ids)})")
+    return None
 
 
 # --------------------------------------------------------------------------- output
@@ -191,10 +208,9 @@ def run(args: argparse.Namespace) -> int:
     settings = estimator_settings(cfg.parameters, args.window)
     result = estimate_bag(args.bag, cfg.network, settings, out=args.out, overwrite=args.overwrite,
                           flush=not args.no_flush, progress=not args.quiet)
-    undecodable = result.statistics["rejected"].get("undecodable_message", 0)
-    if undecodable and not result.plots:
-        print(f"radar-bias estimate: error: no plot in {args.bag}: {undecodable} plot messages could not be "
-              "decoded", file=sys.stderr)
+    refused = failure(result, args.bag, args.config)
+    if refused is not None and not result.plots:
+        print(f"radar-bias estimate: error: {refused}", file=sys.stderr)
         return 2
     for w in result.warnings:
         print(f"radar-bias estimate: warning: {w}", file=sys.stderr)
@@ -205,12 +221,9 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(result.solution.to_json_dict()))
     else:
         print("\n".join(report_lines(result, load_ground_truth(args.bag))))
-        if args.out is not None:
+        if args.out is not None and refused is None:
             print(f"wrote {result.estimates_written} estimates to {args.out}")
-    if result.unknown_radars and not result.statistics["accepted"]:
-        # every plot belongs to radars the config does not know: surely the wrong config
-        ids = ", ".join(sorted(result.unknown_radars))
-        print(f"radar-bias estimate: error: no plot of {args.bag} is from a configured radar "
-              f"(the log has {ids}; {args.config} has {', '.join(cfg.network.radar_ids)})", file=sys.stderr)
+    if refused is not None:
+        print(f"radar-bias estimate: error: {refused}", file=sys.stderr)
         return 2
     return 0

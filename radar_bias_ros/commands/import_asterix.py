@@ -53,30 +53,25 @@ def run(args: argparse.Namespace) -> int:
     pipe = ax.AsterixToPlots(cfg.network, ax.geometry_from_config(cfg), cfg.sources, date=date,
                              default_altitude=args.default_altitude, dedupe=not args.no_dedupe)
     reading: Counter = Counter()
-    writer = None
     messages = 0
-    try:
+    # the bag appears only when complete (io.staging): a failure part-way leaves nothing
+    with BagWriter(args.out, overwrite=args.overwrite, custom_data={"source": f"asterix:{args.file.name}"}) as writer:
         wanted = (d for d in ax.read_recording(args.file, reading) if _wanted(d, args.port, reading))
         for chunk in ax.chunked(wanted, CHUNK):
             batch = pipe.process_many(chunk)
             captured = [d.capture_time for d in chunk if d.capture_time is not None]
             for _, part in ax.split_by_radar(batch):
-                if writer is None:
-                    writer = BagWriter(args.out, overwrite=args.overwrite,
-                                       custom_data={"source": f"asterix:{args.file.name}"})
                 log_time = max(captured) if captured else float(part.time.max())
                 writer.write_plot_batch(args.topic, int(round(log_time * 1e9)), part, cfg.network)
                 messages += 1
-    finally:
-        if writer is not None:
-            writer.close()
-    counts = Counter(pipe.counts)
-    counts.update(reading)
-    report = {"plots": int(counts["plots"]), "messages": messages, "cat048_records": int(counts["cat048_records"]),
-              "datagrams": int(counts["datagrams"]), "skipped": ax.skipped(counts), "out": str(args.out)}
-    if writer is None:
-        raise UserError(f"{args.file}: no plot for the configured radars "
-                        f"({report['cat048_records']} CAT048 records; skipped {report['skipped']})")
+        counts = Counter(pipe.counts)
+        counts.update(reading)
+        report = {"plots": int(counts["plots"]), "messages": messages,
+                  "cat048_records": int(counts["cat048_records"]), "datagrams": int(counts["datagrams"]),
+                  "skipped": ax.skipped(counts), "out": str(args.out)}
+        if not messages:
+            raise UserError(f"{args.file}: no plot for the configured radars "
+                            f"({report['cat048_records']} CAT048 records; skipped {report['skipped']})")
     if args.json:
         print(json.dumps(report))
     else:

@@ -87,30 +87,39 @@ def run(args: argparse.Namespace) -> int:
     from ..io.bag import BagWriter
     from ..io.names import check_topic
 
-    for t in [*args.topics, args.estimate_topic]:
+    for t in [*args.topics, *([args.estimate_topic] if args.estimate_topic else [])]:  # '' = no estimates
         check_topic(t, "record")
 
     if not (math.isfinite(args.duration) and args.duration >= 0):
         raise ValueError(f"--duration must be a non-negative number of seconds, got {args.duration}")
-    writer = BagWriter(args.out, overwrite=args.overwrite, custom_data={"source": "radar-bias record"})
     context = rclpy.Context()
     rclpy.init(args=["radar-bias"], context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        writer = BagWriter(args.out, overwrite=args.overwrite, custom_data={"source": "radar-bias record"})
+    except BaseException:
+        context.try_shutdown()
+        raise
     stop = _StopFlag()
     old = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
+    done = False
     try:
         node = Node(NODE_NAME, context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         record(args, node, executor, writer, stop)
         executor.shutdown()
+        done = True
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
         if node is not None:
             node.destroy_node()
         context.try_shutdown()
-        writer.close()
+        if done:
+            writer.close()
+        else:  # a recording that failed leaves no bag (io.staging)
+            writer.abort()
     topics = writer.metadata()["rosbag2_bagfile_information"]["topics_with_message_count"]
     summary = ", ".join(f"{t['topic_metadata']['name']} {t['message_count']}" for t in topics) or "nothing"
     print(f"recorded to {args.out}: {summary} messages", file=sys.stdout)

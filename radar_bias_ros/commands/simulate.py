@@ -139,15 +139,10 @@ def scenario_parameters(sc) -> dict:
 
 
 def _prepare_out(out: Path, overwrite: bool) -> None:
-    """Refuse an existing bag unless --overwrite; then drop its old ground truth (BagWriter
-    replaces only metadata.yaml and *.mcap, and refuses a directory with other files)."""
+    """Refuse an existing path unless --overwrite (BagWriter then replaces it only if it holds
+    nothing but a bag and its ground truth)."""
     if out.exists() and not overwrite:
         raise ValueError(f"{out}: already exists (choose another --out or give --overwrite)")
-    truth = out / GROUND_TRUTH
-    if overwrite and out.is_dir() and truth.is_file():
-        others = [p for p in out.iterdir() if p.name not in (GROUND_TRUTH, "metadata.yaml") and p.suffix != ".mcap"]
-        if not others:
-            truth.unlink()
 
 
 def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression: str = "zstd",
@@ -165,7 +160,7 @@ def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression
     plots = messages = 0
     t_first, t_last = math.inf, -math.inf
     meter = Progress("plots simulated")
-    with BagWriter(out, compression=compression, overwrite=overwrite,
+    with BagWriter(out, compression=compression, overwrite=overwrite, also_owned=(GROUND_TRUTH,),
                    custom_data={"source": "radar-bias simulate", "seed": str(scenario.seed)}) as writer:
         for batch, truth in Simulator(scenario).chunks(CHUNK, until=scenario.duration):
             _merge_legs(legs, truth)
@@ -179,16 +174,23 @@ def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression
                 meter.update(len(b))
             if len(batch):
                 t_first, t_last = min(t_first, float(batch.time.min())), max(t_last, float(batch.time.max()))
-    meter.close()
-    doc = {"format": GROUND_TRUTH_FORMAT, "version": 1, "radar_ids": list(network.radar_ids),
-           "azimuth_bias": scenario.azimuth_bias.tolist(),
-           "azimuth_bias_deg": np.degrees(scenario.azimuth_bias).tolist(),
-           "seed": scenario.seed, "scenario": scenario_parameters(scenario), "sectors_per_scan": sectors,
-           "topic": topic, "config": str(cfg.path), "plots": plots, "messages": messages,
-           "start_time": t_first if plots else None, "end_time": t_last if plots else None,
-           "legs": _legs_as_lists(legs)}
-    (out / GROUND_TRUTH).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+        meter.close()
+        doc = _ground_truth(cfg, scenario, sectors, topic, plots, messages, t_first, t_last, legs)
+        (writer.directory / GROUND_TRUTH).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     return doc
+
+
+def _ground_truth(cfg, scenario, sectors: int, topic: str, plots: int, messages: int, t_first: float,
+                  t_last: float, legs: dict) -> dict:
+    """BAG/ground_truth.json: the true biases, the scenario and every aircraft's legs."""
+    network = cfg.network
+    return {"format": GROUND_TRUTH_FORMAT, "version": 1, "radar_ids": list(network.radar_ids),
+            "azimuth_bias": scenario.azimuth_bias.tolist(),
+            "azimuth_bias_deg": np.degrees(scenario.azimuth_bias).tolist(),
+            "seed": scenario.seed, "scenario": scenario_parameters(scenario), "sectors_per_scan": sectors,
+            "topic": topic, "config": str(cfg.path), "plots": plots, "messages": messages,
+            "start_time": t_first if plots else None, "end_time": t_last if plots else None,
+            "legs": _legs_as_lists(legs)}
 
 
 def _merge_legs(legs: dict, truth) -> None:

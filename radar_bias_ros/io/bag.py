@@ -35,6 +35,7 @@ from radar_bias_ros.core.network import Network
 from radar_bias_ros.core.plots import PlotBatch
 from radar_bias_ros.io import cdr
 from radar_bias_ros.io.progress import Progress
+from radar_bias_ros.io.staging import OutputError, StagedDirectory
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PLOT_TYPES = (cdr.PLOT_ARRAY, cdr.PLOT)
@@ -116,25 +117,37 @@ class _TopicStats:
 class BagWriter:
     """Write a rosbag2 bag directory (Jazzy layout, one mcap file).
 
-    path: the bag directory (created; must not exist unless overwrite=True, and then it must
-    be a bag: only its metadata.yaml and *.mcap are replaced); compression: "zstd", "lz4" or
-    "none" (MCAP chunk compression); chunk_size: uncompressed chunk size [bytes].
+    path: the bag directory. It is built in a temporary sibling (io.staging) and appears at
+    `path` only on close(): a writer that fails or is aborted leaves nothing. `path` must not
+    exist (an empty directory is taken) unless overwrite=True, and then it must be a bag: only
+    metadata.yaml, *.mcap and the `also_owned` file names may be in it, and it is replaced as a
+    whole. compression: "zstd", "lz4" or "none" (MCAP chunk compression); chunk_size:
+    uncompressed chunk size [bytes]. Files the caller adds to the bag go into `directory`.
     """
 
     def __init__(self, path: str | Path, *, compression: str = "zstd", chunk_size: int = 1 << 20,
-                 overwrite: bool = False, custom_data: dict[str, str] | None = None) -> None:
+                 overwrite: bool = False, custom_data: dict[str, str] | None = None,
+                 also_owned: tuple[str, ...] = ()) -> None:
         from mcap.writer import CompressionType, Writer
         from mcap.writer import __version__ as mcap_version
 
         from radar_bias_ros import __version__ as version
 
         self.path = Path(path)
-        self._prepare_dir(overwrite)
-        self.file_name = f"{self.path.name}_0.mcap"
         kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         if compression not in kinds:
             raise ValueError(f"compression must be one of {', '.join(kinds)}, got {compression!r}")
-        self._stream: BinaryIO = open(self.path / self.file_name, "wb")
+        try:
+            self._stage = StagedDirectory(self.path, overwrite=overwrite, what="bag", owned=lambda name: (
+                name == "metadata.yaml" or name.endswith(".mcap") or name in also_owned))
+        except OutputError as exc:
+            raise BagError(str(exc)) from None
+        self.file_name = f"{self.path.name}_0.mcap"
+        try:
+            self._stream: BinaryIO = open(self._stage.path / self.file_name, "wb")
+        except OSError:
+            self._stage.abort()
+            raise
         self._mcap = Writer(self._stream, chunk_size=chunk_size, compression=kinds[compression])
         self._mcap.start(profile="ros2", library=f"radar_bias_ros {version}; mcap-python {mcap_version}")
         self._topics: dict[str, _TopicStats] = {}
@@ -144,20 +157,10 @@ class BagWriter:
         self.custom_data = dict(custom_data or {})
         self.closed = False
 
-    def _prepare_dir(self, overwrite: bool) -> None:
-        if self.path.exists():
-            if not self.path.is_dir():
-                raise BagError(f"{self.path}: exists and is not a bag directory")
-            contents = list(self.path.iterdir())
-            if contents and not overwrite:
-                raise BagError(f"{self.path}: already exists (choose another output or overwrite)")
-            foreign = [p.name for p in contents if p.name != "metadata.yaml" and p.suffix != ".mcap"]
-            if foreign:
-                raise BagError(f"{self.path}: not a bag directory (holds {foreign[0]}); not overwriting")
-            for p in contents:
-                p.unlink()
-        else:
-            self.path.mkdir(parents=True)
+    @property
+    def directory(self) -> Path:
+        """Where the bag's files are now: the temporary sibling until close(), then `path`."""
+        return self.path if self._stage.done else self._stage.path
 
     def add_topic(self, topic: str, type_name: str, qos: Qos | None = None) -> int:
         """Register a channel (once per topic); returns its MCAP channel id."""
@@ -233,21 +236,37 @@ class BagWriter:
             "custom_data": self.custom_data or None, "ros_distro": ROS_DISTRO}}
 
     def close(self) -> None:
-        """Finish the mcap file (summary, statistics) and write metadata.yaml."""
+        """Finish the mcap file (summary, statistics), write metadata.yaml, move the bag into place."""
         if self.closed:
             return
         self.closed = True
-        self._mcap.finish()
+        try:
+            self._mcap.finish()
+            self._stream.close()
+            text = yaml.dump(self.metadata(), Dumper=_IndentedDumper, sort_keys=False,
+                             default_flow_style=False, allow_unicode=True)
+            (self._stage.path / "metadata.yaml").write_text(text, encoding="utf-8")
+            self._stage.commit()
+        except BaseException:
+            self._stage.abort()
+            raise
+
+    def abort(self) -> None:
+        """Discard the bag: nothing appears at `path` (an existing bag there is left as it was)."""
+        if self.closed:
+            return
+        self.closed = True
         self._stream.close()
-        text = yaml.dump(self.metadata(), Dumper=_IndentedDumper, sort_keys=False,
-                         default_flow_style=False, allow_unicode=True)
-        (self.path / "metadata.yaml").write_text(text, encoding="utf-8")
+        self._stage.abort()
 
     def __enter__(self) -> "BagWriter":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
 
 
 # --------------------------------------------------------------------------- MCAP records
