@@ -69,8 +69,16 @@ def _load(module: str):
         raise
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (argparse prints the usage block first)."""
+
+    def error(self, message: str):
+        text = " ".join(message.split())
+        self.exit(2, f"{self.prog}: error: {text[:300]} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="radar-bias", description="Radar azimuth bias estimation (Bedin).")
+    parser = _Parser(prog="radar-bias", description="Radar azimuth bias estimation (Bedin).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module in COMMANDS.items():
         mod = _load(module)

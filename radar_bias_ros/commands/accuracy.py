@@ -19,6 +19,9 @@ import numpy as np
 HELP = "geometric accuracy J = tr P_λλ at points (closed form, paper eq. 8)"
 
 
+MAX_COORDINATE = 1e7  # [m]
+
+
 def parse_point(text: str) -> tuple[float, float]:
     """'X,Y' [m] → (x, y); ValueError (one line) when malformed or not finite."""
     parts = text.replace(" ", "").split(",")
@@ -28,6 +31,8 @@ def parse_point(text: str) -> tuple[float, float]:
         raise ValueError(f"--at {text!r}: expected X,Y in metres, e.g. --at 100000,-25000") from None
     if not (math.isfinite(x) and math.isfinite(y)):
         raise ValueError(f"--at {text!r}: coordinates must be finite")
+    if max(abs(x), abs(y)) > MAX_COORDINATE:  # the tangent plane means nothing that far (r² overflows)
+        raise ValueError(f"--at {text!r}: coordinates must be within ±{MAX_COORDINATE / 1e3:g} km")
     return x, y
 
 

@@ -17,6 +17,10 @@ from pathlib import Path
 HELP = "run synthetic radars, the estimator and the accuracy server live; plot the convergence"
 
 
+MAX_DURATION = 7 * 86400.0  # [s] as simulate
+MAX_TIME_SCALE = 1e4        # simulated seconds per wall second
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", required=True, type=Path, help="network parameter file")
     p.add_argument("--duration", type=float, default=1800.0, help="simulated seconds [default 1800]")
@@ -30,6 +34,12 @@ def run(args: argparse.Namespace) -> int:
     from .demo_live import DemoSession
 
     cfg = load_config(args.config)  # fail fast, with one line, on a bad file
+    if not 0 < args.duration <= MAX_DURATION:  # NaN fails too
+        raise ValueError(f"--duration must be in (0, {MAX_DURATION:g}] s, got {args.duration}")
+    if not 0 < args.time_scale <= MAX_TIME_SCALE:
+        raise ValueError(f"--time-scale must be in (0, {MAX_TIME_SCALE:g}], got {args.time_scale}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {args.seed}")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     args.out.mkdir(parents=True, exist_ok=True)
     session = DemoSession(args.config, cfg, args)

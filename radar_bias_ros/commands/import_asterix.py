@@ -46,7 +46,9 @@ def run(args: argparse.Namespace) -> int:
     if not cfg.sources:
         raise UserError(f"{args.config}: no radar has an ASTERIX source (sac, sic)")
     if not args.file.is_file():
-        raise UserError(f"{args.file}: no such file")
+        raise UserError(f"{args.file}: {'not a regular file' if args.file.exists() else 'no such file'}")
+    if args.default_altitude is not None and not -500.0 <= args.default_altitude <= 2e4:  # NaN fails too
+        raise UserError(f"--default-altitude must be in [-500, 20000] m, got {args.default_altitude}")
     date = ax.parse_date(args.date)
     if date is None and not ax.is_pcap(args.file):
         raise UserError(f"{args.file}: a raw ASTERIX file has no capture time: give --date YYYY-MM-DD")

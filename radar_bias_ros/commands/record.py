@@ -92,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.duration) and args.duration >= 0):
         raise ValueError(f"--duration must be a non-negative number of seconds, got {args.duration}")
+    if args.max_estimates < 0:
+        raise ValueError(f"--max-estimates must be >= 0 (0: no limit), got {args.max_estimates}")
     context = rclpy.Context()
     rclpy.init(args=["radar-bias"], context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:

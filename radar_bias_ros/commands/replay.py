@@ -160,6 +160,20 @@ def replay(args: argparse.Namespace, node) -> dict:
             "topics": sorted(name(t) for t in publishers), "unacknowledged": unacked}
 
 
+MAX_WAIT = 86400.0  # [s]
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Every number refused at once, before any wait (a NaN timeout would wait forever)."""
+    Pacer(math.inf if args.fast else args.rate, args.max_plot_rate)
+    if not 0 <= args.wait_subscribers <= 1000:
+        raise ValueError(f"--wait-subscribers must be in [0, 1000], got {args.wait_subscribers}")
+    for name in ("wait_timeout", "ack_timeout"):
+        value = getattr(args, name)
+        if not 0 <= value <= MAX_WAIT:  # NaN fails too
+            raise ValueError(f"--{name.replace('_', '-')} must be in [0, {MAX_WAIT:g}] s, got {value}")
+
+
 def run(args: argparse.Namespace) -> int:
     import sys
 
@@ -167,6 +181,7 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
 
+    check_arguments(args)
     context = rclpy.Context()
     rclpy.init(args=["radar-bias"], context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = None

@@ -14,6 +14,7 @@ from the parameters file (interfaces.md), e.g.
 from __future__ import annotations
 
 import errno
+import os
 import socket
 import struct
 import time
@@ -30,6 +31,7 @@ from radar_bias_msgs.msg import RadarPlotArray
 from ..core.plots import PlotBatch
 from ..io import asterix as ax
 from ..io import cdr
+from ..io.names import check_topic
 from .common import (DIAGNOSTICS_QOS, PLOT_QOS, check_overrides, declare_network, describe, diagnostic,
                      diagnostic_array, spin_node)
 
@@ -48,6 +50,7 @@ class AsterixBridge(Node):
         self.network = config.network
         s = self._declare_settings()
         check_overrides(self)  # refused before a socket or file is opened or anything is logged
+        check_topic(s["topic"], "parameter topic")
         sources = dict(config.sources)
         sources.update(ax.parse_source_map(s["source_map"], self.network.radar_ids))
         if not sources:
@@ -73,6 +76,8 @@ class AsterixBridge(Node):
         elif self.source == "file":
             if not s["file_path"]:
                 raise ValueError("source 'file' needs file_path")
+            if os.path.exists(s["file_path"]) and not os.path.isfile(s["file_path"]):  # /dev/zero, a FIFO
+                raise ValueError(f"file_path {s['file_path']}: not a regular file (a pcap or raw ASTERIX recording)")
             try:
                 self.replay = ax.read_recording(s["file_path"], self.read_counts)
                 if not s["date"] and not ax.is_pcap(s["file_path"]):

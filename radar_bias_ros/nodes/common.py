@@ -115,7 +115,10 @@ def _applied(text: str, value) -> bool:
         try:
             want = float(text)
         except ValueError:
-            return False
+            try:  # YAML spellings rcl understands: .nan, .inf
+                want = float(yaml.safe_load(text))
+            except (yaml.YAMLError, TypeError, ValueError):
+                return False
         return want == value or (math.isnan(want) and math.isnan(value))
     if isinstance(value, str):
         return value == text
@@ -212,6 +215,11 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> int
     except (ValueError, ParameterException, OSError) as exc:
         print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 2
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGTERM/SIGINT shut the context down while a callback was publishing ("publisher's
+        # context is invalid"): a requested stop, not a crash
     finally:
         if node is not None:
             close = getattr(node, "close", None)

@@ -21,6 +21,7 @@ from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
 from ..core.plots import PlotBatch
 from ..core.simulator import Scenario, Simulator, scan_batches
 from ..io import cdr
+from ..io.names import check_topic
 from .common import DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, check_overrides, declare, declare_network, describe, \
     diagnostic, diagnostic_array, spin_node
 
@@ -36,22 +37,28 @@ class SyntheticRadars(Node):
         m = len(self.network)
         bias = self.declare_parameter("true_azimuth_bias", [0.0] * m, describe(
             "True λ_k [rad], in radar_ids order", True)).value
-        start = declare(self, "start_time", 0.0, "Stamp of simulated t = 0 [s, epoch]; 0 = wall clock now")
-        self.time_scale = declare(self, "time_scale", 1.0, "Simulated seconds per wall second", minimum=0.0)
-        self.duration = declare(self, "duration", 0.0, "Simulated seconds to publish (0 = forever)")
+        # limits as radar-bias simulate's (README "Bad input"): int64 ns stamps, aircraft in memory
+        start = declare(self, "start_time", 0.0, "Stamp of simulated t = 0 [s, epoch]; 0 = wall clock now",
+                        maximum=4e9)
+        self.time_scale = declare(self, "time_scale", 1.0, "Simulated seconds per wall second", minimum=0.0,
+                                  maximum=1e4)
+        self.duration = declare(self, "duration", 0.0, "Simulated seconds to publish (0 = forever)", maximum=1e9)
+        for name, value in (("start_time", start), ("duration", self.duration)):
+            if value < 0:
+                raise ValueError(f"parameter {name} must be >= 0, got {value:g}")
         self.max_rate = declare(self, "max_plot_rate", 50000.0, "Cap on published plots per wall second: "
                                 "paces bursts so reliable DDS loses nothing", minimum=0.0)
         self.sectors = declare(self, "sectors_per_scan", 8, "RadarPlotArray messages per antenna revolution",
                                minimum=0)
         per_radar = declare(self, "per_radar_topics", False, "Publish radar k on '<topic>/<id>' instead of one topic")
-        topic = declare(self, "topic", "radar_plots", "Plot topic")
+        topic = check_topic(declare(self, "topic", "radar_plots", "Plot topic"), "parameter topic")
         self.wait_subscribers = declare(self, "wait_for_subscribers", 0,
                                         "Hold simulated time at 0 until this many subscribers match the plot topic")
         if len(bias) != m:
             raise ValueError(f"true_azimuth_bias needs {m} values (one per radar of radar_ids), got {len(bias)}")
         scenario = Scenario(
             network=self.network, azimuth_bias=np.asarray(bias, dtype=float),
-            n_targets=declare(self, "n_targets", 20, "Aircraft in the air", minimum=-1),
+            n_targets=declare(self, "n_targets", 20, "Aircraft in the air", minimum=-1, maximum=10_000),
             duration=0.0, seed=declare(self, "seed", 1, "Master seed of the scenario"),
             turn_fraction=declare(self, "turn_fraction", 0.0, "Share of flight time in turns"),
             detection_probability=declare(self, "detection_probability", 1.0, "P_D per beam crossing"),
