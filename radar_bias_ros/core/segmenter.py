@@ -28,6 +28,25 @@ aircraft's last processed plot are rejected and counted. Plots wait `reorder_win
 (behind the newest plot seen) so that batches of different radars may interleave; they are
 processed in steps of `release_step` seconds on a fixed time grid, so the same batch sequence
 always gives the same segments (and so does any batching of the same plots, when none is late).
+
+With more biases estimated than λ (model.BiasModel), the reference is the full θ_ref (b, g, τ
+beside λ, from the running estimate): a run latches it and its plots are corrected by it
+(range ρ − b − g·ρ, time t − τ, azimuth de-rotated by λ). A run's rows are built when it closes,
+so it takes the reference of that moment (the paper's model keeps the one it opened with, as
+before): a plot de-rotated by a λ_ref off by δλ has its range row short by r·δλ²/2, an
+apparent range gain of δλ²/2 (1.4·10⁻⁵ for 0.3°, a σ of g), which the first segments carried. Once the reference holds a trusted
+value of every bias (`settled`, from the estimator) the χ² tests are the paper's (λ free) on the
+corrected plots, with the paper's power against manoeuvres. Until then they fit λ, b and τ per
+segment (the τ column about a local velocity of each radar's own plots, a straight-line fit
+over ±LOCAL_SPAN antenna turns), but not g, which a segment determines so poorly that, left
+free, it absorbs heading changes; b and τ free cost power too (on turning traffic 9.8 % of
+the accepted plots were flown in turns, against 2.8 % for the paper's tests). Measured on 40 aircraft over 25 min of 4 radars with
+b, g, τ biases (λ known), accepted segments spanning two legs: g free 166 of 571; λ, b, τ
+free 73 of 539; λ free, b, τ only corrected by the reference 13 of 191, but straight legs
+were cut until the reference converged (σ 1.45× the true legs') and the legs that passed
+with an uncorrected τ biased τ̂ by 8σ (selection by the test). The paper's model on
+bias-free plots: 47 of 531. An accepted segment's information is rebuilt with the full
+model about θ_ref and about leave-one-radar-out tracks (gls.linearised_normal_equations).
 """
 
 from __future__ import annotations
@@ -38,12 +57,16 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import chdtri
 
-from .gls import MOTION, SegmentInformation, eliminate_batch, fit_chi2, normal_equations_batch
+from .geometry import unit_vectors
+from .gls import (MOTION, SegmentInformation, eliminate_batch, fit_chi2, group_sums,
+                  linearised_normal_equations, normal_equations_batch)
+from .model import BiasModel
 from .network import Network
 from .plots import PlotBatch
 
 TWO_PI = 2.0 * np.pi
 REASONS = ("gap", "duration", "range_change", "direction_change")  # run-closing reasons, by priority
+LOCAL_SPAN = 3.0  # antenna turns either side of a plot in its local velocity (τ column of the χ² tests)
 
 
 @dataclass
@@ -72,7 +95,8 @@ class SegmenterConfig:
     max_aircraft: most aircraft followed at once (memory bound): a new aircraft beyond it evicts
         the one heard longest ago (its run closes, reason "evicted"); when one step brings more
         new aircraft than that, the plots of the excess are rejected ("aircraft_limit").
-    reference_bias: (M,) λ_ref [rad] the plots are de-rotated by (None: 0); add() may update it.
+    reference_bias: (M,) λ_ref [rad] the plots are de-rotated by (None: 0), or the full θ_ref (P,)
+        of the bias model (model.BiasModel order); add() may update it.
     """
 
     epsilon: float = 0.3
@@ -113,11 +137,18 @@ class SegmenterConfig:
 
 @dataclass
 class ClosedSegment:
-    """An accepted straight segment of one aircraft: its λ information and why it closed."""
+    """An accepted straight segment of one aircraft: its bias information and why it closed.
+
+    source: with more kinds than λ, its plots as measured (time, radar, range, azimuth columns),
+    so that it can be rebuilt about another reference (Segmenter.rebuild), and reference: the
+    θ_ref (P,) it was built about; None for λ only.
+    """
 
     target_id: str
     information: SegmentInformation
     reason: str
+    source: dict | None = None
+    reference: np.ndarray | None = None
 
 
 class _Chi2Threshold:
@@ -150,9 +181,14 @@ class Segmenter:
     _RunStore. Runs that close during one release step are split together (_split_runs).
     """
 
-    def __init__(self, network: Network, config: SegmenterConfig | None = None) -> None:
+    def __init__(self, network: Network, config: SegmenterConfig | None = None,
+                 model: BiasModel | None = None) -> None:
         self.network, self.config = network, config or SegmenterConfig()
         self.m = len(network)
+        self.model = BiasModel(self.m) if model is None else model
+        self.free_model = BiasModel(self.m, tuple(k for k in self.model.kinds if k != "range_gain"))
+        self.settled = False  # the reference holds every bias: the tests fix them there (λ free only)
+        self._use_test_model(self.free_model)
         self.reference = self._checked_reference(self.config.reference_bias)
         self.stats: Counter = Counter()
         self._pending: list[PlotBatch] = []
@@ -203,12 +239,17 @@ class Segmenter:
         self._free.append(s)
 
     def _checked_reference(self, ref) -> np.ndarray | None:
+        """None, or λ_ref (M,) for the paper's model, θ_ref (P,) otherwise (λ_ref expanded)."""
         if ref is None:
             return None
         ref = np.asarray(ref, dtype=float).reshape(-1)
-        if ref.shape != (self.m,) or not np.all(np.isfinite(ref)):
-            raise ValueError(f"reference_bias must be {self.m} finite values [rad]")
-        return ref
+        if ref.shape not in ((self.m,), (self.model.size,)) or not np.all(np.isfinite(ref)):
+            raise ValueError(f"reference_bias must be {self.m} (λ) or {self.model.size} (θ) finite values")
+        return ref if ref.shape == (self.model.size,) else self.model.expand(ref)
+
+    def _use_test_model(self, model: BiasModel) -> None:
+        self.test_model = model
+        self.d = MOTION + model.size  # unknowns of the χ² tests' GLS
 
     @property
     def open_count(self) -> int:
@@ -221,10 +262,14 @@ class Segmenter:
         return int(sum(len(p) for p in self._pending))
 
     # ----------------------------------------------------------------------------- input
-    def add(self, plots: PlotBatch, reference_bias=None) -> list[ClosedSegment]:
-        """Take a batch of plots (any radars and aircraft); returns the segments it closed."""
+    def add(self, plots: PlotBatch, reference_bias=None, settled: bool | None = None) -> list[ClosedSegment]:
+        """Take a batch of plots (any radars and aircraft); returns the segments it closed.
+
+        settled: the reference holds a trustworthy value of every bias (module docstring)."""
         if reference_bias is not None:
             self.reference = self._checked_reference(reference_bias)
+        if settled is not None:
+            self.settled = bool(settled)
         plots = self._valid(plots)
         if len(plots):
             self._pending.append(plots)
@@ -422,7 +467,10 @@ class Segmenter:
     # ----------------------------------------------------------------------------- segments
     def _close(self, s: int, reason: str) -> None:
         """End slot s's run; it is split with the other runs closed in this step (_split_runs)."""
-        self._closing.append((int(self._run[s]), self._target_of[s], reason, self._run_ref.pop(s, None)))
+        ref = self._run_ref.pop(s, None)
+        if not self.model.is_paper:  # the newest reference: the rows are built only now (see module doc)
+            ref = self.reference
+        self._closing.append((int(self._run[s]), self._target_of[s], reason, ref))
         self._run[s] = -1
         self._ref_range[s] = np.nan
         self._ref_azimuth[s] = np.nan
@@ -432,15 +480,26 @@ class Segmenter:
         """Split every run closed since the last call into straight segments, all runs together."""
         if not self._closing:
             return []
+        self._use_test_model(BiasModel(self.m) if self.settled or self.model.is_paper else self.free_model)
         closing, self._closing = self._closing, []
         return _SplitBatch(self, closing, *self._store.take([c[0] for c in closing])).segments()
 
+    def rebuild(self, closed: list[ClosedSegment], reference) -> list[ClosedSegment]:
+        """The closed segments (of this segmenter, with sources) rebuilt about θ_ref (P,)."""
+        ref = self._checked_reference(reference)
+        if not closed or self.model.is_paper or ref is None:
+            return closed
+        infos = build_information(self.network, self.model, [c.source for c in closed],
+                                  np.repeat(ref[None], len(closed), axis=0))
+        return [ClosedSegment(c.target_id, info, c.reason, c.source, ref) for c, info in zip(closed, infos)]
+
     def _fits(self, sums: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """χ² (k,), dof (k,) and χ²-test outcome (k,) of k plot sets given as packed sums (k, K)."""
-        d = MOTION + self.m
+        d = self.d
         dd = d * d
         chi2, dof = fit_chi2(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d],
-                             sums[:, dd + d + 1:])
+                             sums[:, dd + d + 1:], None if self.test_model.is_paper else self.test_model,
+                             self.config.min_plots_per_radar)
         return chi2, dof, (dof <= 0) | (chi2 <= self._threshold(dof))
 
     def _window_ok(self, increment: np.ndarray, dof: np.ndarray) -> np.ndarray:
@@ -517,13 +576,21 @@ class _SplitBatch:
         self.seg, m = seg, seg.m
         lengths = np.diff(bounds)
         n, runs = int(bounds[-1]), len(closing)
-        t0 = np.repeat(cols["time"][bounds[:-1]], lengths)
         refs = [c[3] for c in closing]
-        ref = None
+        ref = None  # per plot: λ_ref (N, M), or θ_ref (N, P)
         if any(r is not None for r in refs):
-            ref = np.repeat(np.stack([np.zeros(m) if r is None else r for r in refs]), lengths, axis=0)
-        info, vec, wsq = normal_equations_batch(seg.network, cols["time"][:, None], cols["radar"][:, None],
-                                                cols["range"][:, None], cols["azimuth"][:, None], t0[:, None], ref)
+            size = m if seg.model.is_paper else seg.model.size
+            ref = np.repeat(np.stack([np.zeros(size) if r is None else r for r in refs]), lengths, axis=0)
+        self.raw = cols
+        self.cols, self.ref = _corrected(seg.model, cols, ref), ref
+        self.t0 = t0 = np.repeat(self.cols["time"][bounds[:-1]], lengths)
+        lam_ref = None if ref is None else ref[:, :m]
+        c = self.cols
+        tm = seg.test_model
+        velocity = _local_velocity(seg.network, c, bounds, lam_ref)[:, None, :] if tm.has("time_bias") else None
+        info, vec, wsq = normal_equations_batch(seg.network, c["time"][:, None], c["radar"][:, None],
+                                                c["range"][:, None], c["azimuth"][:, None], t0[:, None], lam_ref,
+                                                None if tm.is_paper else tm, velocity)
         self.parts = np.concatenate([info.reshape(n, -1), vec, wsq[:, None], np.eye(m)[cols["radar"]]], axis=1)
         self.offset = bounds[:-1]  # run r's plots (parts, buffers) start here ...
         self.base = self.offset + np.arange(runs)  # ... and its cumulative sums (with a leading 0 row) here
@@ -612,14 +679,97 @@ class _SplitBatch:
         pieces = [(sp, piece) for sp in self.splitters for piece in sp.pieces]
         if not pieces:
             return []
-        d = MOTION + self.seg.m
+        model = self.seg.model
+        ref = np.stack([sp.reference for sp, _ in pieces])
+        if not model.is_paper:
+            sources = []
+            for sp, piece in pieces:
+                a, b = piece[5], piece[0]
+                idx = int(self.offset[sp.run]) + np.flatnonzero(sp.keep[a:b]) + a
+                sources.append({k: v[idx] for k, v in self.raw.items()})
+            infos = build_information(self.seg.network, model, sources, ref)
+            return [ClosedSegment(sp.target, info, piece[1], src, sp.reference)
+                    for (sp, piece), info, src in zip(pieces, infos, sources)]
+        d = self.seg.d
         dd = d * d
         sums = np.stack([piece[2] for _, piece in pieces])
         counts = np.rint(sums[:, dd + d + 1:]).astype(np.int64)
-        ref = np.stack([sp.reference for sp, _ in pieces])
         infos = eliminate_batch(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d], counts,
                                 np.array([p[3] for _, p in pieces]), np.array([p[4] for _, p in pieces]), ref)
         return [ClosedSegment(sp.target, info, piece[1]) for (sp, piece), info in zip(pieces, infos)]
+
+
+def build_information(network: Network, model: BiasModel, sources: list[dict], reference: np.ndarray
+                      ) -> list[SegmentInformation]:
+    """SegmentInformation of straight segments given by their plots as measured (sources: dicts of
+    time, radar, range, azimuth columns) about the references θ_ref (S, P): plots corrected by
+    them (_corrected), each segment about its first plot's time, the g and τ columns about
+    leave-one-radar-out tracks (gls.linearised_normal_equations), motion eliminated in one batch."""
+    m = len(network)
+    lengths = np.array([len(src["time"]) for src in sources])
+    seg = np.repeat(np.arange(len(sources)), lengths)
+    cols = {k: np.concatenate([src[k] for src in sources]) for k in ("time", "radar", "range", "azimuth")}
+    ref = np.asarray(reference, dtype=float)[seg]
+    c = _corrected(model, cols, ref)
+    first = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    t0 = np.repeat(np.minimum.reduceat(c["time"], first), lengths)
+    info, vec, wsq = linearised_normal_equations(network, model, c["time"], c["radar"], c["range"], c["azimuth"],
+                                                 t0, ref[:, :m], seg)
+    d = info.shape[-1]
+    parts = np.concatenate([info.reshape(len(seg), -1), vec, wsq[:, None]], axis=1)
+    sums = group_sums(parts, seg, len(sources))
+    counts = np.stack([np.bincount(src["radar"], minlength=m) for src in sources])
+    t_min = np.array([float(src["time"].min()) for src in sources])
+    t_max = np.array([float(src["time"].max()) for src in sources])
+    return eliminate_batch(sums[:, :d * d].reshape(-1, d, d), sums[:, d * d:d * d + d], sums[:, d * d + d], counts,
+                           t_min, t_max, np.asarray(reference, dtype=float), model)
+
+
+def _local_velocity(network: Network, cols: dict, bounds: np.ndarray, ref: np.ndarray | None) -> np.ndarray:
+    """(N, 2) [m/s] velocity of each plot from a straight-line fit of its own radar's plots of the
+    same run within ±LOCAL_SPAN antenna turns (the τ column of the χ² tests: independent of the
+    other radars' biases, and it follows turns). Plots are placed de-rotated by the reference."""
+    n = len(cols["time"])
+    run = np.repeat(np.arange(len(bounds) - 1), np.diff(bounds))
+    radar = cols["radar"]
+    az = cols["azimuth"] - (0.0 if ref is None else np.take_along_axis(ref, radar[:, None], axis=1)[:, 0])
+    pos = network.sites[radar] + cols["range"][:, None] * unit_vectors(az)[0]
+    order = np.lexsort((cols["time"], radar, run))
+    group = (run * len(network) + radar)[order]
+    t = cols["time"][order]
+    t = t - t[np.r_[0, np.flatnonzero(np.diff(group)) + 1][np.cumsum(np.r_[True, np.diff(group) != 0]) - 1]]
+    half = LOCAL_SPAN * network.rotation_period[radar[order]]
+    key = group * (2.0 * (t.max() + half.max()) + 1.0) + t  # group-major, time-minor
+    lo = np.searchsorted(key, key - half, side="left")
+    hi = np.searchsorted(key, key + half, side="right")
+    x = pos[order]
+    cum = np.zeros((n + 1, 7))
+    np.cumsum(np.column_stack([np.ones(n), t, t * t, x, t[:, None] * x]), axis=0, out=cum[1:])
+    s = cum[hi] - cum[lo]
+    s0, st, stt = s[:, 0], s[:, 1], s[:, 2]
+    den = s0 * stt - st * st
+    ok = den > 1e-9 * np.maximum(s0 * stt, 1e-300)
+    v = np.where(ok[:, None], (s0[:, None] * s[:, 5:7] - st[:, None] * s[:, 3:5]) / np.where(ok, den, 1.0)[:, None], 0.0)
+    out = np.empty((n, 2))
+    out[order] = v
+    return out
+
+
+def _corrected(model: BiasModel, cols: dict, ref: np.ndarray | None) -> dict:
+    """Plot columns corrected by the range and time biases of θ_ref (N, P): range ρ − b − g·ρ,
+    time t − τ (the azimuth is de-rotated where the rows are built). Unchanged for λ only."""
+    if ref is None or model.is_paper or not any(model.has(k) for k in ("range_bias", "range_gain", "time_bias")):
+        return cols
+    out, radar = dict(cols), cols["radar"]
+    pick = lambda kind: np.take_along_axis(ref[:, model.block(kind)], radar[:, None], axis=1)[:, 0]  # noqa: E731
+    if model.has("range_bias"):
+        out["range"] = out["range"] - pick("range_bias")
+    if model.has("range_gain"):
+        out["range"] = out["range"] - pick("range_gain") * cols["range"]
+    out["range"] = np.where(out["range"] > 0, out["range"], cols["range"])  # a plot at the site: left as measured
+    if model.has("time_bias"):
+        out["time"] = cols["time"] - pick("time_bias")
+    return out
 
 
 class _RunSplitter:
@@ -636,7 +786,8 @@ class _RunSplitter:
     def __init__(self, batch: _SplitBatch, run: int, target: str, reason: str, ref: np.ndarray | None,
                  time: np.ndarray) -> None:
         self.seg, self.run, self.target, self.reason, self.time = batch.seg, run, target, reason, time
-        self.reference = np.zeros(batch.seg.m) if ref is None else ref
+        self.reference = np.zeros(batch.seg.m if batch.seg.model.is_paper else batch.seg.model.size) \
+            if ref is None else ref
         n = self.n = len(time)
         a, c = int(batch.offset[run]), int(batch.base[run])
         self.parts, self.cum = batch.parts[a:a + n], batch.cum[c:c + n + 1]
@@ -762,7 +913,7 @@ class _RunSplitter:
         t_min, t_max = self._span(a, b)
         stats["accepted"] += 1
         stats["used"] += int(np.rint(sums[-self.seg.m:]).sum())
-        self.pieces.append((b, reason, sums, t_min, t_max))
+        self.pieces.append((b, reason, sums, t_min, t_max, a))
 
     def _span(self, a: int, b: int) -> tuple[float, float] | None:
         """Time of the first and last kept plot of [a, b), None if none is kept."""

@@ -14,6 +14,8 @@ streaming pass) over a stream that never reads past the end of the file, so a tr
 damaged file, even one claiming a record of 2^64 bytes, still yields every message before the
 damage, followed by a BagWarning saying how many messages were read and where it broke. A
 chunk unpacks to at most MAX_CHUNK_BYTES and to no more than it declares (decompression bombs).
+Reference reports (ReferencePlotArray / ReferencePlot channels: ADS-B) are read with the mcap
+library's reader too (BagReader.reference_messages): they are few beside the plots.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from radar_bias_ros.io.staging import OutputError, StagedDirectory
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PLOT_TYPES = (cdr.PLOT_ARRAY, cdr.PLOT)
+REFERENCE_TYPES = (cdr.REFERENCE_ARRAY, cdr.REFERENCE)
 METADATA_VERSION = 9
 ROS_DISTRO = "jazzy"
 INFINITE = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE as rosbag2 stores it
@@ -211,6 +214,10 @@ class BagWriter:
         ids = np.asarray(network.radar_ids)[np.asarray(batch.radar, dtype=np.int64)]
         self.write_plots(topic, log_time_ns, batch.time, ids, batch.target, batch.range, batch.azimuth,
                          frame_id=frame_id)
+
+    def write_references(self, topic: str, log_time_ns: int, columns: cdr.ReferenceColumns) -> None:
+        """Append one ReferencePlotArray (reference reports: ADS-B, multilateration)."""
+        self.write(topic, log_time_ns, cdr.encode_reference_columns(columns), cdr.REFERENCE_ARRAY)
 
     def write_estimate(self, topic: str, log_time_ns: int, estimate: cdr.BiasEstimateMsg) -> None:
         """Append one BiasEstimate."""
@@ -561,6 +568,8 @@ class ReadStats:
     rejected_messages: int = 0
     rejected_plots: int = 0
     unknown_radars: dict[str, int] = field(default_factory=dict)
+    reference_messages: int = 0
+    rejected_reference_messages: int = 0
 
 
 def _natural_key(p: Path):
@@ -737,6 +746,40 @@ class BagReader:
         while heap:
             t, _, cid, data = heapq.heappop(heap)
             yield t, cid, data
+
+    def reference_messages(self) -> Iterator[tuple[str, int, cdr.ReferenceColumns]]:
+        """(topic, log time [ns], reports) of every ReferencePlotArray / ReferencePlot channel, in
+        log-time order per file, read like the plots (_FileScan: damage ends the file with a
+        BagWarning). A log without such channels yields nothing; undecodable messages are
+        counted in stats.rejected_reference_messages."""
+        for f in self.files:
+            scan = _FileScan(f)
+            kinds: dict[int, str | None] = {}
+            for log_time, cid, data in self._merged(scan):
+                kind = kinds.get(cid, "?")
+                if kind == "?":
+                    ch = scan.channels.get(cid)
+                    kind = ch.type_name if ch is not None and ch.type_name in REFERENCE_TYPES else None
+                    if kind is not None:
+                        _check_definition(ch, str(f))
+                    kinds[cid] = kind
+                if kind is None:
+                    continue
+                try:
+                    decode = cdr.decode_reference_array if kind == cdr.REFERENCE_ARRAY else cdr.decode_reference
+                    cols = decode(data)
+                except cdr.CdrError:
+                    self.stats.rejected_reference_messages += 1
+                    continue
+                self.stats.reference_messages += 1
+                yield scan.channels[cid].topic, log_time, cols
+            if scan.damage is not None:
+                self._warn(f"{f}: damaged or truncated at byte {scan.damage.offset} ({scan.damage.reason}); "
+                           f"reference reports after it not read")
+
+    def read_references(self) -> cdr.ReferenceColumns:
+        """Every reference report of the log as one ReferenceColumns (empty when there are none)."""
+        return cdr.ReferenceColumns.concatenate([cols for _, _, cols in self.reference_messages()])
 
     def read_columns(self, progress: bool = False) -> cdr.PlotColumns:
         """Every plot of the log as one PlotColumns (log-time order of messages)."""
