@@ -74,11 +74,11 @@ class SyntheticRadars(Node):
             detection_probability=declare(self, "detection_probability", 1.0, "P_D per beam crossing"),
             gross_error_probability=declare(self, "gross_error_probability", 0.0, "Share of plots with a gross error"),
             t0=float(start) if start > 0 else float(math.floor(time.time())))
+        self.simulator = Simulator(scenario)  # sets up the aircraft only; plots come lazily from chunks()
         self.adsb = self._declare_adsb(scenario.seed)
-        check_overrides(self)  # refused before anything is simulated, published or logged
+        check_overrides(self)  # refused before anything is published or logged
         self.true_bias = scenario.azimuth_bias
         self.t0 = scenario.t0
-        self.simulator = Simulator(scenario)
         self.chunks = self.simulator.chunks(chunk_duration=CHUNK, until=self.duration or None)
         self.pending: deque[tuple[int, PlotBatch]] = deque()
         self.pending_references: deque[tuple[float, bytes]] = deque()  # (newest time [s], CDR)
