@@ -61,16 +61,18 @@ def run(args: argparse.Namespace) -> int:
     if not cfg.sources and refs is None:
         raise UserError(f"{args.config}: no radar has an ASTERIX source (sac, sic)")
     if not args.file.is_file():
-        raise UserError(f"{args.file}: no such file")
+        raise UserError(f"{args.file}: {'not a regular file' if args.file.exists() else 'no such file'}")
+    if args.default_altitude is not None and not -500.0 <= args.default_altitude <= 2e4:  # NaN fails too
+        raise UserError(f"--default-altitude must be in [-500, 20000] m, got {args.default_altitude}")
     date = ax.parse_date(args.date)
     if date is None and not ax.is_pcap(args.file):
         raise UserError(f"{args.file}: a raw ASTERIX file has no capture time: give --date YYYY-MM-DD")
     pipe = ax.AsterixToPlots(cfg.network, ax.geometry_from_config(cfg), cfg.sources, date=date,
                              default_altitude=args.default_altitude, dedupe=not args.no_dedupe)
     reading: Counter = Counter()
-    writer = None
     messages = 0
-    try:
+    # the bag appears only when complete (io.staging): a failure part-way leaves nothing
+    with BagWriter(args.out, overwrite=args.overwrite, custom_data={"source": f"asterix:{args.file.name}"}) as writer:
         wanted = (d for d in ax.read_recording(args.file, reading) if _wanted(d, args.port, reading))
         for chunk in ax.chunked(wanted, CHUNK):
             blocks: list | None = [] if refs is not None else None
@@ -78,37 +80,29 @@ def run(args: argparse.Namespace) -> int:
             captured = [d.capture_time for d in chunk if d.capture_time is not None]
             reports = refs[0].process_blocks(blocks) if refs is not None else None
             if reports is not None and len(reports):
-                if writer is None:
-                    writer = BagWriter(args.out, overwrite=args.overwrite,
-                                       custom_data={"source": f"asterix:{args.file.name}"})
                 log_time = max(captured) if captured else float(reports.time.max())
                 writer.write_references(refs[1], int(round(log_time * 1e9)), reports)
                 messages += 1
             for _, part in ax.split_by_radar(batch):
-                if writer is None:
-                    writer = BagWriter(args.out, overwrite=args.overwrite,
-                                       custom_data={"source": f"asterix:{args.file.name}"})
                 log_time = max(captured) if captured else float(part.time.max())
                 writer.write_plot_batch(args.topic, int(round(log_time * 1e9)), part, cfg.network)
                 messages += 1
-    finally:
-        if writer is not None:
-            writer.close()
-    counts = Counter(pipe.counts)
-    counts.update(reading)
-    report = {"plots": int(counts["plots"]), "messages": messages, "cat048_records": int(counts["cat048_records"]),
-              "datagrams": int(counts["datagrams"]), "skipped": ax.skipped(counts), "out": str(args.out)}
-    if refs is not None:
-        rc = refs[0].counts
-        report.update({"references": int(rc["references"]), "cat021_records": int(rc["cat021_records"]),
-                       "skipped_cat021": c21.skipped(rc)})
-    if writer is None:
-        cat021, what = "", "no plot for the configured radars"
+        counts = Counter(pipe.counts)
+        counts.update(reading)
+        report = {"plots": int(counts["plots"]), "messages": messages,
+                  "cat048_records": int(counts["cat048_records"]), "datagrams": int(counts["datagrams"]),
+                  "skipped": ax.skipped(counts), "out": str(args.out)}
         if refs is not None:
-            cat021 = f"; {report['cat021_records']} CAT021 records, skipped {report['skipped_cat021']}"
-            what += " and no reference report"
-        raise UserError(f"{args.file}: {what} "
-                        f"({report['cat048_records']} CAT048 records; skipped {report['skipped']}{cat021})")
+            rc = refs[0].counts
+            report.update({"references": int(rc["references"]), "cat021_records": int(rc["cat021_records"]),
+                           "skipped_cat021": c21.skipped(rc)})
+        if not messages:
+            cat021, what = "", "no plot for the configured radars"
+            if refs is not None:
+                cat021 = f"; {report['cat021_records']} CAT021 records, skipped {report['skipped_cat021']}"
+                what += " and no reference report"
+            raise UserError(f"{args.file}: {what} "
+                            f"({report['cat048_records']} CAT048 records; skipped {report['skipped']}{cat021})")
     if args.json:
         print(json.dumps(report))
     else:

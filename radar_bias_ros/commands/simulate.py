@@ -181,15 +181,10 @@ def scenario_parameters(sc) -> dict:
 
 
 def _prepare_out(out: Path, overwrite: bool) -> None:
-    """Refuse an existing bag unless --overwrite; then drop its old ground truth (BagWriter
-    replaces only metadata.yaml and *.mcap, and refuses a directory with other files)."""
+    """Refuse an existing path unless --overwrite (BagWriter then replaces it only if it holds
+    nothing but a bag and its ground truth)."""
     if out.exists() and not overwrite:
         raise ValueError(f"{out}: already exists (choose another --out or give --overwrite)")
-    truth = out / GROUND_TRUTH
-    if overwrite and out.is_dir() and truth.is_file():
-        others = [p for p in out.iterdir() if p.name not in (GROUND_TRUTH, "metadata.yaml") and p.suffix != ".mcap"]
-        if not others:
-            truth.unlink()
 
 
 def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression: str = "zstd",
@@ -216,7 +211,7 @@ def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression
 
         reporter = AdsbSimulator(sim, adsb)
     reports = 0
-    with BagWriter(out, compression=compression, overwrite=overwrite,
+    with BagWriter(out, compression=compression, overwrite=overwrite, also_owned=(GROUND_TRUTH,),
                    custom_data={"source": "radar-bias simulate", "seed": str(scenario.seed)}) as writer:
         for i, (batch, truth) in enumerate(sim.chunks(CHUNK, until=scenario.duration)):
             _merge_legs(legs, truth)
@@ -233,22 +228,22 @@ def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression
                 meter.update(len(b))
             if len(batch):
                 t_first, t_last = min(t_first, float(batch.time.min())), max(t_last, float(batch.time.max()))
-    meter.close()
-    doc = {"format": GROUND_TRUTH_FORMAT, "version": 1, "radar_ids": list(network.radar_ids),
-           "azimuth_bias": scenario.azimuth_bias.tolist(),
-           "azimuth_bias_deg": np.degrees(scenario.azimuth_bias).tolist(),
-           "range_bias": scenario.range_bias.tolist(), "range_gain": scenario.range_gain.tolist(),
-           "time_bias": scenario.time_bias.tolist(),
-           "seed": scenario.seed, "scenario": scenario_parameters(scenario), "sectors_per_scan": sectors,
-           "topic": topic, "config": str(cfg.path), "plots": plots, "messages": messages,
-           "start_time": t_first if plots else None, "end_time": t_last if plots else None,
-           "legs": _legs_as_lists(legs)}
-    if reporter is not None:
-        doc["adsb"] = {"topic": adsb_topic, "reports": reports, "share": adsb.share, "rate": adsb.rate,
-                       "sigma": adsb.sigma, "gross_error_probability": adsb.gross_probability,
-                       "gross_error_magnitude": adsb.gross_magnitude, "source_id": adsb.source_id,
-                       "equipped": sorted(str(t) for t in sim.target_ids[reporter.equipped])}
-    (out / GROUND_TRUTH).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+        meter.close()
+        doc = {"format": GROUND_TRUTH_FORMAT, "version": 1, "radar_ids": list(network.radar_ids),
+               "azimuth_bias": scenario.azimuth_bias.tolist(),
+               "azimuth_bias_deg": np.degrees(scenario.azimuth_bias).tolist(),
+               "range_bias": scenario.range_bias.tolist(), "range_gain": scenario.range_gain.tolist(),
+               "time_bias": scenario.time_bias.tolist(),
+               "seed": scenario.seed, "scenario": scenario_parameters(scenario), "sectors_per_scan": sectors,
+               "topic": topic, "config": str(cfg.path), "plots": plots, "messages": messages,
+               "start_time": t_first if plots else None, "end_time": t_last if plots else None,
+               "legs": _legs_as_lists(legs)}
+        if reporter is not None:
+            doc["adsb"] = {"topic": adsb_topic, "reports": reports, "share": adsb.share, "rate": adsb.rate,
+                           "sigma": adsb.sigma, "gross_error_probability": adsb.gross_probability,
+                           "gross_error_magnitude": adsb.gross_magnitude, "source_id": adsb.source_id,
+                           "equipped": sorted(str(t) for t in sim.target_ids[reporter.equipped])}
+        (writer.directory / GROUND_TRUTH).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     return doc
 
 

@@ -25,8 +25,8 @@ from ..core.referenced_online import ReferencedEstimator
 from ..io import cdr
 from ..io.names import check_topic
 from ..io.state import NotAStateFile, StateFile
-from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, checked_number, declare, declare_network, describe,
-                     diagnostic, diagnostic_array, spin_node)
+from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, check_overrides, checked_number, declare,
+                     declare_network, describe, diagnostic, diagnostic_array, spin_node)
 
 SEGMENT_HELP = {
     "epsilon": "Segment closes when a radar's range changed by this fraction (paper's ε)",
@@ -62,19 +62,20 @@ class BiasEstimatorNode(Node):
         self.settings = self._declare_settings()
         self.reference_ids = [r for r in self.declare_parameter("reference_ids", [""], describe(
             "Reference sources (ReferencePlot.source_id, e.g. ADSB); [] = radars only", read_only=True)).value if r]
-        self.core = self._new_core()
-        self.state_file = StateFile(self.get_parameter("state_file").value)
-        self._resume()
-        self.publisher = self.create_publisher(BiasEstimate, "bias_estimate", LATCHED_QOS)
-        self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         topics = self._plot_topics()
-        self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._on_plots, PLOT_QOS, raw=True)
-                               for t in topics]
         ref_topics = [check_topic(t, "parameter reference_topics") for t in self.declare_parameter(
             "reference_topics", [""], describe("ReferencePlotArray topics to subscribe (with reference_ids)",
                                                read_only=True)).value if t]
         if ref_topics and not self.reference_ids:
             raise ValueError("reference_topics given but reference_ids is empty: name the reference sources")
+        check_overrides(self)  # every refusal before the state file is read or anything is logged
+        self.core = self._new_core()
+        self.state_file = StateFile(self.get_parameter("state_file").value)
+        self._resume()
+        self.publisher = self.create_publisher(BiasEstimate, "bias_estimate", LATCHED_QOS)
+        self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._on_plots, PLOT_QOS, raw=True)
+                               for t in topics]
         self.subscriptions_ += [self.create_subscription(ReferencePlotArray, t, self._on_references, PLOT_QOS,
                                                          raw=True) for t in ref_topics]
         self._dirty = False

@@ -25,8 +25,9 @@ from ..core.plots import PlotBatch
 from ..core.reference_sim import AdsbSettings, AdsbSimulator
 from ..core.simulator import Scenario, Simulator, scan_batches
 from ..io import cdr
-from .common import DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, declare, declare_network, describe, diagnostic, \
-    diagnostic_array, spin_node
+from ..io.names import check_topic
+from .common import DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, check_overrides, declare, declare_network, describe, \
+    diagnostic, diagnostic_array, spin_node
 
 
 CHUNK = 30.0  # simulated seconds generated at a time (simulate(..., chunk_duration=CHUNK) gives the same plots)
@@ -44,15 +45,21 @@ class SyntheticRadars(Node):
             f"True {text}, in radar_ids order", True)).value
             for name, text in (("range_bias", "range bias b_k [m]"), ("range_gain", "range gain g_k [1]"),
                                ("time_bias", "time-stamp bias τ_k [s]"))}
-        start = declare(self, "start_time", 0.0, "Stamp of simulated t = 0 [s, epoch]; 0 = wall clock now")
-        self.time_scale = declare(self, "time_scale", 1.0, "Simulated seconds per wall second", minimum=0.0)
-        self.duration = declare(self, "duration", 0.0, "Simulated seconds to publish (0 = forever)")
+        # limits as radar-bias simulate's (README "Bad input"): int64 ns stamps, aircraft in memory
+        start = declare(self, "start_time", 0.0, "Stamp of simulated t = 0 [s, epoch]; 0 = wall clock now",
+                        maximum=4e9)
+        self.time_scale = declare(self, "time_scale", 1.0, "Simulated seconds per wall second", minimum=0.0,
+                                  maximum=1e4)
+        self.duration = declare(self, "duration", 0.0, "Simulated seconds to publish (0 = forever)", maximum=1e9)
+        for name, value in (("start_time", start), ("duration", self.duration)):
+            if value < 0:
+                raise ValueError(f"parameter {name} must be >= 0, got {value:g}")
         self.max_rate = declare(self, "max_plot_rate", 50000.0, "Cap on published plots per wall second: "
                                 "paces bursts so reliable DDS loses nothing", minimum=0.0)
         self.sectors = declare(self, "sectors_per_scan", 8, "RadarPlotArray messages per antenna revolution",
                                minimum=0)
         per_radar = declare(self, "per_radar_topics", False, "Publish radar k on '<topic>/<id>' instead of one topic")
-        topic = declare(self, "topic", "radar_plots", "Plot topic")
+        topic = check_topic(declare(self, "topic", "radar_plots", "Plot topic"), "parameter topic")
         self.wait_subscribers = declare(self, "wait_for_subscribers", 0,
                                         "Hold simulated time at 0 until this many subscribers match the plot topic")
         for name, values in {"azimuth_bias": bias, **others}.items():
@@ -61,18 +68,19 @@ class SyntheticRadars(Node):
         scenario = Scenario(
             network=self.network, azimuth_bias=np.asarray(bias, dtype=float),
             **{name: np.asarray(values, dtype=float) for name, values in others.items()},
-            n_targets=declare(self, "n_targets", 20, "Aircraft in the air", minimum=-1),
+            n_targets=declare(self, "n_targets", 20, "Aircraft in the air", minimum=-1, maximum=10_000),
             duration=0.0, seed=declare(self, "seed", 1, "Master seed of the scenario"),
             turn_fraction=declare(self, "turn_fraction", 0.0, "Share of flight time in turns"),
             detection_probability=declare(self, "detection_probability", 1.0, "P_D per beam crossing"),
             gross_error_probability=declare(self, "gross_error_probability", 0.0, "Share of plots with a gross error"),
             t0=float(start) if start > 0 else float(math.floor(time.time())))
+        self.simulator = Simulator(scenario)  # sets up the aircraft only; plots come lazily from chunks()
+        self.adsb = self._declare_adsb(scenario.seed)
+        check_overrides(self)  # refused before anything is published or logged
         self.true_bias = scenario.azimuth_bias
         self.t0 = scenario.t0
-        self.simulator = Simulator(scenario)
         self.chunks = self.simulator.chunks(chunk_duration=CHUNK, until=self.duration or None)
         self.pending: deque[tuple[int, PlotBatch]] = deque()
-        self.adsb = self._declare_adsb(scenario.seed)
         self.pending_references: deque[tuple[float, bytes]] = deque()  # (newest time [s], CDR)
         self.references_published = 0
         self._chunk_start = 0.0
