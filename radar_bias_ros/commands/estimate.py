@@ -2,11 +2,12 @@
 
 BAG is a rosbag2 directory (one or several .mcap files, read in order as one stream; any
 metadata version) or a bare .mcap. Plots come from every RadarPlotArray/RadarPlot channel in
-log-time order (io.bag). The estimator is the live node's (core.estimator.OnlineEstimator,
-settings from the config's `bias_estimator` section): add_columns() once per recorded message,
-in log order, exactly as bias_estimator does per received message, then flush() at the end of
-the log (--no-flush keeps the open segments open, as a still-running node has them). So the
-result equals the live node's for the same plots.
+log-time order (io.bag). The input path is the live node's (core.merge.MergedEstimator: the
+event-time merge of the radars' streams in front of core.estimator.OnlineEstimator, settings
+from the config's `bias_estimator` section): one message at a time, in log order, the log time
+standing for the node's wall clock of arrival, then flush() at the end of the log (--no-flush
+keeps the held and open plots, as a still-running node has them). So the result equals the
+live node's for the same plots, whatever the order in which the node received the topics.
 
 --out writes the sequence of estimates into a bag: a BiasEstimate on /bias_estimate after
 every message that closed segments (and after the final flush), stamped and logged at the
@@ -87,14 +88,16 @@ def _unknown_ids(network, radar_id: np.ndarray, into: dict) -> None:
 
 
 def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overwrite: bool = False,
-                 flush: bool = True, progress: bool = True) -> OfflineResult:
-    """Run OnlineEstimator over every plot message of `bag` in log order (see module doc)."""
-    from ..core.estimator import OnlineEstimator
+                 flush: bool = True, progress: bool = True, merge=None) -> OfflineResult:
+    """Run the node's input path (core.merge.MergedEstimator: event-time merge -> OnlineEstimator)
+    over every plot message of `bag` in log order, the log time as arrival clock (see module doc)."""
+    from ..core.merge import MergedEstimator
     from ..io import cdr
     from ..io.bag import BagWarning, BagWriter, open_bag
 
     reader = open_bag(bag)
-    core = OnlineEstimator(network, settings)
+    feed = MergedEstimator(network, settings, merge)
+    core = feed.core
     writer = BagWriter(out, overwrite=overwrite, custom_data={"source": f"radar-bias estimate {bag}"}) \
         if out is not None else None
     result = OfflineResult(None, None, {})
@@ -112,8 +115,9 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
             for m in reader.plot_messages(progress=progress):
                 t0 = time.perf_counter()
                 unknown_before = core.rejected["unknown_radar"]
-                closed = core.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range,
-                                          m.plots.azimuth)
+                closed = feed.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range,
+                                          m.plots.azimuth, arrival=m.log_time_ns * 1e-9, source=m.topic,
+                                          stamp=m.plots.header_stamp_ns * 1e-9)
                 if core.rejected["unknown_radar"] != unknown_before:
                     _unknown_ids(network, m.plots.radar_id, result.unknown_radars)
                 if closed:
@@ -122,7 +126,7 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
                 result.messages += 1
                 result.plots += len(m.plots)
             t0 = time.perf_counter()
-            if flush and core.flush():
+            if flush and feed.flush():
                 emit()
             result.estimate_s += time.perf_counter() - t0
     finally:
@@ -131,7 +135,7 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
     result.decode_s = time.perf_counter() - start - result.estimate_s
     result.solution = core.solve()
     result.newest_time = core.newest_time
-    result.statistics = core.statistics()
+    result.statistics = {**core.statistics(), "held": feed.merge.held, "not_waited": feed.not_waited()}
     result.warnings = list(reader.warnings)
     return result
 
@@ -175,6 +179,8 @@ def report_lines(result: OfflineResult, truth: dict | None = None) -> list[str]:
     lines.append(f"read {result.messages} messages, {result.plots} plots; accepted {stats['accepted']}; "
                  f"segments closed: {closed}; open at the end: {stats['open_segments']}")
     lines.append(f"rejected plots: {rejected}")
+    if stats.get("held"):
+        lines.append(f"held by the merge at the end (not yet complete in event time): {stats['held']}")
     if result.unknown_radars:
         ids = ", ".join(f"{rid!r} ({n})" for rid, n in sorted(result.unknown_radars.items()))
         lines.append(f"unknown radar ids (plots rejected): {ids}")
@@ -182,13 +188,15 @@ def report_lines(result: OfflineResult, truth: dict | None = None) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core.merge import MergeSettings
     from ..io.config import load_config
     from .simulate import load_ground_truth
 
     cfg = load_config(args.config, node_name="bias_estimator")
     settings = estimator_settings(cfg.parameters, args.window)
+    merge = MergeSettings.from_parameters(cfg.parameters)
     result = estimate_bag(args.bag, cfg.network, settings, out=args.out, overwrite=args.overwrite,
-                          flush=not args.no_flush, progress=not args.quiet)
+                          flush=not args.no_flush, progress=not args.quiet, merge=merge)
     for w in result.warnings:
         print(f"radar-bias estimate: warning: {w}", file=sys.stderr)
     if result.unknown_radars and args.json:

@@ -1,16 +1,21 @@
 """`radar-bias replay BAG [--rate R | --fast]`: publish a log's plots on their topics, in order.
 
 Every plot message of BAG (io.bag: RadarPlotArray and RadarPlot channels, log-time order, a
-split bag as one stream) is published as CDR bytes (publisher.publish(bytes), no message
-objects) on its recorded topic (after --topic-prefix and --remap OLD:=NEW), with the plot QoS
-of the live nodes (nodes.common.PLOT_QOS: reliable, keep_last 1000). So bias_estimator can be
-fed from a log and sees the same messages, in the same order, as `radar-bias estimate`.
+split bag as one stream; only the recorded topics named by --topics, if given) is published as
+CDR bytes (publisher.publish(bytes), no message objects) on its recorded topic (after
+--topic-prefix and --remap OLD:=NEW), reliable and keep_all (nodes.common.PLOT_INPUT_QOS, the
+QoS bias_estimator subscribes with). So bias_estimator can be fed from a log and sees the same
+messages as `radar-bias estimate`, each topic in its recorded order.
+
+--fast is safe: a keep_all writer cannot overwrite a message its reader has not acknowledged;
+when the node falls behind, the writer's history fills and publish() waits (the middleware
+blocks, then times out; replay retries), so the log goes out as fast as the node takes it.
 
 Pacing: message i goes out at wall time  t_0 + (log_i − log_0) / rate  (--rate, default 1), or
 at once with --fast; in both cases never faster than --max-plot-rate plots per wall second
-(cumulative: plots sent before i / max rate), because unpaced bursts overflow the reliable
-queues and DDS then loses messages. Publishing starts once every topic has --wait-subscribers
-subscribers (within --wait-timeout), and ends after all messages are acknowledged.
+(cumulative: plots sent before i / max rate). Publishing starts once every topic has
+--wait-subscribers subscribers (within --wait-timeout), and ends after all messages are
+acknowledged.
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     speed.add_argument("--fast", action="store_true", help="as fast as --max-plot-rate allows")
     p.add_argument("--max-plot-rate", type=float, default=50_000.0,
                    help="cap on plots published per wall second [default 50000]")
+    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
+                   help="publish only these recorded topics [default: every plot topic]")
     p.add_argument("--topic-prefix", default="", help="prepended to every recorded topic (e.g. /replay)")
     p.add_argument("--remap", action="append", default=[], metavar="OLD:=NEW",
                    help="publish recorded topic OLD on NEW (repeatable; applied before --topic-prefix)")
@@ -100,18 +107,43 @@ def _wait_subscribers(publishers: dict, n: int, timeout: float) -> None:
         time.sleep(0.02)
 
 
+def _publish(pub, data: bytes, timeout: float = 60.0) -> None:
+    """publish(), retried while the middleware refuses it because the writer's keep_all history
+    is full of messages a slow reader has not acknowledged yet (that is the back-pressure)."""
+    from rclpy._rclpy_pybind11 import RCLError
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            pub.publish(data)
+            return
+        except RCLError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.001)
+
+
 def replay(args: argparse.Namespace, node) -> dict:
     """Publish the bag's plots through `node`; returns the counts and the achieved rates."""
     from ..io import cdr
     from ..io.bag import BagWarning, open_bag
     from ..io.progress import Progress
-    from ..nodes.common import PLOT_QOS
+    from ..nodes.common import PLOT_INPUT_QOS as PLOT_QOS
     from radar_bias_msgs.msg import RadarPlot, RadarPlotArray
     from rclpy.duration import Duration
 
     reader = open_bag(args.bag)
     name = topic_map(args.remap, args.topic_prefix)
     kinds = {c.topic: c.type_name for c in reader.channels() if c.type_name in (cdr.PLOT_ARRAY, cdr.PLOT)}
+    wanted = None if args.topics is None else {"/" + t.lstrip("/") for t in args.topics}
+    if wanted is not None:
+        from ..cli import UserError
+
+        missing = sorted(wanted - {"/" + t.lstrip("/") for t in kinds})
+        if missing:
+            raise UserError(f"--topics: {', '.join(missing)} not in {args.bag} "
+                            f"(plot topics: {', '.join(sorted(kinds))})")
+        kinds = {t: k for t, k in kinds.items() if "/" + t.lstrip("/") in wanted}
     publishers = {t: node.create_publisher(RadarPlotArray if k == cdr.PLOT_ARRAY else RadarPlot, name(t), PLOT_QOS)
                   for t, k in kinds.items()}
     if args.wait_subscribers > 0:
@@ -123,6 +155,8 @@ def replay(args: argparse.Namespace, node) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BagWarning)
         for m in reader.plot_messages():
+            if wanted is not None and "/" + m.topic.lstrip("/") not in wanted:
+                continue
             pub = publishers.get(m.topic)
             if pub is None:  # a plot channel missing from the summary of a damaged file
                 kind = RadarPlotArray if len(m.plots) != 1 or kinds.get(m.topic) != cdr.PLOT else RadarPlot
@@ -135,7 +169,7 @@ def replay(args: argparse.Namespace, node) -> dict:
                                        float(c.range[0]), float(c.azimuth[0]), str(c.frame_id[0]))
             else:
                 data = cdr.encode_plot_columns(m.plots)
-            pub.publish(data)
+            _publish(pub, data)
             messages += 1
             plots += len(m.plots)
             first_log = m.log_time_ns if first_log is None else first_log

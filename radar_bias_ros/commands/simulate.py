@@ -48,6 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start-time", type=float, default=None,
                    help=f"stamp of simulated t = 0 [s, epoch; default {DEFAULT_START:.0f}]")
     p.add_argument("--topic", default="/radar_plots", help="plot topic [default /radar_plots]")
+    p.add_argument("--topic-per-radar", action="store_true",
+                   help="one topic per radar, TOPIC/<radar_id> (as one ASTERIX feed per radar)")
     p.add_argument("--sectors", type=int, default=None, help="messages per antenna revolution [8]")
     p.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"], help="mcap chunks")
     p.add_argument("--overwrite", action="store_true", help="replace an existing bag directory")
@@ -124,7 +126,7 @@ def _prepare_out(out: Path, overwrite: bool) -> None:
 
 
 def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression: str = "zstd",
-              overwrite: bool = False) -> dict:
+              overwrite: bool = False, topic_per_radar: bool = False) -> dict:
     """Simulate and write the bag and BAG/ground_truth.json; returns the ground-truth document."""
     from ..core.simulator import Simulator, scan_batches
     from ..io import cdr
@@ -146,7 +148,8 @@ def write_bag(cfg, scenario, sectors: int, out: Path, topic: str, *, compression
                 stamps = cdr.seconds_to_ns(b.time)
                 data = cdr.encode_plot_array(stamps, np.full(len(b), ids[k]), b.target, b.range, b.azimuth,
                                              header_stamp_ns=int(stamps.max()))
-                writer.write(topic, int(stamps.max()), data, cdr.PLOT_ARRAY)
+                writer.write(f"{topic}/{ids[k]}" if topic_per_radar else topic, int(stamps.max()), data,
+                             cdr.PLOT_ARRAY)
                 messages += 1
                 plots += len(b)
                 meter.update(len(b))
@@ -194,7 +197,7 @@ def load_ground_truth(bag: Path) -> dict | None:
 def run(args: argparse.Namespace) -> int:
     cfg, scenario, sectors = build_scenario(args)
     doc = write_bag(cfg, scenario, sectors, args.out, args.topic, compression=args.compression,
-                    overwrite=args.overwrite)
+                    overwrite=args.overwrite, topic_per_radar=args.topic_per_radar)
     summary = {"out": str(args.out), "plots": doc["plots"], "messages": doc["messages"],
                "ground_truth": str(args.out / GROUND_TRUTH), "seed": scenario.seed,
                "azimuth_bias": doc["azimuth_bias"]}

@@ -20,6 +20,12 @@ from ..io.config import NetworkConfig, network_config_from_parameters
 # (measured: bench/bench_estimator_node.py). Sensor-data best effort would drop plots silently.
 PLOT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+# Plots into bias_estimator: reliable + keep_all. When the node falls behind, the reader does not
+# acknowledge, the writer's history fills and publish() blocks: the publisher slows down instead
+# of messages being overwritten in a keep_last queue (measured: bench/bench_estimator_node.py,
+# README "QoS"). The node still counts rmw message-lost events on /diagnostics.
+PLOT_INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
 # Results: latched, so a late subscriber (RViz, a logger) gets the newest one at once.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -27,6 +33,12 @@ DIAGNOSTICS_QOS = QoSProfile(depth=10)
 
 RADAR_KEYS = ("x", "y", "latitude", "longitude", "altitude", "sigma_range", "sigma_azimuth",
               "rotation_period", "plots_per_segment", "max_range", "sac", "sic")
+
+
+def qos_text(qos: QoSProfile) -> str:
+    """'reliable, keep_all, volatile' (or keep_last N): the profile as /diagnostics shows it."""
+    history = "keep_all" if qos.history == HistoryPolicy.KEEP_ALL else f"keep_last {qos.depth}"
+    return f"{qos.reliability.name.lower()}, {history}, {qos.durability.name.lower()}"
 
 
 def describe(text: str, read_only: bool = False, **kwargs) -> ParameterDescriptor:

@@ -1,28 +1,36 @@
 """bias_estimator: estimates every radar's azimuth bias online from the plots it receives.
 
-Subscribes RadarPlotArray on each of `plot_topics` (raw CDR, decoded vectorised), feeds the
-core's OnlineEstimator (straight segments -> GLS information -> sliding window) and publishes
-`bias_estimate` (latched) on a period and as soon as a segment closes. Health on /diagnostics.
+Subscribes RadarPlotArray on each of `plot_topics` (reliable, keep_all: an overloaded node
+slows the publishers down instead of losing messages; message-lost events are counted anyway).
+The callback only queues the raw CDR with its wall time of arrival; every `batch_period`, or
+at once when `batch_messages` are queued, the queue is decoded and fed to core.merge's
+MergedEstimator (event-time merge of the radars' streams -> OnlineEstimator: straight segments
+-> GLS information -> sliding window), the same path `radar-bias estimate` runs with log time
+as the arrival clock. Publishes `bias_estimate` (latched) on a period and as soon as a segment
+closes. Health on /diagnostics.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import replace
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
 
-from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
+from ..core.estimator import SEGMENT_KEYS, EstimatorSettings
+from ..core.merge import MergedEstimator, MergeSettings
 from ..io import cdr
 from ..io.state import StateFile
-from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, checked_number, declare, declare_network, describe,
-                     diagnostic, diagnostic_array, spin_node)
+from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_INPUT_QOS, checked_number, declare, declare_network,
+                     describe, diagnostic, diagnostic_array, qos_text, spin_node)
 
 SEGMENT_HELP = {
     "epsilon": "Segment closes when a radar's range changed by this fraction (paper's ε)",
@@ -49,14 +57,24 @@ class BiasEstimatorNode(Node):
         super().__init__("bias_estimator")
         self.network = declare_network(self).network
         self.settings = self._declare_settings()
-        self.core = OnlineEstimator(self.network, self.settings)
+        self.merge_settings = self._declare_merge()
+        self._new_core()
         self.state_file = StateFile(self.get_parameter("state_file").value)
         self._resume()
         self.publisher = self.create_publisher(BiasEstimate, "bias_estimate", LATCHED_QOS)
         self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         topics = list(self.get_parameter("plot_topics").value)
-        self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._on_plots, PLOT_QOS, raw=True)
-                               for t in topics]
+        self._queue: deque = deque()  # (raw CDR, wall time of arrival [s], topic)
+        self._lost_messages = 0  # rmw message-lost events (total count over the topics)
+        self._received = 0       # plots decoded
+        self._batch_messages = declare(self, "batch_messages", 200, "Queued messages that are decoded at once, "
+                                       "without waiting for batch_period", minimum=0)
+        events = SubscriptionEventCallbacks(message_lost=self._on_message_lost)
+        self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._queuer(t), PLOT_INPUT_QOS, raw=True,
+                                                        event_callbacks=events) for t in topics]
+        self._batch_timer = self.create_timer(declare(self, "batch_period", 0.02, "Queued messages are decoded "
+                                                      "and fed to the estimator this often [s]", minimum=0.0),
+                                              self._drain)
         self._dirty = False
         self._unpublished = False  # closed segments not yet in a published estimate
         self._deferred = None      # one-shot timer publishing them once min_publish_interval allows
@@ -94,6 +112,22 @@ class BiasEstimatorNode(Node):
         return replace(d, max_time_jump=jump, jump_confirm=confirm).with_updates(
             window_length=window, derotate=derotate, segmenter=seg)
 
+    def _declare_merge(self) -> MergeSettings:
+        d = MergeSettings()
+        values = {
+            "max_lateness": declare(self, "merge.max_lateness", d.max_lateness, "A radar silent, or this long "
+                                    "behind the others [s, wall clock of arrival], is no longer waited for; "
+                                    "its plots older than those already processed count as late"),
+            "slack": declare(self, "merge.slack", d.slack, "Plots wait this long [s, plot time] behind the "
+                             "slowest radar still waited for (disorder within one radar's stream)",
+                             )}
+        self._refuse_unknown("merge.", {f"merge.{n}" for n in values})
+        return MergeSettings(**values)
+
+    def _new_core(self) -> None:
+        self.input = MergedEstimator(self.network, self.settings, self.merge_settings)
+        self.core = self.input.core
+
     def _refuse_unknown(self, prefix: str, known: set[str]) -> None:
         """A misspelt key under our own prefix must not be ignored silently."""
         unknown = sorted(n for n in self._parameter_overrides if n.startswith(prefix) and n not in known)
@@ -117,16 +151,36 @@ class BiasEstimatorNode(Node):
         return SetParametersResult(successful=True)
 
     # -- data -------------------------------------------------------------------------------
-    def _on_plots(self, raw: bytes) -> None:
-        try:
-            columns = cdr.decode_plot_array(raw)
-        except ValueError as exc:
-            self.core.count_rejected("undecodable_message", 1)
-            self.get_logger().warn(f"undecodable RadarPlotArray: {exc}", throttle_duration_sec=5.0)
+    def _queuer(self, topic: str):
+        """The subscription callback of one topic: queue the bytes, nothing else (cheap per message)."""
+        def on_message(raw: bytes) -> None:
+            self._queue.append((raw, time.monotonic(), topic))
+            if len(self._queue) >= self._batch_messages:
+                self._drain()
+        return on_message
+
+    def _on_message_lost(self, info) -> None:
+        self._lost_messages += int(info.total_count_change)
+        self.get_logger().error(f"{info.total_count_change} plot message(s) lost by the middleware",
+                                throttle_duration_sec=5.0)
+
+    def _drain(self) -> None:
+        """Decode the queued messages and feed them, each with its own arrival time, then release."""
+        queue = self._queue
+        if not queue:
             return
-        closed = self.core.add_columns(columns.time, columns.radar_id, columns.target_id, columns.range,
-                                       columns.azimuth)
-        if closed:
+        while queue:
+            raw, arrival, topic = queue.popleft()
+            try:
+                c = cdr.decode_plot_array(raw)
+            except ValueError as exc:
+                self.core.count_rejected("undecodable_message", 1)
+                self.get_logger().warn(f"undecodable RadarPlotArray: {exc}", throttle_duration_sec=5.0)
+                continue
+            self._received += len(c)
+            self.input.push_columns(c.time, c.radar_id, c.target_id, c.range, c.azimuth, arrival=arrival,
+                                    source=topic, stamp=c.header_stamp_ns * 1e-9)
+        if self.input.release():
             self._dirty = self._unpublished = True
             self._last_update = time.monotonic()
             self._publish()
@@ -175,7 +229,7 @@ class BiasEstimatorNode(Node):
         except ValueError as exc:
             moved = self.state_file.set_aside()
             self.get_logger().error(f"state file not trusted ({exc}); moved to {moved}, starting empty")
-            self.core = OnlineEstimator(self.network, self.settings)
+            self._new_core()
             return
         self.get_logger().info(f"resumed {self.core.segment_count} segments from {self.state_file.path}")
 
@@ -211,7 +265,24 @@ class BiasEstimatorNode(Node):
                               f"{len(observable)}/{len(solution.radar_ids)} radars observable",
                               {"observable": ",".join(observable) or "none",
                                "last_update_age_s": f"{age:.1f}", "accuracy_rad2": solution.accuracy})
-        self.diagnostics.publish(diagnostic_array(self, [plots, segments, estimate, self._radar_health()]))
+        self.diagnostics.publish(diagnostic_array(self, [plots, segments, estimate, self._radar_health(),
+                                                         self._input_health(stats)]))
+
+    def _input_health(self, stats: dict) -> DiagnosticStatus:
+        """Queue, merge and loss: received = accepted + rejected + held; lost messages are counted."""
+        merge = self.input.merge
+        late = self.input.not_waited()
+        lateness = merge.lateness()
+        level = DiagnosticStatus.WARN if (late and self.core.newest_time is not None) or self._lost_messages \
+            else DiagnosticStatus.OK
+        text = (f"not waited for: {', '.join(late)}; " if late else "") + \
+            f"{self._lost_messages} messages lost, {merge.held} plots held, {len(self._queue)} messages queued"
+        return diagnostic("bias_estimator: input", level, text, {
+            "qos": qos_text(PLOT_INPUT_QOS), "lost_messages": self._lost_messages, "received_plots": self._received,
+            "queued_messages": len(self._queue), "held_plots": merge.held,
+            "late_plots": stats["rejected"].get("late", 0), "not_waited_for": ",".join(late) or "none",
+            "max_lateness_s": self.merge_settings.max_lateness,
+            **{f"lateness_s.{rid}": f"{x:.3f}" for rid, x in zip(self.network.radar_ids, lateness)}})
 
     def _radar_health(self) -> DiagnosticStatus:
         """A radar silent for several antenna turns (in plot time) while others report: WARN."""
@@ -221,6 +292,8 @@ class BiasEstimatorNode(Node):
         values = {f"silent_s.{rid}": ("never heard" if math.isinf(s) else f"{s:.1f}")
                   for rid, s in zip(self.network.radar_ids, silent)}
         heard_any = self.core.newest_time is not None
+        waited = self.input.merge.waited()
+        quiet += [rid for rid, ok in zip(self.network.radar_ids, waited) if not ok and rid not in quiet]
         return diagnostic("bias_estimator: radars", DiagnosticStatus.WARN if quiet and heard_any else DiagnosticStatus.OK,
                           f"silent: {', '.join(quiet)}" if quiet and heard_any else "all radars reporting", values)
 

@@ -1,0 +1,276 @@
+"""Event-time merge of the per-radar plot streams in front of the OnlineEstimator.
+
+Each radar's plots arrive on their own stream (one topic, one ASTERIX feed), each in time order,
+but the streams interleave however the transport delivers them: at replay ×1000 a lag of 15 ms
+on one topic is 15 s of plot time. The merge keeps a *watermark* W_k per radar (its newest plot
+time, or the header stamp of an empty message on a topic that carries it) and hands the core
+the plots older than
+
+    frontier = ⌊(min over the radars waited for of W_k − slack) / step⌋ · step
+
+in cells of `step` seconds of plot time, each cell sorted (time, radar, target, range, azimuth).
+So the core sees the same cell sequence whatever the interleaving, and its result is the same
+as long as no plot comes after its cell was released (slack absorbs a stream's own small
+disorder, e.g. the plots of one antenna sector; such a plot is counted `late`).
+
+A radar is not waited for (its plots are taken when they come; those older than the frontier
+are `late`) when, measured on the *arrival clock* at the latest message of any radar:
+- it stopped reporting: nothing from it for more than max_lateness, or
+- it fell behind: the upper median of all watermarks passed W_k more than max_lateness ago.
+The arrival clock is the wall clock in the live node and the log (receive) time of a bag
+offline, never plot time: a replay at ×100 with one topic 2 s late is 200 s of plot time
+behind yet only 2 s late, and waiting for it keeps the result exact. Measuring at the latest
+arrival (not "now") means an idle input (end of a replay) never changes what was released.
+The upper median (not the maximum) is the reference so one radar with a fast clock cannot make
+all the others late. Plots stamped more than max_time_jump ahead of the newest watermark are
+rejected as `time_jump` unless jump_confirm of them in a row show that the clock moved.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .estimator import EstimatorSettings, OnlineEstimator
+from .network import Network
+from .plots import PlotBatch
+from .segmenter import ClosedSegment
+from .validation import validate_plots
+
+
+REF_QUANTUM = 1e-3  # [s, arrival clock]
+MERGE_KEYS = ("max_lateness", "slack")  # parameters merge.<key>; step is fixed
+
+
+@dataclass(frozen=True)
+class MergeSettings:
+    """max_lateness [s, arrival clock]: a radar silent or behind this long is not waited for;
+    slack [s, plot time]: disorder allowed within one radar's stream; step [s, plot time]: cell."""
+
+    max_lateness: float = 5.0
+    slack: float = 2.0
+    step: float = 1.0
+
+    @classmethod
+    def from_parameters(cls, params: dict) -> "MergeSettings":
+        """From ROS-style parameters: merge: {max_lateness, slack} (or merge.max_lateness, ...)."""
+        values = dict(params.get("merge") or {})
+        values.update({k.split(".", 1)[1]: v for k, v in params.items() if k.startswith("merge.")})
+        unknown = sorted(set(values) - set(MERGE_KEYS))
+        if unknown:
+            raise ValueError(f"unknown merge parameters {unknown} (known: {', '.join(MERGE_KEYS)})")
+        try:
+            return cls(**{k: float(v) for k, v in values.items()})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"merge parameters: {exc}") from None
+
+    def __post_init__(self) -> None:
+        for name in ("max_lateness", "slack", "step"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0) or (name == "step" and value == 0):
+                raise ValueError(f"merge {name} must be a finite number >= 0 (step > 0), got {value!r}")
+
+
+class EventTimeMerge:
+    """Watermarks per radar; push() plots as they arrive, release() the cells now complete."""
+
+    def __init__(self, radar_count: int, settings: MergeSettings | None = None,
+                 max_time_jump: float = math.inf, jump_confirm: int = 0) -> None:
+        self.settings = settings or MergeSettings()
+        self.max_time_jump, self.jump_confirm = float(max_time_jump), int(jump_confirm)
+        m = radar_count
+        self.watermark = np.full(m, -np.inf)      # W_k [s, plot time]
+        self.last_arrival = np.full(m, -np.inf)   # arrival clock of radar k's newest evidence [s]
+        self.latest_arrival = -math.inf           # arrival clock of the newest message of any radar [s]
+        self.first_arrival = math.inf
+        self.frontier = -math.inf                 # plots older than this have been released [s]
+        self.rejected: Counter = Counter()        # late, time_jump
+        self._sources: dict[str, set[int]] = {}   # stream -> radars seen on it
+        # (arrival, upper-median watermark) each time the latter rose; arrivals closer than
+        # REF_QUANTUM share one entry (lateness then reads up to that much high)
+        self._ref = np.empty((1024, 2))
+        self._n_ref = 0
+        self._pending: list[PlotBatch] = []
+        self._held = 0
+        self._jump_run = 0
+
+    # -- input ------------------------------------------------------------------------------
+    def push(self, plots: PlotBatch, arrival: float, source: str = "", stamp: float | None = None) -> None:
+        """One message of `source`: its plots (radar indices), arrival clock [s], header stamp [s]
+        (used as watermark evidence only when the message is empty: a sector with no plot)."""
+        arrival = max(float(arrival), self.latest_arrival)
+        self.first_arrival = min(self.first_arrival, arrival)
+        plots = self._guard_time_jumps(plots)
+        if len(plots):
+            late = plots.time < self.frontier
+            if late.any():
+                self.rejected["late"] += int(late.sum())
+                plots = plots[~late]
+        known = self._sources.setdefault(source, set())
+        if len(plots):
+            np.maximum.at(self.watermark, plots.radar, plots.time)
+            radars = np.unique(plots.radar)
+            known.update(radars.tolist())
+            self.last_arrival[radars] = arrival
+            self._pending.append(plots)
+            self._held += len(plots)
+        elif known and stamp is not None and self._plausible(stamp):
+            idx = np.fromiter(known, dtype=np.int64)
+            self.watermark[idx] = np.maximum(self.watermark[idx], stamp)
+            self.last_arrival[idx] = arrival
+        self.latest_arrival = arrival
+        self._note_reference(arrival)
+
+    def _note_reference(self, arrival: float) -> None:
+        w = np.sort(self.watermark)
+        ref = float(w[len(w) // 2]) if len(w) else -np.inf  # upper median
+        n = self._n_ref
+        if ref == -np.inf or (n and ref <= self._ref[n - 1, 1]):
+            return
+        if n and arrival - self._ref[n - 1, 0] < REF_QUANTUM:
+            self._ref[n - 1, 1] = ref
+            return
+        if n == len(self._ref):
+            self._ref = np.concatenate([self._ref, np.empty_like(self._ref)])
+        self._ref[n] = arrival, ref
+        self._n_ref = n + 1
+
+    def _plausible(self, stamp: float) -> bool:
+        lead = float(self.watermark.max())
+        return math.isfinite(stamp) and lead > -np.inf and stamp <= lead + self.max_time_jump
+
+    def _guard_time_jumps(self, plots: PlotBatch) -> PlotBatch:
+        lead = float(self.watermark.max()) if len(self.watermark) else -np.inf
+        if lead == -np.inf or not len(plots):
+            return plots
+        ahead = plots.time > lead + self.max_time_jump
+        if not ahead.any():
+            self._jump_run = 0
+            return plots
+        self._jump_run += int(ahead.sum())
+        if self._jump_run > self.jump_confirm:  # the feed's clock really moved on
+            self._jump_run = 0
+            return plots
+        self.rejected["time_jump"] += int(ahead.sum())
+        return plots[~ahead]
+
+    # -- release ----------------------------------------------------------------------------
+    def lateness(self) -> np.ndarray:
+        """(M,) how long [s, arrival clock] each radar has been silent or behind, at the latest arrival."""
+        now = self.latest_arrival
+        if not math.isfinite(now):
+            return np.zeros(len(self.watermark))
+        silent = now - np.maximum(self.last_arrival, self.first_arrival)
+        ref = self._ref[:self._n_ref]
+        idx = np.searchsorted(ref[:, 1], self.watermark, side="right")
+        since = np.r_[ref[:, 0], now][idx]  # past the last entry: not behind
+        return np.maximum(silent, now - since)
+
+    def waited(self) -> np.ndarray:
+        """(M,) bool: the radars the frontier waits for."""
+        return self.lateness() <= self.settings.max_lateness
+
+    def release(self) -> list[PlotBatch]:
+        """The cells of plots below the new frontier, oldest first (empty cells omitted)."""
+        late = self.lateness()
+        waited = late <= self.settings.max_lateness
+        self._prune(late)
+        if not waited.any():
+            return []
+        s = self.settings
+        lowest = float(self.watermark[waited].min())
+        if lowest == -np.inf:  # a radar not heard yet, still waited for
+            return []
+        bound = math.floor((lowest - s.slack) / s.step) * s.step
+        if not bound > self.frontier:
+            return []
+        self.frontier = bound
+        return self._take(bound)
+
+    def flush(self) -> list[PlotBatch]:
+        """Every held plot, in cells (end of a log); the frontier stays where it was."""
+        return self._take(math.inf)
+
+    def _take(self, bound: float) -> list[PlotBatch]:
+        if not self._pending:
+            return []
+        held = PlotBatch.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
+        now = held.time < bound
+        rest = held[~now]
+        self._pending = [rest] if len(rest) else []
+        self._held = len(rest)
+        out = held[now]
+        if not len(out):
+            return []
+        target = out.target if out.target.dtype.kind == "U" else out.target.astype(str)
+        out = out[np.lexsort((out.azimuth, out.range, target, out.radar, out.time))]
+        cell = np.floor(out.time / self.settings.step)
+        cuts = np.flatnonzero(cell[1:] != cell[:-1]) + 1
+        return [out[a:b] for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(out)])]
+
+    def _prune(self, late: np.ndarray) -> None:
+        """Forget the reference history below every reporting radar's watermark (a radar silent
+        for max_lateness is not waited for whatever its watermark)."""
+        n = self._n_ref
+        reporting = (self.latest_arrival - np.maximum(self.last_arrival, self.first_arrival)
+                     <= self.settings.max_lateness)
+        if n < 256 or not reporting.any():
+            return
+        cut = int(np.searchsorted(self._ref[:n, 1], float(self.watermark[reporting].min()), side="right"))
+        if cut > n // 2:  # amortised: move the tail only when at least half of it goes
+            self._ref[:n - cut] = self._ref[cut:n]
+            self._n_ref = n - cut
+
+    @property
+    def held(self) -> int:
+        """Plots waiting for the frontier."""
+        return self._held
+
+
+class MergedEstimator:
+    """validation -> event-time merge -> OnlineEstimator: the one input path of the node and of
+    `radar-bias estimate`. The core's own time-jump guard is off (the merge guards, before its
+    watermarks); late and time_jump rejections are counted in core.rejected."""
+
+    def __init__(self, network: Network, settings: EstimatorSettings | None = None,
+                 merge: MergeSettings | None = None) -> None:
+        settings = settings or EstimatorSettings()
+        self.network = network
+        self.core = OnlineEstimator(network, replace(settings, max_time_jump=math.inf))
+        self.merge = EventTimeMerge(len(network), merge, settings.max_time_jump, settings.jump_confirm)
+
+    def push_columns(self, time, radar_id, target, range_, azimuth, *, arrival: float, source: str = "",
+                     stamp: float | None = None) -> None:
+        """One message as columns (times [s], radar id strings, targets, range [m], azimuth [rad])."""
+        plots, rejected = validate_plots(self.network, time, radar_id, target, range_, azimuth)
+        self.core.rejected.update(rejected)
+        before = Counter(self.merge.rejected)
+        self.merge.push(plots, arrival, source, stamp)
+        self.core.rejected.update(self.merge.rejected - before)
+
+    def release(self) -> list[ClosedSegment]:
+        """Feed the core every complete cell; the segments that entered the window."""
+        closed: list[ClosedSegment] = []
+        for cell in self.merge.release():
+            closed += self.core.add(cell)
+        return closed
+
+    def add_columns(self, time, radar_id, target, range_, azimuth, *, arrival: float, source: str = "",
+                    stamp: float | None = None) -> list[ClosedSegment]:
+        """push_columns() then release()."""
+        self.push_columns(time, radar_id, target, range_, azimuth, arrival=arrival, source=source, stamp=stamp)
+        return self.release()
+
+    def flush(self) -> list[ClosedSegment]:
+        """End of a log: every held plot to the core, then every open segment closed."""
+        closed: list[ClosedSegment] = []
+        for cell in self.merge.flush():
+            closed += self.core.add(cell)
+        return closed + self.core.flush()
+
+    def not_waited(self) -> list[str]:
+        """Radar ids the merge no longer waits for (silent or late)."""
+        return [rid for rid, ok in zip(self.network.radar_ids, self.merge.waited()) if not ok]
