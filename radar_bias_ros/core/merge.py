@@ -14,13 +14,16 @@ as long as no plot comes after its cell was released (slack absorbs a stream's o
 disorder, e.g. the plots of one antenna sector; such a plot is counted `late`).
 
 A radar is not waited for (its plots are taken when they come; those older than the frontier
-are `late`) when, measured on the *arrival clock* at the latest message of any radar:
-- it stopped reporting: nothing from it for more than max_lateness, or
-- it fell behind: the upper median of all watermarks passed W_k more than max_lateness ago.
+are `late`) when it is more than max_lateness behind on both clocks:
+- on the *arrival clock*: nothing came from it, or the reference watermark (upper median of
+  all W) passed its W, more than max_lateness ago; and
+- in plot time: its W is more than max_lateness behind the reference.
 The arrival clock is the wall clock in the live node and the log (receive) time of a bag
-offline, never plot time: a replay at ×100 with one topic 2 s late is 200 s of plot time
-behind yet only 2 s late, and waiting for it keeps the result exact. Measuring at the latest
-arrival (not "now") means an idle input (end of a replay) never changes what was released.
+offline. Plot time alone cannot decide: a replay at ×100 with one topic 2 s late is 200 s of
+plot time behind yet only 2 s late, and waiting for it keeps the result exact. The plot-time
+condition keeps an idle node (the end of a replay: the wall clock runs on, the log time does
+not) from dropping radars a few seconds behind, which `estimate` would still wait for; a radar
+that stopped while the others went on is dropped by both, at the same point.
 The upper median (not the maximum) is the reference so one radar with a fast clock cannot make
 all the others late. Plots stamped more than max_time_jump ahead of the newest watermark are
 rejected as `time_jump` unless jump_confirm of them in a row show that the clock moved.
@@ -158,9 +161,10 @@ class EventTimeMerge:
         return plots[~ahead]
 
     # -- release ----------------------------------------------------------------------------
-    def lateness(self) -> np.ndarray:
-        """(M,) how long [s, arrival clock] each radar has been silent or behind, at the latest arrival."""
-        now = self.latest_arrival
+    def lateness(self, now: float | None = None) -> np.ndarray:
+        """(M,) how long [s, arrival clock] each radar has been silent or behind the reference,
+        at `now` (default: the latest arrival)."""
+        now = self.latest_arrival if now is None else max(float(now), self.latest_arrival)
         if not math.isfinite(now):
             return np.zeros(len(self.watermark))
         silent = now - np.maximum(self.last_arrival, self.first_arrival)
@@ -169,15 +173,23 @@ class EventTimeMerge:
         since = np.r_[ref[:, 0], now][idx]  # past the last entry: not behind
         return np.maximum(silent, now - since)
 
-    def waited(self) -> np.ndarray:
-        """(M,) bool: the radars the frontier waits for."""
-        return self.lateness() <= self.settings.max_lateness
+    def lag(self) -> np.ndarray:
+        """(M,) plot time [s] each radar's watermark is behind the reference (upper median)."""
+        n = self._n_ref
+        return np.maximum(self._ref[n - 1, 1] - self.watermark, 0.0) if n else np.zeros(len(self.watermark))
 
-    def release(self) -> list[PlotBatch]:
-        """The cells of plots below the new frontier, oldest first (empty cells omitted)."""
-        late = self.lateness()
-        waited = late <= self.settings.max_lateness
-        self._prune(late)
+    def waited(self, now: float | None = None) -> np.ndarray:
+        """(M,) bool: the radars the frontier waits for (see module doc), at `now`."""
+        limit = self.settings.max_lateness
+        return ~((self.lateness(now) > limit) & (self.lag() > limit))
+
+    def release(self, now: float | None = None) -> list[PlotBatch]:
+        """The cells of plots below the new frontier, oldest first (empty cells omitted).
+
+        now: the arrival clock [s] (the node's wall clock between messages); default the latest
+        arrival, so an offline run decides at each message exactly as a live node receiving it."""
+        waited = self.waited(now)
+        self._prune()
         if not waited.any():
             return []
         s = self.settings
@@ -211,7 +223,7 @@ class EventTimeMerge:
         cuts = np.flatnonzero(cell[1:] != cell[:-1]) + 1
         return [out[a:b] for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(out)])]
 
-    def _prune(self, late: np.ndarray) -> None:
+    def _prune(self) -> None:
         """Forget the reference history below every reporting radar's watermark (a radar silent
         for max_lateness is not waited for whatever its watermark)."""
         n = self._n_ref
@@ -251,10 +263,11 @@ class MergedEstimator:
         self.merge.push(plots, arrival, source, stamp)
         self.core.rejected.update(self.merge.rejected - before)
 
-    def release(self) -> list[ClosedSegment]:
-        """Feed the core every complete cell; the segments that entered the window."""
+    def release(self, now: float | None = None) -> list[ClosedSegment]:
+        """Feed the core every complete cell (see EventTimeMerge.release); the segments that
+        entered the window."""
         closed: list[ClosedSegment] = []
-        for cell in self.merge.release():
+        for cell in self.merge.release(now):
             closed += self.core.add(cell)
         return closed
 
@@ -271,6 +284,6 @@ class MergedEstimator:
             closed += self.core.add(cell)
         return closed + self.core.flush()
 
-    def not_waited(self) -> list[str]:
-        """Radar ids the merge no longer waits for (silent or late)."""
-        return [rid for rid, ok in zip(self.network.radar_ids, self.merge.waited()) if not ok]
+    def not_waited(self, now: float | None = None) -> list[str]:
+        """Radar ids the merge no longer waits for (silent or late), at `now` [s, arrival clock]."""
+        return [rid for rid, ok in zip(self.network.radar_ids, self.merge.waited(now)) if not ok]

@@ -167,8 +167,6 @@ class BiasEstimatorNode(Node):
     def _drain(self) -> None:
         """Decode the queued messages and feed them, each with its own arrival time, then release."""
         queue = self._queue
-        if not queue:
-            return
         while queue:
             raw, arrival, topic = queue.popleft()
             try:
@@ -180,7 +178,7 @@ class BiasEstimatorNode(Node):
             self._received += len(c)
             self.input.push_columns(c.time, c.radar_id, c.target_id, c.range, c.azimuth, arrival=arrival,
                                     source=topic, stamp=c.header_stamp_ns * 1e-9)
-        if self.input.release():
+        if self.input.release(time.monotonic()):  # also when idle: a radar may have stopped
             self._dirty = self._unpublished = True
             self._last_update = time.monotonic()
             self._publish()
@@ -271,8 +269,9 @@ class BiasEstimatorNode(Node):
     def _input_health(self, stats: dict) -> DiagnosticStatus:
         """Queue, merge and loss: received = accepted + rejected + held; lost messages are counted."""
         merge = self.input.merge
-        late = self.input.not_waited()
-        lateness = merge.lateness()
+        now = time.monotonic()
+        late = self.input.not_waited(now)
+        lateness = merge.lateness(now)
         level = DiagnosticStatus.WARN if (late and self.core.newest_time is not None) or self._lost_messages \
             else DiagnosticStatus.OK
         text = (f"not waited for: {', '.join(late)}; " if late else "") + \
@@ -292,7 +291,7 @@ class BiasEstimatorNode(Node):
         values = {f"silent_s.{rid}": ("never heard" if math.isinf(s) else f"{s:.1f}")
                   for rid, s in zip(self.network.radar_ids, silent)}
         heard_any = self.core.newest_time is not None
-        waited = self.input.merge.waited()
+        waited = self.input.merge.waited(time.monotonic())
         quiet += [rid for rid, ok in zip(self.network.radar_ids, waited) if not ok and rid not in quiet]
         return diagnostic("bias_estimator: radars", DiagnosticStatus.WARN if quiet and heard_any else DiagnosticStatus.OK,
                           f"silent: {', '.join(quiet)}" if quiet and heard_any else "all radars reporting", values)

@@ -1,0 +1,134 @@
+"""core.merge: the event-time merge gives the same estimate whatever the interleaving of the
+radars' streams, waits for a late radar only up to max_lateness (arrival clock), and counts
+every plot it does not use (issue 10)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from radar_bias_ros.commands.estimate import estimator_settings
+from radar_bias_ros.core.merge import EventTimeMerge, MergedEstimator, MergeSettings
+from radar_bias_ros.core.plots import PlotBatch
+from radar_bias_ros.io.bag import open_bag
+from radar_bias_ros.io.config import load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config" / "novosibirsk.yaml"
+
+
+@pytest.fixture(scope="module")
+def messages(tmp_path_factory):
+    """A 4-radar, 4-topic bag (≈ 4 plots per message) as a list of decoded messages."""
+    from radar_bias_ros.cli import main
+
+    out = tmp_path_factory.mktemp("merge") / "bag"
+    assert main(["simulate", "--config", str(CONFIG), "--duration", "900", "--out", str(out), "--seed", "5",
+                 "--targets", "16", "--true-bias", "0.1,-0.2,0.3,-0.05", "--turn-fraction", "0.2",
+                 "--topic-per-radar"]) == 0
+    return list(open_bag(out).plot_messages())
+
+
+def _run(msgs, arrivals, merge=None):
+    cfg = load_config(CONFIG, node_name="bias_estimator")
+    est = MergedEstimator(cfg.network, estimator_settings(cfg.parameters), merge)
+    for m, t in zip(msgs, arrivals):
+        c = m.plots
+        est.add_columns(c.time, c.radar_id, c.target_id, c.range, c.azimuth, arrival=t, source=m.topic,
+                        stamp=c.header_stamp_ns * 1e-9)
+    return est
+
+
+def _interleave(msgs, delay: dict, speed: float, seed: int):
+    """Per-topic order kept, topics shuffled: each topic's messages arrive at log/speed + delay[topic]
+    plus a random jitter; returns the messages and arrival times in arrival order."""
+    rng = np.random.default_rng(seed)
+    t = np.array([m.log_time_ns * 1e-9 for m in msgs])
+    arrival = (t - t[0]) / speed + np.array([delay.get(m.topic, 0.0) for m in msgs])
+    arrival += rng.uniform(0, 0.01, len(msgs))
+    by_topic = {}
+    for i, m in enumerate(msgs):  # jitter must not reorder a topic: take its running maximum
+        prev = by_topic.get(m.topic)
+        if prev is not None:
+            arrival[i] = max(arrival[i], arrival[prev])
+        by_topic[m.topic] = i
+    order = np.argsort(arrival, kind="stable")
+    return [msgs[i] for i in order], arrival[order]
+
+
+def _same(a: MergedEstimator, b: MergedEstimator) -> None:
+    sa, sb = a.core.solve(), b.core.solve()
+    assert sa.segment_count == sb.segment_count > 50 and sa.plot_count == sb.plot_count
+    np.testing.assert_array_equal(sa.azimuth_bias, sb.azimuth_bias)
+    np.testing.assert_array_equal(sa.covariance, sb.covariance)
+    assert a.core.statistics()["rejected"] == b.core.statistics()["rejected"]
+
+
+def test_any_interleaving_gives_the_log_order_answer(messages):
+    offline = _run(messages, [m.log_time_ns * 1e-9 for m in messages])
+    topics = sorted({m.topic for m in messages})
+    for seed, speed, delay in [(1, 1000.0, {}), (2, 100.0, {topics[3]: 2.0}), (3, 10.0, {topics[0]: 4.0}),
+                               (4, 1.0, {topics[1]: 4.5, topics[2]: 3.0})]:
+        msgs, arrival = _interleave(messages, delay, speed, seed)
+        live = _run(msgs, arrival)
+        _same(live, offline)
+        assert "out_of_order" not in live.core.statistics()["rejected"]
+        assert "late" not in live.core.statistics()["rejected"]
+
+
+def test_a_radar_later_than_max_lateness_is_dropped_and_its_plots_counted_late(messages):
+    topics = sorted({m.topic for m in messages})
+    slow = topics[2]  # 20 s late at ×10: 200 s of plot time, 20 s of arrival clock
+    msgs, arrival = _interleave(messages, {slow: 20.0}, 10.0, 7)
+    est = _run(msgs, arrival, MergeSettings(max_lateness=5.0))
+    stats = est.core.statistics()
+    late = stats["rejected"]["late"]
+    sent = sum(len(m.plots) for m in messages if m.topic == slow)
+    assert 0.1 * sent < late < sent and "out_of_order" not in stats["rejected"]
+    # every plot is used, rejected with a reason or still held
+    assert stats["accepted"] + sum(stats["rejected"].values()) + est.merge.held == sum(len(m.plots) for m in messages)
+    # the radar is waited for again once it caught up: after the end it is not behind
+    assert est.not_waited() == []
+
+
+def test_a_radar_that_stops_is_no_longer_waited_for(messages):
+    topics = sorted({m.topic for m in messages})
+    stop = messages[len(messages) // 2].log_time_ns
+    cut = [m for m in messages if not (m.topic == topics[1] and m.log_time_ns > stop)]
+    msgs, arrival = _interleave(cut, {}, 100.0, 9)
+    est = _run(msgs, arrival)
+    assert est.not_waited() == [topics[1].rsplit("/", 1)[1]]
+    newest = max(m.log_time_ns for m in cut) * 1e-9
+    assert est.core.newest_time > newest - 10.0  # the others went on to the end (slack, a sector, a cell)
+    _same(est, _run(cut, [m.log_time_ns * 1e-9 for m in cut]))  # and nothing was late
+
+
+def test_watermarks_cells_and_time_jumps():
+    def batch(t, radar):
+        t = np.asarray(t, float)
+        return PlotBatch(t, np.full(len(t), radar, np.int64), np.array(["A"] * len(t)), np.full(len(t), 1e5),
+                         np.full(len(t), 1.0))
+
+    m = EventTimeMerge(2, MergeSettings(max_lateness=1.0, slack=0.5, step=1.0), max_time_jump=60.0,
+                       jump_confirm=2)
+    m.push(batch([10.2, 11.7], 0), arrival=0.0, source="a")
+    assert m.release() == [] and m.held == 2  # radar 1 not heard yet: waited for up to 1 s
+    m.push(batch([], 1), arrival=0.1, source="b", stamp=30.0)  # empty, unknown topic: no evidence
+    assert m.release() == []
+    m.push(batch([12.9], 1), arrival=0.2, source="b")
+    cells = m.release()  # frontier ⌊min(11.7, 12.9) − 0.5⌋ = 11: the cell [10, 11)
+    assert [c.time.tolist() for c in cells] == [[10.2]] and m.frontier == 11.0
+    m.push(batch([], 1), arrival=0.3, source="b", stamp=20.0)  # empty sector of radar 1: W_1 = 20
+    m.push(batch([200.0], 0), arrival=0.4, source="a")  # a bogus stamp far ahead
+    assert m.rejected["time_jump"] == 1 and m.watermark[0] == 11.7
+    m.push(batch([10.5], 0), arrival=0.5, source="a")
+    assert m.rejected["late"] == 1
+    # radar 0 silent: after 1 s of arrival clock and 1 s of plot time behind it is not waited for
+    assert m.waited(now=0.6).all() and not m.waited(now=2.0)[0]
+    assert [c.time.tolist() for c in m.release(now=2.0)] == [[11.7], [12.9]] and m.frontier == 19.0
+    with pytest.raises(ValueError, match="slack"):
+        MergeSettings(slack=-1.0)
+    with pytest.raises(ValueError, match="unknown merge"):
+        MergeSettings.from_parameters({"merge.lateness": 3})
