@@ -27,8 +27,7 @@ from radar_bias_ros.io.bag import open_bag
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "novosibirsk.yaml"
 RADAR_BIAS = Path(sys.executable).parent / "radar-bias"
-# Well below what bias_estimator digests (≈ 20 000 plots/s on this traffic, bench/), so the
-# reliable keep_last(1000) queues never overflow and the node sees every message.
+# A paced replay (the recorder takes every message too); --fast unpaced: test_live_merge.py.
 REPLAY_RATE = "5000"
 
 
@@ -135,10 +134,15 @@ def test_live_node_fed_by_replay_equals_offline_estimate_and_record_keeps_it(bag
         assert replay.returncode == 0, replay.stderr + estimator.output()[-2000:]
         assert f"{total_plots} plots on /radar_plots" in replay.stdout, replay.stdout
         listener = _Listener()
-        # the node has taken the last message once its estimate is stamped with the newest plot
-        wait_for(lambda: listener.last is not None and abs(_stamp_ns(listener.last) - last_stamp) < 1000,
-                 30.0, listener.spin, "bias_estimate stamped with the last plot", [estimator])
+        # the node has taken the last message once it has the offline segments; idle past
+        # merge.max_lateness (5 s), it holds back exactly the plots estimate --no-flush holds
+        wait_for(lambda: listener.last is not None and listener.last.segment_count == offline["segment_count"],
+                 30.0, listener.spin, "bias_estimate with the offline segments", [estimator])
+        end = time.monotonic() + 6.5
+        while time.monotonic() < end:
+            listener.spin(0.05)
         _assert_same(listener.last, offline)
+        last_stamp = _stamp_ns(listener.last)
         time.sleep(1.5)  # the recorder gets the node's periodic (unchanged) estimate too
     finally:
         if listener is not None:

@@ -6,8 +6,8 @@ log-time order (io.bag). The input path is the live node's (core.merge.MergedEst
 event-time merge of the radars' streams in front of core.estimator.OnlineEstimator, settings
 from the config's `bias_estimator` section): one message at a time, in log order, the log time
 standing for the node's wall clock of arrival, then flush() at the end of the log (--no-flush
-keeps the held and open plots, as a still-running node has them). So the result equals the
-live node's for the same plots, whatever the order in which the node received the topics.
+keeps the held and open plots as a node still running, idle after the log, has them). So the
+result equals the live node's for the same plots, whatever order the node received topics in.
 
 --out writes the sequence of estimates into a bag: a BiasEstimate on /bias_estimate after
 every message that closed segments (and after the final flush), stamped and logged at the
@@ -126,7 +126,7 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
                 result.messages += 1
                 result.plots += len(m.plots)
             t0 = time.perf_counter()
-            if flush and feed.flush():
+            if feed.flush() if flush else feed.idle():
                 emit()
             result.estimate_s += time.perf_counter() - t0
     finally:

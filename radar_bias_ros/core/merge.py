@@ -20,10 +20,11 @@ are `late`) when it is more than max_lateness behind on both clocks:
 - in plot time: its W is more than max_lateness behind the reference.
 The arrival clock is the wall clock in the live node and the log (receive) time of a bag
 offline. Plot time alone cannot decide: a replay at ×100 with one topic 2 s late is 200 s of
-plot time behind yet only 2 s late, and waiting for it keeps the result exact. The plot-time
-condition keeps an idle node (the end of a replay: the wall clock runs on, the log time does
-not) from dropping radars a few seconds behind, which `estimate` would still wait for; a radar
-that stopped while the others went on is dropped by both, at the same point.
+plot time behind yet only 2 s late, and waiting for it keeps the result exact. Once the input
+is idle (the end of a replay: the wall clock runs on) only the plot-time condition is left;
+`estimate --no-flush` ends with the same decision (idle()), so it leaves exactly the plots an
+idle node still holds. Which radars are waited for only changes *when* cells are released, not
+what is in them, unless a dropped radar's plots then come late (counted).
 The upper median (not the maximum) is the reference so one radar with a fast clock cannot make
 all the others late. Plots stamped more than max_time_jump ahead of the newest watermark are
 rejected as `time_jump` unless jump_confirm of them in a row show that the clock moved.
@@ -163,15 +164,15 @@ class EventTimeMerge:
     # -- release ----------------------------------------------------------------------------
     def lateness(self, now: float | None = None) -> np.ndarray:
         """(M,) how long [s, arrival clock] each radar has been silent or behind the reference,
-        at `now` (default: the latest arrival)."""
+        at `now` (default: the latest arrival; inf: an input idle for ever, see idle())."""
         now = self.latest_arrival if now is None else max(float(now), self.latest_arrival)
         if not math.isfinite(now):
             return np.zeros(len(self.watermark))
         silent = now - np.maximum(self.last_arrival, self.first_arrival)
-        ref = self._ref[:self._n_ref]
-        idx = np.searchsorted(ref[:, 1], self.watermark, side="right")
-        since = np.r_[ref[:, 0], now][idx]  # past the last entry: not behind
-        return np.maximum(silent, now - since)
+        n = self._n_ref
+        idx = np.searchsorted(self._ref[:n, 1], self.watermark, side="right")
+        behind = np.where(idx < n, now - self._ref[np.minimum(idx, max(n - 1, 0)), 0], 0.0)
+        return np.maximum(silent, behind)
 
     def lag(self) -> np.ndarray:
         """(M,) plot time [s] each radar's watermark is behind the reference (upper median)."""
@@ -201,6 +202,12 @@ class EventTimeMerge:
             return []
         self.frontier = bound
         return self._take(bound)
+
+    def idle(self) -> list[PlotBatch]:
+        """release() as a live node does once its input has been idle for max_lateness: only the
+        radars more than max_lateness behind in plot time are dropped. `estimate --no-flush` ends
+        so, and its answer is then the idle node's exactly, whatever the clocks of arrival."""
+        return self.release(math.inf)
 
     def flush(self) -> list[PlotBatch]:
         """Every held plot, in cells (end of a log); the frontier stays where it was."""
@@ -276,6 +283,13 @@ class MergedEstimator:
         """push_columns() then release()."""
         self.push_columns(time, radar_id, target, range_, azimuth, arrival=arrival, source=source, stamp=stamp)
         return self.release()
+
+    def idle(self) -> list[ClosedSegment]:
+        """End of a log that a node would go on running after (EventTimeMerge.idle)."""
+        closed: list[ClosedSegment] = []
+        for cell in self.merge.idle():
+            closed += self.core.add(cell)
+        return closed
 
     def flush(self) -> list[ClosedSegment]:
         """End of a log: every held plot to the core, then every open segment closed."""
