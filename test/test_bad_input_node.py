@@ -58,21 +58,24 @@ def clean_messages(duration: float, n_targets: int, seed: int, gross: float = 0.
 
 
 def reference(messages: list[bytes]):
-    """An OnlineEstimator fed like the node feeds its own (nodes/estimator.py _on_plots, _publish)."""
-    from radar_bias_ros.core.estimator import OnlineEstimator
+    """The node's input path fed like the node feeds it (nodes/estimator.py _drain: core.merge's
+    MergedEstimator, arrival at the publish times), left idle at the end; its OnlineEstimator."""
+    from radar_bias_ros.core.merge import MergedEstimator
     from radar_bias_ros.io import cdr
 
     settings, net = settings_and_network()
-    est = OnlineEstimator(net, settings)
-    for raw in messages:
+    feed = MergedEstimator(net, settings)
+    for i, raw in enumerate(messages):
         try:
             c = cdr.decode_plot_array(raw)
         except ValueError:
-            est.count_rejected("undecodable_message", 1)
+            feed.core.count_rejected("undecodable_message", 1)
             continue
-        est.add_columns(c.time, c.radar_id, c.target_id, c.range, c.azimuth)
-    est.expire()
-    return est
+        feed.add_columns(c.time, c.radar_id, c.target_id, c.range, c.azimuth, arrival=i / RATE,
+                         source="radar_plots", stamp=c.header_stamp_ns * 1e-9)
+    feed.idle()
+    feed.core.expire()
+    return feed.core
 
 
 @dataclass
@@ -169,8 +172,8 @@ def bad_feed(clean: list[bytes], future: float = 1e6, seed: int = 11, every: int
             out.append(raw)                                   # all of it again: exact duplicates
             injected["duplicate"] += len(good)
             old = next(j for j in range(i, -1, -1) if stamps[j] <= stamps[i] - 100 * NS)
-            out.append(clean[old])                            # 100 s old: stale, out of order
-            injected["out_of_order"] += len(plots_of(clean[old]))
+            out.append(clean[old])                            # 100 s old: stale, late for the merge
+            injected["late"] += len(plots_of(clean[old]))
             junk = garbage(raw, rng)
             out.extend(junk)
             injected["undecodable_message"] += len(junk)
