@@ -132,3 +132,56 @@ def test_watermarks_cells_and_time_jumps():
         MergeSettings(slack=-1.0)
     with pytest.raises(ValueError, match="unknown merge"):
         MergeSettings.from_parameters({"merge.lateness": 3})
+
+
+def test_many_messages_at_once_equal_one_by_one(messages):
+    """The node's path (cdr.decode_plot_arrays + push_messages per receive batch) against the
+    offline one (decode_plot_array + push_columns per message): same plots, same cells."""
+    from radar_bias_ros.io import cdr
+
+    raws = [cdr.encode_plot_columns(m.plots) for m in messages]
+    raws[40:40] = [b"\x00\x01\x00\x00junk", raws[10][:-3]]  # undecodable: skipped
+    topics = [m.topic for m in messages]
+    topics[40:40] = ["x", "y"]
+    arrival = np.array([m.log_time_ns * 1e-9 for m in messages])
+    arrival = np.r_[arrival[:40], arrival[39], arrival[39], arrival[40:]]
+    offline = _run(messages, arrival[np.r_[0:40, 42:len(arrival)]])
+    cfg = load_config(CONFIG, node_name="bias_estimator")
+    live = MergedEstimator(cfg.network, estimator_settings(cfg.parameters))
+    rng = np.random.default_rng(3)
+    i = 0
+    while i < len(raws):
+        k = int(rng.integers(1, 300))
+        cols, counts, stamps, errors = cdr.decode_plot_arrays(raws[i:i + k])
+        live.push_messages(cols, counts, arrival[i:i + k], topics[i:i + k], stamps * 1e-9)
+        live.release()
+        i += k
+    assert live.merge.held == offline.merge.held
+    _same(live, offline)
+
+
+def test_decode_plot_arrays_equals_decode_plot_array(messages):
+    from radar_bias_ros.io import cdr
+
+    raws = [cdr.encode_plot_columns(m.plots) for m in messages[:400]]
+    one = cdr.encode_plot_array([1], ["R"], ["T"], [1.0], [0.5])
+    bad = [b"\x00\x01\x00\x00junk", raws[5][:-3], one[:-1], b"\x01\x01\x00\x00" + raws[7][4:],
+           one.replace(b"R\x00", b"\xff\x00")]  # truncated, big-endian, not UTF-8
+    big = cdr.encode_plot_columns(cdr.PlotColumns.concatenate([m.plots for m in messages[:30]]))  # > 16 plots
+    raws = raws[:100] + bad + [big, cdr.encode_plot_array([], [], [], [], [], header_stamp_ns=7)] + raws[100:]
+    cols, counts, stamps, errors = cdr.decode_plot_arrays(raws)
+    want, want_counts, want_stamps = [], [], []
+    for raw in raws:
+        try:
+            c = cdr.decode_plot_array(raw)
+        except cdr.CdrError:
+            want_counts.append(-1)
+            continue
+        want.append(c)
+        want_counts.append(len(c))
+        want_stamps.append(c.header_stamp_ns)
+    ref = cdr.PlotColumns.concatenate(want)
+    for f in ("stamp_ns", "radar_id", "target_id", "range", "azimuth", "frame_id"):
+        np.testing.assert_array_equal(getattr(cols, f), getattr(ref, f))
+    assert counts.tolist() == want_counts and len(errors) == len(bad)
+    assert stamps[counts >= 0].tolist() == want_stamps

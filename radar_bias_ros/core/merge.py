@@ -142,6 +142,41 @@ class EventTimeMerge:
         self._ref[n] = arrival, ref
         self._n_ref = n + 1
 
+    def push_many(self, plots: PlotBatch, message: np.ndarray, arrival: np.ndarray, source: list[str],
+                  stamp: np.ndarray) -> bool:
+        """Several messages at once, as push() one by one would take them: plots (all of them,
+        message order), message (N,) index of each plot's message, arrival/source/stamp per
+        message. False (nothing done) when a plot could be a time jump: then push() each."""
+        lead = float(self.watermark.max()) if len(self.watermark) else -np.inf
+        if lead == -np.inf or (len(plots) and float(plots.time.max()) > lead + self.max_time_jump):
+            return False
+        arrival = np.maximum.accumulate(np.maximum(np.asarray(arrival, float), self.latest_arrival))
+        self.first_arrival = min(self.first_arrival, float(arrival[0]))
+        if len(plots):
+            self._jump_run = 0
+            late = plots.time < self.frontier
+            if late.any():
+                self.rejected["late"] += int(late.sum())
+                plots, message = plots[~late], message[~late]
+        if len(plots):
+            np.maximum.at(self.watermark, plots.radar, plots.time)
+            np.maximum.at(self.last_arrival, plots.radar, arrival[message])
+            for m, k in set(zip(message.tolist(), plots.radar.tolist())):
+                self._sources.setdefault(source[m], set()).add(k)
+            self._pending.append(plots)
+            self._held += len(plots)
+        full = np.zeros(len(arrival), bool)
+        full[message] = True
+        for m in np.flatnonzero(~full).tolist():  # empty messages: header stamps as evidence
+            known = self._sources.setdefault(source[m], set())
+            if known and self._plausible(float(stamp[m])):
+                idx = np.fromiter(known, dtype=np.int64)
+                self.watermark[idx] = np.maximum(self.watermark[idx], stamp[m])
+                self.last_arrival[idx] = arrival[m]
+        self.latest_arrival = float(arrival[-1])
+        self._note_reference(self.latest_arrival)
+        return True
+
     def _plausible(self, stamp: float) -> bool:
         lead = float(self.watermark.max())
         return math.isfinite(stamp) and lead > -np.inf and stamp <= lead + self.max_time_jump
@@ -269,6 +304,30 @@ class MergedEstimator:
         before = Counter(self.merge.rejected)
         self.merge.push(plots, arrival, source, stamp)
         self.core.rejected.update(self.merge.rejected - before)
+
+    def push_messages(self, cols, counts: np.ndarray, arrival: np.ndarray, source: list[str],
+                      stamp: np.ndarray) -> None:
+        """Many messages at once (cdr.decode_plot_arrays: columns of all their plots, plots per
+        message, −1 for an undecodable one, which is skipped), with the same outcome as
+        push_columns() per message, in one vectorised pass when the plots are clean."""
+        ok = counts >= 0
+        counts, arrival, stamp = counts[ok], np.asarray(arrival, float)[ok], np.asarray(stamp, float)[ok]
+        source = [s for s, good in zip(source, ok) if good]
+        if not len(counts):
+            return
+        plots, rejected = validate_plots(self.network, cols.time, cols.radar_id, cols.target_id, cols.range,
+                                         cols.azimuth)
+        if not rejected:
+            before = Counter(self.merge.rejected)
+            message = np.repeat(np.arange(len(counts)), counts)
+            if self.merge.push_many(plots, message, arrival, source, stamp):
+                self.core.rejected.update(self.merge.rejected - before)
+                return
+        bounds = np.r_[0, np.cumsum(counts)]
+        t = cols.time
+        for m, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+            self.push_columns(t[a:b], cols.radar_id[a:b], cols.target_id[a:b], cols.range[a:b], cols.azimuth[a:b],
+                              arrival=float(arrival[m]), source=source[m], stamp=float(stamp[m]))
 
     def release(self, now: float | None = None) -> list[ClosedSegment]:
         """Feed the core every complete cell (see EventTimeMerge.release); the segments that

@@ -706,6 +706,93 @@ def decode_plot_array(data: bytes) -> PlotColumns:
     return _assemble(first, tail, header_stamp, header_frame)
 
 
+def decode_plot_arrays(messages: list[bytes], small: int = 16
+                       ) -> tuple[PlotColumns, np.ndarray, np.ndarray, list[str]]:
+    """Many RadarPlotArray CDR at once (a node's receive queue) → (their plots as one PlotColumns
+    in message order, (K,) plots per message with -1 for an undecodable one, (K,) header stamps
+    [ns], one error line per undecodable message). Values are decode_plot_array's exactly. Messages of up to `small` plots are read plot by plot into lists and turned into
+    arrays once for all (a 4-plot message costs a few µs instead of decode_plot_array's ~0.1 ms
+    of numpy calls); larger ones go through decode_plot_array."""
+    counts = np.empty(len(messages), np.int64)
+    heads = np.empty(len(messages), np.int64)
+    errors: list[str] = []
+    parts: list[PlotColumns] = []
+    rows: list[tuple] = []
+    for i, data in enumerate(messages):
+        try:
+            r = _Reader(data, "RadarPlotArray")
+            heads[i] = r.header()[0]
+            n = r.count(24)
+            if n > small:
+                cols = decode_plot_array(data)
+                if rows:
+                    parts.append(_rows_to_columns(rows))
+                    rows = []
+                parts.append(cols)
+            else:
+                rows.extend(_small_plots(r, n))
+            counts[i] = n
+        except CdrError as exc:
+            counts[i] = -1
+            errors.append(str(exc))
+    if rows or not parts:
+        parts.append(_rows_to_columns(rows))
+    out = PlotColumns.concatenate(parts) if len(parts) > 1 else parts[0]
+    return out, counts, heads, errors
+
+
+def _small_plots(r: _Reader, n: int) -> list[tuple]:
+    """n plots read in one tight loop, with decode_plot_array's checks (bounds, NUL, UTF-8; after
+    the first plot a zero-length CDR string is an error there too)."""
+    data, pos, end, what = r.data, r.pos, r.end, r.what
+    u32, time_, f64x2 = _U32.unpack_from, _TIME.unpack_from, _F64X2.unpack_from
+    out = []
+    for i in range(n):
+        pos += -pos % 4
+        if pos + 8 > end:
+            raise CdrError(f"{what}: truncated at byte {pos + 4} of {end + 4}")
+        sec, nsec = time_(data, pos)
+        pos += 8
+        strings = []
+        for _ in range(3):
+            pos += -pos % 4
+            if pos + 4 > end:
+                raise CdrError(f"{what}: truncated at byte {pos + 4} of {end + 4}")
+            k = u32(data, pos)[0]
+            pos += 4
+            if pos + k > end:
+                raise CdrError(f"{what}: truncated at byte {pos + 4} of {end + 4}")
+            if k == 0:
+                if i:
+                    raise CdrError(f"{what}: zero-length CDR string at byte {pos}")
+                strings.append("")
+                continue
+            if data[pos + k - 1] != 0:
+                raise CdrError(f"{what}: string without NUL terminator at byte {pos + k + 4}")
+            try:
+                strings.append(str(data[pos:pos + k - 1], "utf-8"))
+            except UnicodeDecodeError:
+                raise CdrError(f"{what}: string is not UTF-8 at byte {pos + k + 4}") from None
+            pos += k
+        pos += -pos % 8
+        if pos + 16 > end:
+            raise CdrError(f"{what}: truncated at byte {pos + 4} of {end + 4}")
+        rng, az = f64x2(data, pos)
+        pos += 16
+        out.append((sec, nsec, *strings, rng, az))
+    r.pos = pos
+    return out
+
+
+def _rows_to_columns(rows: list[tuple]) -> PlotColumns:
+    if not rows:
+        return PlotColumns.empty()
+    sec, nsec, frame, radar, target, rng, az = zip(*rows)
+    text = lambda v: np.array(v) if any(v) else np.full(len(v), "", dtype="<U1")  # noqa: E731
+    return PlotColumns(_stamp(np.array(sec), np.array(nsec)), text(radar), text(target),
+                       np.array(rng, np.float64), np.array(az, np.float64), text(frame))
+
+
 def _peek_lengths(r: _Reader, start: int) -> tuple[int, int, int] | None:
     """The three CDR string lengths of the plot at `start`, or None when out of bounds."""
     try:

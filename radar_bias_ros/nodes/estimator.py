@@ -165,19 +165,17 @@ class BiasEstimatorNode(Node):
                                 throttle_duration_sec=5.0)
 
     def _drain(self) -> None:
-        """Decode the queued messages and feed them, each with its own arrival time, then release."""
-        queue = self._queue
-        while queue:
-            raw, arrival, topic = queue.popleft()
-            try:
-                c = cdr.decode_plot_array(raw)
-            except ValueError as exc:
-                self.core.count_rejected("undecodable_message", 1)
-                self.get_logger().warn(f"undecodable RadarPlotArray: {exc}", throttle_duration_sec=5.0)
-                continue
-            self._received += len(c)
-            self.input.push_columns(c.time, c.radar_id, c.target_id, c.range, c.azimuth, arrival=arrival,
-                                    source=topic, stamp=c.header_stamp_ns * 1e-9)
+        """Decode the queued messages at once and feed them, each with its own arrival time, then
+        release what the merge completed."""
+        if self._queue:
+            raws, arrivals, topics = zip(*self._queue)
+            self._queue.clear()
+            cols, counts, stamps, errors = cdr.decode_plot_arrays(list(raws))
+            if errors:
+                self.core.count_rejected("undecodable_message", len(errors))
+                self.get_logger().warn(f"undecodable RadarPlotArray: {errors[-1]}", throttle_duration_sec=5.0)
+            self._received += len(cols)
+            self.input.push_messages(cols, counts, np.array(arrivals), list(topics), stamps * 1e-9)
         if self.input.release(time.monotonic()):  # also when idle: a radar may have stopped
             self._dirty = self._unpublished = True
             self._last_update = time.monotonic()
