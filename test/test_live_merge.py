@@ -80,7 +80,7 @@ def _final(watcher: _Watcher, est, offline: dict, last_stamp: int | None = None)
 
     wait_for(lambda: watcher.last is not None and watcher.last.segment_count == offline["segment_count"], 30.0,
              watcher.spin, "bias_estimate with the offline segment count", [est])
-    watcher.spin_for(6.5)  # > merge.max_lateness (5 s) of idle wall time, and a periodic estimate
+    watcher.spin_for(11.5)  # idle: > the node's 5 s grace + merge.max_lateness (5 s), and an estimate
     _assert_same(watcher.last, offline)
 
 

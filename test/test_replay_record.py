@@ -135,10 +135,10 @@ def test_live_node_fed_by_replay_equals_offline_estimate_and_record_keeps_it(bag
         assert f"{total_plots} plots on /radar_plots" in replay.stdout, replay.stdout
         listener = _Listener()
         # the node has taken the last message once it has the offline segments; idle past
-        # merge.max_lateness (5 s), it holds back exactly the plots estimate --no-flush holds
+        # its 5 s grace + merge.max_lateness (5 s), it holds exactly the plots estimate --no-flush holds
         wait_for(lambda: listener.last is not None and listener.last.segment_count == offline["segment_count"],
                  30.0, listener.spin, "bias_estimate with the offline segments", [estimator])
-        end = time.monotonic() + 6.5
+        end = time.monotonic() + 11.5
         while time.monotonic() < end:
             listener.spin(0.05)
         _assert_same(listener.last, offline)

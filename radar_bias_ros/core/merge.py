@@ -100,6 +100,7 @@ class EventTimeMerge:
         self._pending: list[PlotBatch] = []
         self._held = 0
         self._jump_run = 0
+        self.decided = np.ones(m, dtype=bool)     # the radars waited for at the last release
 
     # -- input ------------------------------------------------------------------------------
     def push(self, plots: PlotBatch, arrival: float, source: str = "", stamp: float | None = None) -> None:
@@ -219,12 +220,15 @@ class EventTimeMerge:
         limit = self.settings.max_lateness
         return ~((self.lateness(now) > limit) & (self.lag() > limit))
 
-    def release(self, now: float | None = None) -> list[PlotBatch]:
+    def release(self, now: float | None = None, freeze: bool = False) -> list[PlotBatch]:
         """The cells of plots below the new frontier, oldest first (empty cells omitted).
 
         now: the arrival clock [s] (the node's wall clock between messages); default the latest
-        arrival, so an offline run decides at each message exactly as a live node receiving it."""
-        waited = self.waited(now)
+        arrival, so an offline run decides at each message exactly as a live node receiving it.
+        freeze: keep the radars waited for as last decided (a node that is itself behind cannot
+        tell a late radar from one whose messages wait in its own queues)."""
+        waited = self.decided if freeze else self.waited(now)
+        self.decided = waited
         self._prune()
         if not waited.any():
             return []
@@ -329,11 +333,11 @@ class MergedEstimator:
             self.push_columns(t[a:b], cols.radar_id[a:b], cols.target_id[a:b], cols.range[a:b], cols.azimuth[a:b],
                               arrival=float(arrival[m]), source=source[m], stamp=float(stamp[m]))
 
-    def release(self, now: float | None = None) -> list[ClosedSegment]:
+    def release(self, now: float | None = None, freeze: bool = False) -> list[ClosedSegment]:
         """Feed the core every complete cell (see EventTimeMerge.release); the segments that
         entered the window."""
         closed: list[ClosedSegment] = []
-        for cell in self.merge.release(now):
+        for cell in self.merge.release(now, freeze):
             closed += self.core.add(cell)
         return closed
 
@@ -357,6 +361,6 @@ class MergedEstimator:
             closed += self.core.add(cell)
         return closed + self.core.flush()
 
-    def not_waited(self, now: float | None = None) -> list[str]:
-        """Radar ids the merge no longer waits for (silent or late), at `now` [s, arrival clock]."""
-        return [rid for rid, ok in zip(self.network.radar_ids, self.merge.waited(now)) if not ok]
+    def not_waited(self) -> list[str]:
+        """Radar ids the merge no longer waited for (silent or late) at its last release."""
+        return [rid for rid, ok in zip(self.network.radar_ids, self.merge.decided) if not ok]

@@ -50,6 +50,11 @@ SEGMENT_HELP = {
 }
 
 
+TAKE_LIMIT = 50_000  # messages taken from the reader queues before a batch is processed
+BEHIND_NS = 500_000_000  # transit beyond the fastest [ns] above which the node itself is behind
+IDLE_GRACE_NS = 5_000_000_000  # reader queues empty this long [ns] before the input counts as idle
+
+
 class BiasEstimatorNode(Node):
     """One node, one estimator; all callbacks run in the default single-threaded executor."""
 
@@ -63,10 +68,13 @@ class BiasEstimatorNode(Node):
         self._resume()
         self.publisher = self.create_publisher(BiasEstimate, "bias_estimate", LATCHED_QOS)
         self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
-        topics = list(self.get_parameter("plot_topics").value)
-        self._queue: deque = deque()  # (raw CDR, wall time of arrival [s], topic)
+        topics = self._topics = list(self.get_parameter("plot_topics").value)
+        self._queue: deque = deque()  # (raw CDR, wall time of reception [s, epoch], topic)
         self._lost_messages = 0  # rmw message-lost events (total count over the topics)
         self._received = 0       # plots decoded
+        self._empty_since: int | None = None  # wall clock [ns] since the reader queues were found empty
+        self._min_delay: dict[str, int] = {}  # per topic: smallest transit time seen [ns]
+        self._delay: dict[str, int] = {}      # per topic: newest message's transit beyond that [ns]
         self._batch_messages = declare(self, "batch_messages", 200, "Queued messages that are decoded at once, "
                                        "without waiting for batch_period", minimum=0)
         events = SubscriptionEventCallbacks(message_lost=self._on_message_lost)
@@ -152,12 +160,70 @@ class BiasEstimatorNode(Node):
 
     # -- data -------------------------------------------------------------------------------
     def _queuer(self, topic: str):
-        """The subscription callback of one topic: queue the bytes, nothing else (cheap per message)."""
-        def on_message(raw: bytes) -> None:
-            self._queue.append((raw, time.monotonic(), topic))
+        """The subscription callback of one topic: queue the bytes, nothing else (cheap per message).
+
+        The arrival clock is the message's DDS source timestamp (the publisher's wall clock when
+        it sent it), not the moment this node takes it: a backlog in the node or in its reader
+        queues must not make a radar look late (publishers on other hosts: keep clocks in NTP
+        sync, a skew adds to a radar's lateness). No timestamp: the time of the callback."""
+        def on_message(raw: bytes, info: dict) -> None:
+            now = time.time_ns()
+            source = info.get("source_timestamp") or now
+            self._empty_since = None
+            self._note_delay(topic, now, source)
+            self._queue.append((raw, source * 1e-9, topic))
             if len(self._queue) >= self._batch_messages:
                 self._drain()
         return on_message
+
+    def _take_all(self) -> None:
+        """Empty every reader queue, round robin, before a batch is processed. The executor takes
+        one message per ready subscription per turn, so under load the busier topics would lag
+        in the reader queues, where the merge cannot see them, and look late."""
+        subs = list(zip(self.subscriptions_, self._topics))
+        took = False
+        while subs and len(self._queue) < TAKE_LIMIT:
+            now = time.time_ns()
+            for sub, topic in list(subs):
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, True)
+                if got is None:
+                    subs.remove((sub, topic))
+                    continue
+                took = True
+                source = got[1].get("source_timestamp") or now
+                self._note_delay(topic, now, source)
+                self._queue.append((got[0], source * 1e-9, topic))
+        if took or self._queue:
+            self._empty_since = None
+        elif self._empty_since is None:
+            self._empty_since = time.time_ns()
+
+    def _arrival_now(self) -> float:
+        """The arrival clock now [s]: the newest arrival plus the wall time the reader queues
+        have been found empty, beyond IDLE_GRACE_NS. While messages come in it stays at their
+        stamps; it runs on only when the input is idle, so an idle node drops radars as
+        merge.idle() does. (The grace: a reliable writer whose samples a full reader refused
+        resends them only after its heartbeat period, seconds later.)"""
+        latest = self.input.merge.latest_arrival
+        if not math.isfinite(latest) or self._empty_since is None:
+            return latest
+        return latest + max(time.time_ns() - self._empty_since - IDLE_GRACE_NS, 0) * 1e-9
+
+    def _note_delay(self, topic: str, taken_ns: int, source_ns: int) -> None:
+        """Transit time of a topic's newest message beyond its smallest (a clock skew cancels)."""
+        d = taken_ns - source_ns
+        self._min_delay[topic] = min(self._min_delay.get(topic, d), d)
+        self._delay[topic] = d - self._min_delay[topic]
+
+    def _behind(self) -> bool:
+        """The node or its middleware is behind: a topic's newest message took > 0.5 s longer
+        than its fastest (a constant network delay or clock skew cancels; a backlog in the
+        reader or writer queues, or a resend, does not). Then which radars are waited for is
+        not re-decided (merge freeze): their lag may sit in queues the merge cannot see."""
+        if self._empty_since is not None or not self._delay:  # caught up: the queues were empty
+            return False
+        return max(self._delay.values()) > BEHIND_NS
 
     def _on_message_lost(self, info) -> None:
         self._lost_messages += int(info.total_count_change)
@@ -167,6 +233,7 @@ class BiasEstimatorNode(Node):
     def _drain(self) -> None:
         """Decode the queued messages at once and feed them, each with its own arrival time, then
         release what the merge completed."""
+        self._take_all()
         if self._queue:
             raws, arrivals, topics = zip(*self._queue)
             self._queue.clear()
@@ -176,7 +243,7 @@ class BiasEstimatorNode(Node):
                 self.get_logger().warn(f"undecodable RadarPlotArray: {errors[-1]}", throttle_duration_sec=5.0)
             self._received += len(cols)
             self.input.push_messages(cols, counts, np.array(arrivals), list(topics), stamps * 1e-9)
-        if self.input.release(time.monotonic()):  # also when idle: a radar may have stopped
+        if self.input.release(self._arrival_now(), freeze=self._behind()):  # also when idle
             self._dirty = self._unpublished = True
             self._last_update = time.monotonic()
             self._publish()
@@ -267,8 +334,8 @@ class BiasEstimatorNode(Node):
     def _input_health(self, stats: dict) -> DiagnosticStatus:
         """Queue, merge and loss: received = accepted + rejected + held; lost messages are counted."""
         merge = self.input.merge
-        now = time.monotonic()
-        late = self.input.not_waited(now)
+        now = self._arrival_now()
+        late = self.input.not_waited()
         lateness = merge.lateness(now)
         level = DiagnosticStatus.WARN if (late and self.core.newest_time is not None) or self._lost_messages \
             else DiagnosticStatus.OK
@@ -289,7 +356,7 @@ class BiasEstimatorNode(Node):
         values = {f"silent_s.{rid}": ("never heard" if math.isinf(s) else f"{s:.1f}")
                   for rid, s in zip(self.network.radar_ids, silent)}
         heard_any = self.core.newest_time is not None
-        waited = self.input.merge.waited(time.monotonic())
+        waited = self.input.merge.decided
         quiet += [rid for rid, ok in zip(self.network.radar_ids, waited) if not ok and rid not in quiet]
         return diagnostic("bias_estimator: radars", DiagnosticStatus.WARN if quiet and heard_any else DiagnosticStatus.OK,
                           f"silent: {', '.join(quiet)}" if quiet and heard_any else "all radars reporting", values)
