@@ -60,9 +60,17 @@ def call(ros, client, x, y, procs=(), timeout=10.0):
     req = GetGeometricAccuracy.Request()
     req.x = [float(v) for v in x]
     req.y = [float(v) for v in y]
-    future = client.call_async(req)
-    wait_for(future.done, timeout, lambda t: executor.spin_once(timeout_sec=t), "service response", list(procs))
-    return future.result()
+    return _call(executor, client, req, timeout, procs)
+
+
+def _call(executor, client, req, timeout, procs):
+    """call_service (resends across DDS's first-call race), failing with the servers' logs."""
+    from radar_bias_ros.nodes.service import call_service
+
+    try:
+        return call_service(None, client, req, timeout, spin=lambda t: executor.spin_once(timeout_sec=t))
+    except TimeoutError as exc:
+        raise AssertionError(f"{exc}\n" + "\n".join(p.output()[-3000:] for p in procs)) from None
 
 
 def make_client(ros, proc, name="/get_geometric_accuracy", timeout=30.0):
@@ -120,7 +128,8 @@ def test_latched_maps_and_diagnostics(ros, server, novosibirsk_config):
     from sensor_msgs.msg import Image
 
     node, executor = ros
-    make_client(ros, server)  # the node is up
+    bad = call(ros, make_client(ros, server), [1.0, 2.0, 3.0], [1.0], [server])  # counted in the diagnostics
+    assert not bad.success
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     got: dict = {}
     subs = [node.create_subscription(OccupancyGrid, "/accuracy_map", lambda m: got.setdefault("occ", m), latched),
@@ -129,7 +138,9 @@ def test_latched_maps_and_diagnostics(ros, server, novosibirsk_config):
                                      lambda m: got.__setitem__("diag", m) if any(
                                          s.name.startswith("accuracy_server") for s in m.status) else None, 10)]
     spin = lambda t: executor.spin_once(timeout_sec=t)  # noqa: E731
-    wait_for(lambda: {"occ", "raw", "diag"} <= set(got), 15, spin, "latched maps and diagnostics", [server])
+    diag = lambda: {kv.key: kv.value for s in got["diag"].status for kv in s.values}  # noqa: E731
+    wait_for(lambda: {"occ", "raw", "diag"} <= set(got) and "(3 vs 1)" in diag()["last_rejection"], 15, spin,
+             "latched maps and diagnostics after the bad request", [server])
     occ, raw = got["occ"], got["raw"]
     assert occ.header.frame_id == "map" and raw.header.frame_id == "map" and raw.encoding == "32FC1"
     res = occ.info.resolution
@@ -141,8 +152,9 @@ def test_latched_maps_and_diagnostics(ros, server, novosibirsk_config):
     levels = np.asarray(occ.data, dtype=np.int8).reshape(occ.info.height, occ.info.width)
     assert ((levels == -1) == ~np.isfinite(j_exact)).all() and (levels == -1).sum() >= 1  # a site on a node
     assert levels.max() == 100 and levels[levels >= 0].min() == 0
-    values = {kv.key: kv.value for s in got["diag"].status for kv in s.values}
-    assert values["grid_ready"] == "True" and int(values["requests_rejected"]) >= 0
+    values = diag()
+    assert values["grid_ready"] == "True" and int(values["requests_rejected"]) >= 1
+    assert "differ in length" in values["last_rejection"]
     for s in subs:
         node.destroy_subscription(s)
 
@@ -155,11 +167,10 @@ def _set(ros, proc, params: dict, timeout=10.0, node_name=FOLLOW + "/accuracy_se
     client = node.create_client(SetParameters, node_name + "/set_parameters")
     spin = lambda t: executor.spin_once(timeout_sec=t)  # noqa: E731
     wait_for(client.service_is_ready, timeout, spin, "set_parameters", [proc])
-    future = client.call_async(SetParameters.Request(
-        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in params.items()]))
-    wait_for(future.done, timeout, spin, "set_parameters response", [proc])
+    result = _call(executor, client, SetParameters.Request(
+        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in params.items()]), timeout, [proc])
     node.destroy_client(client)
-    return future.result().results
+    return result.results
 
 
 def test_follow_parameters_recomputes_in_background(ros, server, novosibirsk_config, tmp_path):

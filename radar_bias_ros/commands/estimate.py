@@ -41,6 +41,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out bag")
     p.add_argument("--window", type=float, default=None, metavar="S",
                    help="sliding window [s of plot time] [config bias_estimator.window_length, else 3600]")
+    p.add_argument("--estimate", default=None, metavar="KIND,KIND,...",
+                   help="bias kinds to solve for: azimuth_bias (required), range_bias, range_gain, time_bias "
+                        "[config bias_estimator.estimate, else the default set, README]")
     p.add_argument("--no-flush", action="store_true",
                    help="do not close the open segments at the end of the log (as a live node still running)")
     p.add_argument("--quiet", action="store_true", help="no progress line (shown only on a terminal, > 2 s)")
@@ -68,11 +71,16 @@ class OfflineResult:
     estimate_s: float = 0.0
 
 
-def estimator_settings(params: dict, window: float | None = None):
-    """EstimatorSettings of the `bias_estimator` node section, --window overriding window_length."""
+def estimator_settings(params: dict, window: float | None = None, estimate: str | None = None):
+    """EstimatorSettings of the `bias_estimator` node section, --window overriding window_length
+    and --estimate (comma list) the kinds estimated."""
+    from dataclasses import replace
+
     from ..core.estimator import EstimatorSettings
 
     settings = EstimatorSettings.from_parameters(params)
+    if estimate is not None:
+        settings = replace(settings, estimate=[k for k in estimate.replace(" ", "").split(",") if k])
     if window is not None:
         if not (math.isfinite(window) and window > 0):
             raise ValueError(f"--window must be a positive number of seconds, got {window}")
@@ -88,16 +96,22 @@ def _unknown_ids(network, radar_id: np.ndarray, into: dict) -> None:
 
 
 def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overwrite: bool = False,
-                 flush: bool = True, progress: bool = True, merge=None) -> OfflineResult:
+                 flush: bool = True, progress: bool = True, reference_ids=(), merge=None) -> OfflineResult:
     """Run the node's input path (core.merge.MergedEstimator: event-time merge -> OnlineEstimator)
-    over every plot message of `bag` in log order, the log time as arrival clock (see module doc)."""
+    over every plot message of `bag` in log order, the log time as arrival clock (see module doc).
+
+    reference_ids: with reference sources, the bag's ReferencePlotArray/ReferencePlot messages
+    go in too, in log order among the plots (core.referenced_online.ReferencedEstimator)."""
+    from ..core.estimator import OnlineEstimator
     from ..core.merge import MergedEstimator
+    from ..core.referenced_online import ReferencedEstimator
     from ..io import cdr
     from ..io.bag import BagWarning, BagWriter, open_bag
 
     reader = open_bag(bag)
-    feed = MergedEstimator(network, settings, merge)
-    core = feed.core
+    core = ReferencedEstimator(network, settings, list(reference_ids)) if reference_ids \
+        else OnlineEstimator(network, settings)
+    feed = MergedEstimator(network, settings, merge, core=core)
     writer = BagWriter(out, overwrite=overwrite, custom_data={"source": f"radar-bias estimate {bag}"}) \
         if out is not None else None
     result = OfflineResult(None, None, {})
@@ -112,7 +126,10 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", BagWarning)  # reported once each, as one line, below
-            for m in reader.plot_messages(progress=progress):
+            messages = reader.plot_messages(progress=progress)
+            if reference_ids:
+                messages = _with_references(reader, core, messages, emit)
+            for m in messages:
                 t0 = time.perf_counter()
                 unknown_before = core.rejected["unknown_radar"]
                 closed = feed.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range,
@@ -132,12 +149,33 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
     finally:
         if writer is not None:
             writer.close()
+    if reader.stats.rejected_messages:  # counted with the plots' rejections, as the node counts them
+        core.count_rejected("undecodable_message", reader.stats.rejected_messages)
     result.decode_s = time.perf_counter() - start - result.estimate_s
     result.solution = core.solve()
     result.newest_time = core.newest_time
     result.statistics = {**core.statistics(), "held": feed.merge.held, "not_waited": feed.not_waited()}
     result.warnings = list(reader.warnings)
     return result
+
+
+def _with_references(reader, core, messages, emit):
+    """The plot messages, feeding the log's reference messages to `core` in log order among them."""
+    refs = reader.reference_messages()
+    pending = next(refs, None)
+
+    def feed(until: float) -> None:
+        nonlocal pending
+        while pending is not None and pending[1] <= until:
+            cols = pending[2]
+            if core.add_reference_columns(cols.time, cols.source_id, cols.target_id, cols.x, cols.y, cols.sigma):
+                emit()
+            pending = next(refs, None)
+
+    for m in messages:
+        feed(m.log_time_ns)
+        yield m
+    feed(float("inf"))
 
 
 # --------------------------------------------------------------------------- output
@@ -171,6 +209,7 @@ def report_lines(result: OfflineResult, truth: dict | None = None) -> list[str]:
             err = (lam - t) / s if t is not None and math.isfinite(lam) and s > 0 else math.nan
             row += f" {_fmt(t if t is not None else math.nan, 1e3, '+11.4f')} {_fmt(err, 1.0, '+8.2f')}"
         lines.append(row)
+    lines += other_bias_lines(sol, truth)
     stats = result.statistics
     closed = ", ".join(f"{k} {v}" for k, v in sorted(stats["segments"].items()) if v) or "none"
     rejected = ", ".join(f"{k} {v}" for k, v in sorted(stats["rejected"].items()) if v) or "none"
@@ -181,10 +220,58 @@ def report_lines(result: OfflineResult, truth: dict | None = None) -> list[str]:
     lines.append(f"rejected plots: {rejected}")
     if stats.get("held"):
         lines.append(f"held by the merge at the end (not yet complete in event time): {stats['held']}")
+    if "references" in stats:  # reference sources configured (ADS-B)
+        refs = ", ".join(f"{k} {v}" for k, v in sorted(stats["references"].items()) if v) or "none"
+        lines.append(f"reference reports: {refs}; failing sources: {', '.join(stats['failing_sources']) or 'none'}"
+                     f"; aircraft set aside: {', '.join(sorted(stats['set_aside'])) or 'none'}")
     if result.unknown_radars:
         ids = ", ".join(f"{rid!r} ({n})" for rid, n in sorted(result.unknown_radars.items()))
         lines.append(f"unknown radar ids (plots rejected): {ids}")
     return lines
+
+
+OTHER_KINDS = (("range_bias", "b̂ [m]", 1.0, "+9.2f"), ("range_gain", "ĝ [ppm]", 1e6, "+9.2f"),
+               ("time_bias", "τ̂−τ̄ [ms]", 1e3, "+9.2f"))
+
+
+def _truth_of(truth: dict | None, kind: str, radar_ids) -> np.ndarray:
+    """(M,) true values of kind for radar_ids from a ground truth document (NaN where unknown)."""
+    if not truth or not isinstance(truth.get(kind), list):
+        return np.full(len(radar_ids), np.nan)
+    lookup = dict(zip(truth.get("radar_ids", []), truth[kind]))
+    return np.array([float(lookup[r]) if r in lookup else np.nan for r in radar_ids])
+
+
+def other_bias_lines(sol, truth: dict | None = None) -> list[str]:
+    """Rows of the range bias, range gain and time bias estimates (those estimated) with σ, and
+    truth and error/σ when known. τ is shown as τ̂_k − mean(τ̂): radars alone observe no more."""
+    kinds = [k for k in OTHER_KINDS if any(p.endswith("/" + k[0]) for p in sol.parameters)]
+    if not kinds:
+        return []
+    head = f"{'radar':<14}"
+    for _, label, _, _ in kinds:
+        head += f" {label:>11} {'σ':>8}" + (f" {'true':>9} {'err/σ':>6}" if truth is not None else "")
+    rows = [head]
+    cols = []
+    for kind, _, scale, spec in kinds:
+        tv = _truth_of(truth, kind, sol.radar_ids)
+        if kind == "time_bias":
+            est, sd = sol.relative_time_bias()
+            ok = np.isfinite(est) & np.isfinite(tv)
+            tv = np.where(ok, tv - (tv[ok].mean() if ok.any() else 0.0), np.nan)
+        else:
+            est, sd = np.asarray(getattr(sol, kind), float), sol.sigma(kind)
+        cols.append((est, sd, tv, scale, spec))
+    for k, rid in enumerate(sol.radar_ids):
+        row = f"{rid:<14}"
+        for est, sd, tv, scale, spec in cols:
+            row += f" {_fmt(float(est[k]), scale, spec.replace('9', '11', 1))} {_fmt(float(sd[k]), scale, '8.2f')}"
+            if truth is not None:
+                t = float(tv[k])
+                err = (float(est[k]) - t) / float(sd[k]) if math.isfinite(t) and sd[k] > 0 else math.nan
+                row += f" {_fmt(t, scale, '+9.2f')} {_fmt(err, 1.0, '+6.2f')}"
+        rows.append(row)
+    return rows
 
 
 def run(args: argparse.Namespace) -> int:
@@ -193,10 +280,17 @@ def run(args: argparse.Namespace) -> int:
     from .simulate import load_ground_truth
 
     cfg = load_config(args.config, node_name="bias_estimator")
-    settings = estimator_settings(cfg.parameters, args.window)
+    settings = estimator_settings(cfg.parameters, args.window, args.estimate)
+    reference_ids = [str(r) for r in (cfg.parameters or {}).get("reference_ids") or [] if r]
     merge = MergeSettings.from_parameters(cfg.parameters)
     result = estimate_bag(args.bag, cfg.network, settings, out=args.out, overwrite=args.overwrite,
-                          flush=not args.no_flush, progress=not args.quiet, merge=merge)
+                          flush=not args.no_flush, progress=not args.quiet, reference_ids=reference_ids,
+                          merge=merge)
+    undecodable = result.statistics["rejected"].get("undecodable_message", 0)
+    if undecodable and not result.plots:
+        print(f"radar-bias estimate: error: no plot in {args.bag}: {undecodable} plot messages could not be "
+              "decoded", file=sys.stderr)
+        return 2
     for w in result.warnings:
         print(f"radar-bias estimate: warning: {w}", file=sys.stderr)
     if result.unknown_radars and args.json:

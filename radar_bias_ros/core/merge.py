@@ -294,10 +294,13 @@ class MergedEstimator:
     watermarks); late and time_jump rejections are counted in core.rejected."""
 
     def __init__(self, network: Network, settings: EstimatorSettings | None = None,
-                 merge: MergeSettings | None = None) -> None:
+                 merge: MergeSettings | None = None, core: OnlineEstimator | None = None) -> None:
+        """core: the estimator behind the merge (an OnlineEstimator or a subclass, e.g. with
+        reference reports); default OnlineEstimator(network, settings)."""
         settings = settings or EstimatorSettings()
         self.network = network
-        self.core = OnlineEstimator(network, replace(settings, max_time_jump=math.inf))
+        self.core = core if core is not None else OnlineEstimator(network, settings)
+        self.core.settings = replace(self.core.settings, max_time_jump=math.inf)
         self.merge = EventTimeMerge(len(network), merge, settings.max_time_jump, settings.jump_confirm)
 
     def push_columns(self, time, radar_id, target, range_, azimuth, *, arrival: float, source: str = "",

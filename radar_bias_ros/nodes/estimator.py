@@ -8,6 +8,9 @@ MergedEstimator (event-time merge of the radars' streams -> OnlineEstimator: str
 -> GLS information -> sliding window), the same path `radar-bias estimate` runs with log time
 as the arrival clock. Publishes `bias_estimate` (latched) on a period and as soon as a segment
 closes. Health on /diagnostics.
+With `reference_ids` set, it also subscribes ReferencePlotArray on each of `reference_topics`
+(ADS-B) and runs core.referenced_online.ReferencedEstimator behind the merge: aircraft with
+reference reports get segments led by them (a lone radar's biases become observable).
 """
 
 from __future__ import annotations
@@ -15,7 +18,6 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import replace
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -23,14 +25,16 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
-from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray
+from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray, ReferencePlotArray
 
-from ..core.estimator import SEGMENT_KEYS, EstimatorSettings
+from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
 from ..core.merge import MergedEstimator, MergeSettings
+from ..core.referenced_online import ReferencedEstimator
 from ..io import cdr
-from ..io.state import StateFile
-from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_INPUT_QOS, checked_number, declare, declare_network,
-                     describe, diagnostic, diagnostic_array, qos_text, spin_node)
+from ..io.names import check_topic
+from ..io.state import NotAStateFile, StateFile
+from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_INPUT_QOS, PLOT_QOS, checked_number, declare,
+                     declare_network, describe, diagnostic, diagnostic_array, qos_text, spin_node)
 
 SEGMENT_HELP = {
     "epsilon": "Segment closes when a radar's range changed by this fraction (paper's ε)",
@@ -47,7 +51,14 @@ SEGMENT_HELP = {
     "min_duration": "Segments shorter than this [s] are dropped (pieces between manoeuvre cuts in turns)",
     "manoeuvre_window": "The chi-square increment of the last this-many seconds is tested on every plot [s]",
     "window_significance": "False-alarm probability of that window test (a turn's onset)",
+    "max_aircraft": "Most aircraft followed at once (memory bound); beyond it the one heard longest ago is "
+                    "evicted (counted: closed.evicted on /diagnostics)",
 }
+
+# Timer periods [s]: above a day is no period (and beyond ~9e9 s rclpy's timer overflows); below
+# a millisecond the node would spin a core while idle.
+TIMER_RANGE = {"publish_period": {"minimum": 1e-3, "maximum": 86400.0},
+               "min_publish_interval": {"minimum": 0.0, "maximum": 86400.0}}
 
 
 TAKE_LIMIT = 50_000  # messages taken from the reader queues before a batch is processed
@@ -63,13 +74,15 @@ class BiasEstimatorNode(Node):
         self.network = declare_network(self).network
         self.settings = self._declare_settings()
         self.merge_settings = self._declare_merge()
-        self._new_core()
+        self.reference_ids = [r for r in self.declare_parameter("reference_ids", [""], describe(
+            "Reference sources (ReferencePlot.source_id, e.g. ADSB); [] = radars only", read_only=True)).value if r]
+        self.core = self._new_core()
         self.state_file = StateFile(self.get_parameter("state_file").value)
         self._resume()
         self.publisher = self.create_publisher(BiasEstimate, "bias_estimate", LATCHED_QOS)
         self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
-        topics = self._topics = list(self.get_parameter("plot_topics").value)
-        self._queue: deque = deque()  # (raw CDR, wall time of reception [s, epoch], topic)
+        topics = self._topics = self._plot_topics()
+        self._queue: deque = deque()  # (raw CDR, source stamp [s, epoch], topic)
         self._lost_messages = 0  # rmw message-lost events (total count over the topics)
         self._received = 0       # plots decoded
         self._empty_since: int | None = None  # wall clock [ns] since the reader queues were found empty
@@ -83,6 +96,13 @@ class BiasEstimatorNode(Node):
         self._batch_timer = self.create_timer(declare(self, "batch_period", 0.02, "Queued messages are decoded "
                                                       "and fed to the estimator this often [s]", minimum=0.0),
                                               self._drain)
+        ref_topics = [check_topic(t, "parameter reference_topics") for t in self.declare_parameter(
+            "reference_topics", [""], describe("ReferencePlotArray topics to subscribe (with reference_ids)",
+                                               read_only=True)).value if t]
+        if ref_topics and not self.reference_ids:
+            raise ValueError("reference_topics given but reference_ids is empty: name the reference sources")
+        self._reference_subscriptions = [self.create_subscription(ReferencePlotArray, t, self._on_references,
+                                                                  PLOT_QOS, raw=True) for t in ref_topics]
         self._dirty = False
         self._unpublished = False  # closed segments not yet in a published estimate
         self._deferred = None      # one-shot timer publishing them once min_publish_interval allows
@@ -106,19 +126,38 @@ class BiasEstimatorNode(Node):
         window = declare(self, "window_length", d.window_length,
                          "Sliding window [s, plot time]: segments that ended longer ago than this behind the "
                          "newest plot are removed", read_only=False, minimum=0.0)
-        declare(self, "publish_period", 1.0, "Period of bias_estimate publication [s]", read_only=False, minimum=0.0)
+        declare(self, "publish_period", 1.0, "Period of bias_estimate publication [s]", read_only=False,
+                **TIMER_RANGE["publish_period"])
         declare(self, "min_publish_interval", 0.05, "Closed segments publish at once, but not more often "
-                "than this [s]", read_only=False, minimum=0.0)
+                "than this [s]", read_only=False, **TIMER_RANGE["min_publish_interval"])
         derotate = declare(self, "derotate", d.derotate, "Linearise new segments about the current estimate "
                            "(needed for biases of a degree or more)")
         jump = declare(self, "max_time_jump", d.max_time_jump, "Plots stamped this far [s] ahead of the newest "
                        "are rejected as bogus ...", minimum=0.0)
         confirm = declare(self, "jump_confirm", d.jump_confirm, "... unless this many in a row show that the "
                           "feed's clock really moved on", minimum=0)
+        kinds = self.declare_parameter("estimate", list(d.estimate), describe(
+            "Bias kinds solved for, for every radar: azimuth_bias (required), range_bias, range_gain, "
+            "time_bias", read_only=True)).value
+        prior = declare(self, "time_bias_prior", d.time_bias_prior, "σ [s] of the weak zero-mean prior on the "
+                        "radars' mean time bias (not observable from radars alone)", minimum=0.0)
         seg = {n: declare(self, f"segment.{n}", getattr(d.segmenter, n), SEGMENT_HELP[n]) for n in SEGMENT_KEYS}
         self._refuse_unknown("segment.", {f"segment.{n}" for n in SEGMENT_KEYS})
-        return replace(d, max_time_jump=jump, jump_confirm=confirm).with_updates(
-            window_length=window, derotate=derotate, segmenter=seg)
+        return EstimatorSettings.from_parameters({  # the check the command line makes too
+            "window_length": window, "derotate": derotate, "max_time_jump": jump, "jump_confirm": confirm,
+            "estimate": list(kinds), "time_bias_prior": prior, **{f"segment.{n}": v for n, v in seg.items()}})
+
+    def _plot_topics(self) -> list[str]:
+        """plot_topics, each a valid topic name, none twice (a topic subscribed twice counts every
+        plot twice: the copies are rejected as duplicates and the estimate changes)."""
+        topics = [check_topic(t, "parameter plot_topics") for t in self.get_parameter("plot_topics").value]
+        if not topics:
+            raise ValueError("parameter plot_topics must name at least one topic")
+        resolved = [self.resolve_topic_name(t) for t in topics]
+        twice = sorted({r for r in resolved if resolved.count(r) > 1})
+        if twice:
+            raise ValueError(f"parameter plot_topics names {', '.join(twice)} more than once")
+        return topics
 
     def _declare_merge(self) -> MergeSettings:
         d = MergeSettings()
@@ -132,10 +171,6 @@ class BiasEstimatorNode(Node):
         self._refuse_unknown("merge.", {f"merge.{n}" for n in values})
         return MergeSettings(**values)
 
-    def _new_core(self) -> None:
-        self.input = MergedEstimator(self.network, self.settings, self.merge_settings)
-        self.core = self.input.core
-
     def _refuse_unknown(self, prefix: str, known: set[str]) -> None:
         """A misspelt key under our own prefix must not be ignored silently."""
         unknown = sorted(n for n in self._parameter_overrides if n.startswith(prefix) and n not in known)
@@ -145,9 +180,10 @@ class BiasEstimatorNode(Node):
     def _on_set_parameters(self, params) -> SetParametersResult:
         values = {}
         for prm in params:
-            if prm.name in ("window_length", "publish_period", "min_publish_interval"):
+            if prm.name in ("window_length", *TIMER_RANGE):
                 try:
-                    values[prm.name] = checked_number(prm.name, prm.value, float, minimum=0.0)
+                    values[prm.name] = checked_number(prm.name, prm.value, float,
+                                                      **TIMER_RANGE.get(prm.name, {"minimum": 0.0}))
                 except ValueError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
         if "window_length" in values:
@@ -158,7 +194,27 @@ class BiasEstimatorNode(Node):
             self._publish_timer = self.create_timer(values["publish_period"], self._on_timer)
         return SetParametersResult(successful=True)
 
+    def _new_core(self) -> OnlineEstimator:
+        """The estimator behind the event-time merge (self.input), the same path `estimate` runs."""
+        core = ReferencedEstimator(self.network, self.settings, self.reference_ids) if self.reference_ids \
+            else OnlineEstimator(self.network, self.settings)
+        self.input = MergedEstimator(self.network, self.settings, self.merge_settings, core=core)
+        return self.input.core
+
     # -- data -------------------------------------------------------------------------------
+    def _on_references(self, raw: bytes) -> None:
+        try:
+            columns = cdr.decode_reference_array(raw)
+        except ValueError as exc:
+            self.core.reference_counts["undecodable_message"] += 1
+            self.get_logger().warn(f"undecodable ReferencePlotArray: {exc}", throttle_duration_sec=5.0)
+            return
+        if self.core.add_reference_columns(columns.time, columns.source_id, columns.target_id, columns.x,
+                                           columns.y, columns.sigma):
+            self._dirty = self._unpublished = True
+            self._last_update = time.monotonic()
+            self._publish()
+
     def _queuer(self, topic: str):
         """The subscription callback of one topic: queue the bytes, nothing else (cheap per message).
 
@@ -279,22 +335,22 @@ class BiasEstimatorNode(Node):
 
     # -- state ------------------------------------------------------------------------------
     def _resume(self) -> None:
+        """Resume from the state file. A path that is not a state file of ours stops the node
+        (NotAStateFile, one line, exit 2: it is never moved); a state file of ours that cannot be
+        trusted (checksum, or content that does not fit) is set aside and the node starts empty."""
         try:
             state = self.state_file.load()
+            if state is not None:
+                self.core.restore(state)
+        except NotAStateFile:
+            raise
         except ValueError as exc:
             moved = self.state_file.set_aside()
-            self.get_logger().error(f"state file not trusted ({exc}); moved to {moved}, starting empty")
+            self.get_logger().error(f"state file not trusted ({str(exc)[:200]}); moved to {moved}, starting empty")
+            self.core = self._new_core()
             return
-        if state is None:
-            return
-        try:
-            self.core.restore(state)
-        except ValueError as exc:
-            moved = self.state_file.set_aside()
-            self.get_logger().error(f"state file not trusted ({exc}); moved to {moved}, starting empty")
-            self._new_core()
-            return
-        self.get_logger().info(f"resumed {self.core.segment_count} segments from {self.state_file.path}")
+        if state is not None:
+            self.get_logger().info(f"resumed {self.core.segment_count} segments from {self.state_file.path}")
 
     def _save(self) -> None:
         if self.state_file.path is None:  # no state file: do not build the snapshot at all
@@ -328,8 +384,10 @@ class BiasEstimatorNode(Node):
                               f"{len(observable)}/{len(solution.radar_ids)} radars observable",
                               {"observable": ",".join(observable) or "none",
                                "last_update_age_s": f"{age:.1f}", "accuracy_rad2": solution.accuracy})
-        self.diagnostics.publish(diagnostic_array(self, [plots, segments, estimate, self._radar_health(),
-                                                         self._input_health(stats)]))
+        statuses = [plots, segments, estimate, self._radar_health(), self._input_health(stats)]
+        if "references" in stats:
+            statuses.append(self._reference_health(stats))
+        self.diagnostics.publish(diagnostic_array(self, statuses))
 
     def _input_health(self, stats: dict) -> DiagnosticStatus:
         """Queue, merge and loss: received = accepted + rejected + held; lost messages are counted."""
@@ -347,6 +405,19 @@ class BiasEstimatorNode(Node):
             "late_plots": stats["rejected"].get("late", 0), "not_waited_for": ",".join(late) or "none",
             "max_lateness_s": self.merge_settings.max_lateness,
             **{f"lateness_s.{rid}": f"{x:.3f}" for rid, x in zip(self.network.radar_ids, lateness)}})
+
+    @staticmethod
+    def _reference_health(stats: dict) -> DiagnosticStatus:
+        """Reference reports used and rejected by reason; WARN naming a source whose reports keep
+        failing the gate, or aircraft set aside as steadily wrong."""
+        counts, failing, aside = stats["references"], stats["failing_sources"], stats["set_aside"]
+        problems = ([f"failing: {', '.join(failing)}"] if failing else []) + \
+            ([f"set aside: {', '.join(sorted(aside))}"] if aside else [])
+        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        message = "; ".join(problems) or f"{counts.get('used', 0)} of {counts.get('received', 0)} reports used"
+        values = {k: v for k, v in sorted(counts.items())}
+        values.update({"failing_sources": ",".join(failing) or "none", "set_aside": ",".join(sorted(aside)) or "none"})
+        return diagnostic("bias_estimator: references", level, message, values)
 
     def _radar_health(self) -> DiagnosticStatus:
         """A radar silent for several antenna turns (in plot time) while others report: WARN."""
