@@ -92,17 +92,19 @@ def make_traffic(plot_seconds: float, targets: int, seed: int) -> Traffic:
 
 def reference_segments(traffic: Traffic, n_messages: int) -> np.ndarray:
     """segment_count in the window after each of the first n_messages, from an in-process OnlineEstimator."""
-    from radar_bias_ros.core.estimator import EstimatorSettings, OnlineEstimator
+    from radar_bias_ros.core.estimator import EstimatorSettings
+    from radar_bias_ros.core.merge import MergedEstimator
     from radar_bias_ros.io import cdr
     from radar_bias_ros.io.config import load_config
 
     cfg = load_config(CONFIG, node_name="bias_estimator")
-    est = OnlineEstimator(cfg.network, EstimatorSettings.from_parameters(cfg.parameters))
+    est = MergedEstimator(cfg.network, EstimatorSettings.from_parameters(cfg.parameters))  # the node's path
     out = np.empty(n_messages, np.int64)
     for i, raw in enumerate(traffic.messages[:n_messages]):
         c = cdr.decode_plot_array(raw)
-        est.add_columns(c.time, c.radar_id, c.target_id, c.range, c.azimuth)
-        out[i] = est.segment_count
+        est.add_columns(c.time, c.radar_id, c.target_id, c.range, c.azimuth, arrival=traffic.newest_ns[i] * 1e-9,
+                        source="radar_plots", stamp=c.header_stamp_ns * 1e-9)
+        out[i] = est.core.segment_count
     return out
 
 
