@@ -2,11 +2,12 @@
 
 BAG is a rosbag2 directory (one or several .mcap files, read in order as one stream; any
 metadata version) or a bare .mcap. Plots come from every RadarPlotArray/RadarPlot channel in
-log-time order (io.bag). The estimator is the live node's (core.estimator.OnlineEstimator,
-settings from the config's `bias_estimator` section): add_columns() once per recorded message,
-in log order, exactly as bias_estimator does per received message, then flush() at the end of
-the log (--no-flush keeps the open segments open, as a still-running node has them). So the
-result equals the live node's for the same plots.
+log-time order (io.bag). The input path is the live node's (core.merge.MergedEstimator: the
+event-time merge of the radars' streams in front of core.estimator.OnlineEstimator, settings
+from the config's `bias_estimator` section): one message at a time, in log order, the log time
+standing for the node's wall clock of arrival, then flush() at the end of the log (--no-flush
+keeps the held and open plots as a node still running, idle after the log, has them). So the
+result equals the live node's for the same plots, whatever order the node received topics in.
 
 --out writes the sequence of estimates into a bag: a BiasEstimate on /bias_estimate after
 every message that closed segments (and after the final flush), stamped and logged at the
@@ -99,12 +100,14 @@ def _unknown_ids(network, radar_id: np.ndarray, into: dict) -> None:
 
 
 def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overwrite: bool = False,
-                 flush: bool = True, progress: bool = True, reference_ids=()) -> OfflineResult:
-    """Run OnlineEstimator over every plot message of `bag` in log order (see module doc).
+                 flush: bool = True, progress: bool = True, reference_ids=(), merge=None) -> OfflineResult:
+    """Run the node's input path (core.merge.MergedEstimator: event-time merge -> OnlineEstimator)
+    over every plot message of `bag` in log order, the log time as arrival clock (see module doc).
 
     reference_ids: with reference sources, the bag's ReferencePlotArray/ReferencePlot messages
     go in too, in log order among the plots (core.referenced_online.ReferencedEstimator)."""
     from ..core.estimator import OnlineEstimator
+    from ..core.merge import MergedEstimator
     from ..core.referenced_online import ReferencedEstimator
     from ..io import cdr
     from ..io.bag import BagWarning, BagWriter, open_bag
@@ -112,6 +115,7 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
     reader = open_bag(bag)
     core = ReferencedEstimator(network, settings, list(reference_ids)) if reference_ids \
         else OnlineEstimator(network, settings)
+    feed = MergedEstimator(network, settings, merge, core=core)
     writer = BagWriter(out, overwrite=overwrite, custom_data={"source": f"radar-bias estimate {bag}"}) \
         if out is not None else None
     result = OfflineResult(None, None, {})
@@ -133,8 +137,9 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
             for m in messages:
                 t0 = time.perf_counter()
                 unknown_before = core.rejected["unknown_radar"]
-                closed = core.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range,
-                                          m.plots.azimuth)
+                closed = feed.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range,
+                                          m.plots.azimuth, arrival=m.log_time_ns * 1e-9, source=m.topic,
+                                          stamp=m.plots.header_stamp_ns * 1e-9)
                 if core.rejected["unknown_radar"] != unknown_before:
                     _unknown_ids(network, m.plots.radar_id, result.unknown_radars)
                 if closed:
@@ -143,7 +148,7 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
                 result.messages += 1
                 result.plots += len(m.plots)
             t0 = time.perf_counter()
-            if flush and core.flush():
+            if feed.flush() if flush else feed.idle():
                 emit()
             result.estimate_s += time.perf_counter() - t0
         if reader.stats.rejected_messages:  # counted with the plots' rejections, as the node counts them
@@ -151,7 +156,7 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
         result.decode_s = time.perf_counter() - start - result.estimate_s
         result.solution = core.solve()
         result.newest_time = core.newest_time
-        result.statistics = core.statistics()
+        result.statistics = {**core.statistics(), "held": feed.merge.held, "not_waited": feed.not_waited()}
         result.warnings = list(reader.warnings)
         done = failure(result, bag) is None
     finally:
@@ -234,6 +239,8 @@ def report_lines(result: OfflineResult, truth: dict | None = None) -> list[str]:
     lines.append(f"read {result.messages} messages, {result.plots} plots; accepted {stats['accepted']}; "
                  f"segments closed: {closed}; open at the end: {stats['open_segments']}")
     lines.append(f"rejected plots: {rejected}")
+    if stats.get("held"):
+        lines.append(f"held by the merge at the end (not yet complete in event time): {stats['held']}")
     if "references" in stats:  # reference sources configured (ADS-B)
         refs = ", ".join(f"{k} {v}" for k, v in sorted(stats["references"].items()) if v) or "none"
         lines.append(f"reference reports: {refs}; failing sources: {', '.join(stats['failing_sources']) or 'none'}"
@@ -289,12 +296,14 @@ def other_bias_lines(sol, truth: dict | None = None) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core.merge import MergeSettings
     from ..io.config import load_config
     from .simulate import load_ground_truth
 
     cfg = load_config(args.config, node_name="bias_estimator")
     settings = estimator_settings(cfg.parameters, args.window, args.estimate)
     reference_ids = [str(r) for r in (cfg.parameters or {}).get("reference_ids") or [] if r]
+    merge = MergeSettings.from_parameters(cfg.parameters)
     if args.jobs is not None:
         from .estimate_jobs import estimate_bag_jobs
 
@@ -305,7 +314,8 @@ def run(args: argparse.Namespace) -> int:
         result = estimate_bag_jobs(args.bag, cfg.network, settings, args.jobs, flush=not args.no_flush)
     else:
         result = estimate_bag(args.bag, cfg.network, settings, out=args.out, overwrite=args.overwrite,
-                              flush=not args.no_flush, progress=not args.quiet, reference_ids=reference_ids)
+                              flush=not args.no_flush, progress=not args.quiet, reference_ids=reference_ids,
+                              merge=merge)
     refused = failure(result, args.bag, args.config)
     if refused is not None and not result.plots:
         print(f"radar-bias estimate: error: {refused}", file=sys.stderr)

@@ -1,32 +1,40 @@
 """bias_estimator: estimates every radar's azimuth bias online from the plots it receives.
 
-Subscribes RadarPlotArray on each of `plot_topics` (raw CDR, decoded vectorised), feeds the
-core's OnlineEstimator (straight segments -> GLS information -> sliding window) and publishes
-`bias_estimate` (latched) on a period and as soon as a segment closes. Health on /diagnostics.
+Subscribes RadarPlotArray on each of `plot_topics` (reliable, keep_all: an overloaded node
+slows the publishers down instead of losing messages; message-lost events are counted anyway).
+The callback only queues the raw CDR with its wall time of arrival; every `batch_period`, or
+at once when `batch_messages` are queued, the queue is decoded and fed to core.merge's
+MergedEstimator (event-time merge of the radars' streams -> OnlineEstimator: straight segments
+-> GLS information -> sliding window), the same path `radar-bias estimate` runs with log time
+as the arrival clock. Publishes `bias_estimate` (latched) on a period and as soon as a segment
+closes. Health on /diagnostics.
 With `reference_ids` set, it also subscribes ReferencePlotArray on each of `reference_topics`
-(ADS-B) and runs core.referenced_online.ReferencedEstimator: aircraft with reference reports
-get segments led by them (a lone radar's biases become observable).
+(ADS-B) and runs core.referenced_online.ReferencedEstimator behind the merge: aircraft with
+reference reports get segments led by them (a lone radar's biases become observable).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray, ReferencePlotArray
 
 from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
+from ..core.merge import MergedEstimator, MergeSettings
 from ..core.referenced_online import ReferencedEstimator
 from ..io import cdr
 from ..io.names import check_topic
 from ..io.state import NotAStateFile, StateFile
-from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_QOS, check_overrides, checked_number, declare,
-                     declare_network, describe, diagnostic, diagnostic_array, spin_node)
+from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_INPUT_QOS, PLOT_QOS, check_overrides, checked_number,
+                     declare, declare_network, describe, diagnostic, diagnostic_array, qos_text, spin_node)
 
 SEGMENT_HELP = {
     "epsilon": "Segment closes when a radar's range changed by this fraction (paper's ε)",
@@ -53,6 +61,11 @@ TIMER_RANGE = {"publish_period": {"minimum": 1e-3, "maximum": 86400.0},
                "min_publish_interval": {"minimum": 0.0, "maximum": 86400.0}}
 
 
+TAKE_LIMIT = 50_000  # messages taken from the reader queues before a batch is processed
+BEHIND_NS = 500_000_000  # transit beyond the fastest [ns] above which the node itself is behind
+IDLE_GRACE_NS = 5_000_000_000  # reader queues empty this long [ns] before the input counts as idle
+
+
 class BiasEstimatorNode(Node):
     """One node, one estimator; all callbacks run in the default single-threaded executor."""
 
@@ -60,9 +73,20 @@ class BiasEstimatorNode(Node):
         super().__init__("bias_estimator")
         self.network = declare_network(self).network
         self.settings = self._declare_settings()
+        self.merge_settings = self._declare_merge()
         self.reference_ids = [r for r in self.declare_parameter("reference_ids", [""], describe(
             "Reference sources (ReferencePlot.source_id, e.g. ADSB); [] = radars only", read_only=True)).value if r]
-        topics = self._plot_topics()
+        topics = self._topics = self._plot_topics()
+        self._queue: deque = deque()  # (raw CDR, source stamp [s, epoch], topic)
+        self._lost_messages = 0  # rmw message-lost events (total count over the topics)
+        self._received = 0       # plots decoded
+        self._empty_since: int | None = None  # wall clock [ns] since the reader queues were found empty
+        self._min_delay: dict[str, int] = {}  # per topic: smallest transit time seen [ns]
+        self._delay: dict[str, int] = {}      # per topic: newest message's transit beyond that [ns]
+        self._batch_messages = declare(self, "batch_messages", 200, "Queued messages that are decoded at once, "
+                                       "without waiting for batch_period", minimum=0)
+        batch_period = declare(self, "batch_period", 0.02, "Queued messages are decoded and fed to the "
+                               "estimator this often [s]", minimum=0.0)
         ref_topics = [check_topic(t, "parameter reference_topics") for t in self.declare_parameter(
             "reference_topics", [""], describe("ReferencePlotArray topics to subscribe (with reference_ids)",
                                                read_only=True)).value if t]
@@ -74,10 +98,12 @@ class BiasEstimatorNode(Node):
         self._resume()
         self.publisher = self.create_publisher(BiasEstimate, "bias_estimate", LATCHED_QOS)
         self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
-        self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._on_plots, PLOT_QOS, raw=True)
-                               for t in topics]
-        self.subscriptions_ += [self.create_subscription(ReferencePlotArray, t, self._on_references, PLOT_QOS,
-                                                         raw=True) for t in ref_topics]
+        events = SubscriptionEventCallbacks(message_lost=self._on_message_lost)
+        self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._queuer(t), PLOT_INPUT_QOS, raw=True,
+                                                        event_callbacks=events) for t in topics]
+        self._batch_timer = self.create_timer(batch_period, self._drain)
+        self._reference_subscriptions = [self.create_subscription(ReferencePlotArray, t, self._on_references,
+                                                                  PLOT_QOS, raw=True) for t in ref_topics]
         self._dirty = False
         self._unpublished = False  # closed segments not yet in a published estimate
         self._deferred = None      # one-shot timer publishing them once min_publish_interval allows
@@ -134,6 +160,18 @@ class BiasEstimatorNode(Node):
             raise ValueError(f"parameter plot_topics names {', '.join(twice)} more than once")
         return topics
 
+    def _declare_merge(self) -> MergeSettings:
+        d = MergeSettings()
+        values = {
+            "max_lateness": declare(self, "merge.max_lateness", d.max_lateness, "A radar silent, or this long "
+                                    "behind the others [s, wall clock of arrival], is no longer waited for; "
+                                    "its plots older than those already processed count as late"),
+            "slack": declare(self, "merge.slack", d.slack, "Plots wait this long [s, plot time] behind the "
+                             "slowest radar still waited for (disorder within one radar's stream)",
+                             )}
+        self._refuse_unknown("merge.", {f"merge.{n}" for n in values})
+        return MergeSettings(**values)
+
     def _refuse_unknown(self, prefix: str, known: set[str]) -> None:
         """A misspelt key under our own prefix must not be ignored silently."""
         unknown = sorted(n for n in self._parameter_overrides if n.startswith(prefix) and n not in known)
@@ -158,9 +196,11 @@ class BiasEstimatorNode(Node):
         return SetParametersResult(successful=True)
 
     def _new_core(self) -> OnlineEstimator:
-        if self.reference_ids:
-            return ReferencedEstimator(self.network, self.settings, self.reference_ids)
-        return OnlineEstimator(self.network, self.settings)
+        """The estimator behind the event-time merge (self.input), the same path `estimate` runs."""
+        core = ReferencedEstimator(self.network, self.settings, self.reference_ids) if self.reference_ids \
+            else OnlineEstimator(self.network, self.settings)
+        self.input = MergedEstimator(self.network, self.settings, self.merge_settings, core=core)
+        return self.input.core
 
     # -- data -------------------------------------------------------------------------------
     def _on_references(self, raw: bytes) -> None:
@@ -176,16 +216,91 @@ class BiasEstimatorNode(Node):
             self._last_update = time.monotonic()
             self._publish()
 
-    def _on_plots(self, raw: bytes) -> None:
-        try:
-            columns = cdr.decode_plot_array(raw)
-        except ValueError as exc:
-            self.core.count_rejected("undecodable_message", 1)
-            self.get_logger().warn(f"undecodable RadarPlotArray: {exc}", throttle_duration_sec=5.0)
-            return
-        closed = self.core.add_columns(columns.time, columns.radar_id, columns.target_id, columns.range,
-                                       columns.azimuth)
-        if closed:
+    def _queuer(self, topic: str):
+        """The subscription callback of one topic: queue the bytes, nothing else (cheap per message).
+
+        The arrival clock is the message's DDS source timestamp (the publisher's wall clock when
+        it sent it), not the moment this node takes it: a backlog in the node or in its reader
+        queues must not make a radar look late (publishers on other hosts: keep clocks in NTP
+        sync, a skew adds to a radar's lateness). No timestamp: the time of the callback."""
+        def on_message(raw: bytes, info: dict) -> None:
+            now = time.time_ns()
+            source = info.get("source_timestamp") or now
+            self._empty_since = None
+            self._note_delay(topic, now, source)
+            self._queue.append((raw, source * 1e-9, topic))
+            if len(self._queue) >= self._batch_messages:
+                self._drain()
+        return on_message
+
+    def _take_all(self) -> None:
+        """Empty every reader queue, round robin, before a batch is processed. The executor takes
+        one message per ready subscription per turn, so under load the busier topics would lag
+        in the reader queues, where the merge cannot see them, and look late."""
+        subs = list(zip(self.subscriptions_, self._topics))
+        took = False
+        while subs and len(self._queue) < TAKE_LIMIT:
+            now = time.time_ns()
+            for sub, topic in list(subs):
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, True)
+                if got is None:
+                    subs.remove((sub, topic))
+                    continue
+                took = True
+                source = got[1].get("source_timestamp") or now
+                self._note_delay(topic, now, source)
+                self._queue.append((got[0], source * 1e-9, topic))
+        if took or self._queue:
+            self._empty_since = None
+        elif self._empty_since is None:
+            self._empty_since = time.time_ns()
+
+    def _arrival_now(self) -> float:
+        """The arrival clock now [s]: the newest arrival plus the wall time the reader queues
+        have been found empty, beyond IDLE_GRACE_NS. While messages come in it stays at their
+        stamps; it runs on only when the input is idle, so an idle node drops radars as
+        merge.idle() does. (The grace: a reliable writer whose samples a full reader refused
+        resends them only after its heartbeat period, seconds later.)"""
+        latest = self.input.merge.latest_arrival
+        if not math.isfinite(latest) or self._empty_since is None:
+            return latest
+        return latest + max(time.time_ns() - self._empty_since - IDLE_GRACE_NS, 0) * 1e-9
+
+    def _note_delay(self, topic: str, taken_ns: int, source_ns: int) -> None:
+        """Transit time of a topic's newest message beyond its smallest (a clock skew cancels)."""
+        d = taken_ns - source_ns
+        self._min_delay[topic] = min(self._min_delay.get(topic, d), d)
+        self._delay[topic] = d - self._min_delay[topic]
+
+    def _behind(self) -> bool:
+        """The node or its middleware is behind: a topic's newest message took > 0.5 s longer
+        than its fastest (a constant network delay or clock skew cancels; a backlog in the
+        reader or writer queues, or a resend, does not). Then which radars are waited for is
+        not re-decided (merge freeze): their lag may sit in queues the merge cannot see."""
+        if self._empty_since is not None or not self._delay:  # caught up: the queues were empty
+            return False
+        return max(self._delay.values()) > BEHIND_NS
+
+    def _on_message_lost(self, info) -> None:
+        self._lost_messages += int(info.total_count_change)
+        self.get_logger().error(f"{info.total_count_change} plot message(s) lost by the middleware",
+                                throttle_duration_sec=5.0)
+
+    def _drain(self) -> None:
+        """Decode the queued messages at once and feed them, each with its own arrival time, then
+        release what the merge completed."""
+        self._take_all()
+        if self._queue:
+            raws, arrivals, topics = zip(*self._queue)
+            self._queue.clear()
+            cols, counts, stamps, errors = cdr.decode_plot_arrays(list(raws))
+            if errors:
+                self.core.count_rejected("undecodable_message", len(errors))
+                self.get_logger().warn(f"undecodable RadarPlotArray: {errors[-1]}", throttle_duration_sec=5.0)
+            self._received += len(cols)
+            self.input.push_messages(cols, counts, np.array(arrivals), list(topics), stamps * 1e-9)
+        if self.input.release(self._arrival_now(), freeze=self._behind()):  # also when idle
             self._dirty = self._unpublished = True
             self._last_update = time.monotonic()
             self._publish()
@@ -270,10 +385,27 @@ class BiasEstimatorNode(Node):
                               f"{len(observable)}/{len(solution.radar_ids)} radars observable",
                               {"observable": ",".join(observable) or "none",
                                "last_update_age_s": f"{age:.1f}", "accuracy_rad2": solution.accuracy})
-        statuses = [plots, segments, estimate, self._radar_health()]
+        statuses = [plots, segments, estimate, self._radar_health(), self._input_health(stats)]
         if "references" in stats:
             statuses.append(self._reference_health(stats))
         self.diagnostics.publish(diagnostic_array(self, statuses))
+
+    def _input_health(self, stats: dict) -> DiagnosticStatus:
+        """Queue, merge and loss: received = accepted + rejected + held; lost messages are counted."""
+        merge = self.input.merge
+        now = self._arrival_now()
+        late = self.input.not_waited()
+        lateness = merge.lateness(now)
+        level = DiagnosticStatus.WARN if (late and self.core.newest_time is not None) or self._lost_messages \
+            else DiagnosticStatus.OK
+        text = (f"not waited for: {', '.join(late)}; " if late else "") + \
+            f"{self._lost_messages} messages lost, {merge.held} plots held, {len(self._queue)} messages queued"
+        return diagnostic("bias_estimator: input", level, text, {
+            "qos": qos_text(PLOT_INPUT_QOS), "lost_messages": self._lost_messages, "received_plots": self._received,
+            "queued_messages": len(self._queue), "held_plots": merge.held,
+            "late_plots": stats["rejected"].get("late", 0), "not_waited_for": ",".join(late) or "none",
+            "max_lateness_s": self.merge_settings.max_lateness,
+            **{f"lateness_s.{rid}": f"{x:.3f}" for rid, x in zip(self.network.radar_ids, lateness)}})
 
     @staticmethod
     def _reference_health(stats: dict) -> DiagnosticStatus:
@@ -296,6 +428,8 @@ class BiasEstimatorNode(Node):
         values = {f"silent_s.{rid}": ("never heard" if math.isinf(s) else f"{s:.1f}")
                   for rid, s in zip(self.network.radar_ids, silent)}
         heard_any = self.core.newest_time is not None
+        waited = self.input.merge.decided
+        quiet += [rid for rid, ok in zip(self.network.radar_ids, waited) if not ok and rid not in quiet]
         return diagnostic("bias_estimator: radars", DiagnosticStatus.WARN if quiet and heard_any else DiagnosticStatus.OK,
                           f"silent: {', '.join(quiet)}" if quiet and heard_any else "all radars reporting", values)
 
