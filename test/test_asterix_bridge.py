@@ -107,14 +107,17 @@ def test_udp_feed_reaches_the_estimator(probe):
                     tx.sendto(CORRUPT[(i // 20) % len(CORRUPT)], ("127.0.0.1", port))
                 time.sleep(0.001)
         sent_corrupt = len(range(0, len(datagrams), 20))
-        wait_for(lambda: len(probe.plots) >= len(expect)
-                 and probe.value("bias_estimator: plots", "accepted", 0)
-                 + sum(int(v) for k, v in probe.status.get("bias_estimator: plots", {}).items()
-                       if k.startswith("rejected.")) >= len(expect),
+        # every plot accounted for: accepted, rejected, or held by the event-time merge (the
+        # newest seconds of plot time wait for the radars still reporting; a live node never flushes)
+        def accounted() -> int:
+            seen = probe.status.get("bias_estimator: plots", {})
+            return (int(seen.get("accepted", 0)) + sum(int(v) for k, v in seen.items() if k.startswith("rejected."))
+                    + int(probe.status.get("bias_estimator: input", {}).get("held_plots", 0)))
+
+        wait_for(lambda: len(probe.plots) >= len(expect) and accounted() >= len(expect),
                  20.0, probe.spin, "plots at the probe and the estimator", procs)
         assert len(probe.plots) == len(expect) == 63
-        seen = probe.status["bias_estimator: plots"]
-        assert int(seen["accepted"]) + sum(int(v) for k, v in seen.items() if k.startswith("rejected.")) == 63
+        assert accounted() == 63
         got = sorted((p.radar_id, p.target_id, p.header.stamp.sec + p.header.stamp.nanosec * 1e-9, p.range, p.azimuth)
                      for p in probe.plots)
         ids = np.asarray(cfg.network.radar_ids)[expect.radar]

@@ -130,7 +130,7 @@ class EventTimeMerge:
         self._note_reference(arrival)
 
     def _note_reference(self, arrival: float) -> None:
-        w = np.sort(self.watermark)
+        w = np.sort(self.watermark[np.isfinite(self.watermark)])  # of the radars heard so far
         ref = float(w[len(w) // 2]) if len(w) else -np.inf  # upper median
         n = self._n_ref
         if ref == -np.inf or (n and ref <= self._ref[n - 1, 1]):
@@ -212,7 +212,7 @@ class EventTimeMerge:
 
     def lag(self) -> np.ndarray:
         """(M,) plot time [s] each radar's watermark is behind the reference (upper median)."""
-        n = self._n_ref
+        n = self._n_ref  # a radar never heard is infinitely behind once another one was heard
         return np.maximum(self._ref[n - 1, 1] - self.watermark, 0.0) if n else np.zeros(len(self.watermark))
 
     def waited(self, now: float | None = None) -> np.ndarray:
