@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -45,8 +46,14 @@ def test_replay_and_record_with_references(tmp_path):
                                 capture_output=True, text=True, timeout=120, env=os.environ)
         assert replay.returncode == 0, replay.stderr + estimator.output()[-2000:]
         listener = _Listener()
-        wait_for(lambda: listener.last is not None and abs(_stamp_ns(listener.last) - last_stamp) < 1000,
-                 30.0, listener.spin, "bias_estimate stamped with the last plot", [estimator])
+        # the event-time merge holds the newest seconds of plot time as `estimate --no-flush` does:
+        # wait until the node is idle past its grace + merge.max_lateness, then compare
+        wait_for(lambda: listener.last is not None and abs(listener.last.segment_count - offline["segment_count"]) <= 3
+                 and _stamp_ns(listener.last) > last_stamp - 30 * 10**9,
+                 30.0, listener.spin, "bias_estimate near the end of the log", [estimator])
+        end = time.monotonic() + 11.5
+        while time.monotonic() < end:
+            listener.spin(0.05)
         live = listener.last
         assert live.observable[0] and offline["observable"] == [True]
         sigma = float(np.sqrt(offline["covariance"][0][0]))
