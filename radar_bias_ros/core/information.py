@@ -31,6 +31,22 @@ STATE_FORMAT = "radar_bias_ros.InformationWindow"
 STATE_VERSION = 1
 
 
+def fill_paper_model(est) -> None:
+    """Complete an estimate (BiasSolution, BiasEstimateMsg) whose extended fields are None as the
+    paper's model (interfaces.md): parameters = λ of every radar, full_covariance = covariance,
+    range_bias/range_gain/time_bias NaN; a full_covariance still missing is NaN."""
+    m = len(est.radar_ids)
+    if est.parameters is None:
+        est.parameters = [f"{rid}/azimuth_bias" for rid in est.radar_ids]
+        if est.full_covariance is None:
+            est.full_covariance = np.asarray(est.covariance, float)
+    for name in ("range_bias", "range_gain", "time_bias"):
+        if getattr(est, name) is None:
+            setattr(est, name, np.full(m, np.nan))
+    if est.full_covariance is None:
+        est.full_covariance = np.full((len(est.parameters),) * 2, np.nan)
+
+
 @dataclass
 class BiasSolution:
     """The bias estimate.
@@ -57,13 +73,7 @@ class BiasSolution:
     full_covariance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        m = len(self.radar_ids)
-        if self.parameters is None:
-            self.parameters = [f"{rid}/azimuth_bias" for rid in self.radar_ids]
-            self.full_covariance = np.asarray(self.covariance, float)
-        for name in ("range_bias", "range_gain", "time_bias"):
-            if getattr(self, name) is None:
-                setattr(self, name, np.full(m, np.nan))
+        fill_paper_model(self)
 
     def sigma(self, kind: str) -> np.ndarray:
         """(M,) standard deviations of kind's estimates (units of kind), NaN where not estimated."""

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.information import fill_paper_model
 from .stamps import ns_to_seconds, seconds_to_ns
 
 @dataclass
@@ -82,18 +83,8 @@ class BiasEstimateMsg:
     full_covariance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        # A message of the paper's model (or of a log written before the fields were appended):
-        # λ only, the new arrays NaN and full_covariance = covariance, as interfaces.md says.
-        m = len(self.radar_ids)
-        if self.parameters is None:
-            self.parameters = [f"{rid}/azimuth_bias" for rid in self.radar_ids]
-            if self.full_covariance is None:
-                self.full_covariance = np.asarray(self.covariance, float)
-        for name in ("range_bias", "range_gain", "time_bias"):
-            if getattr(self, name) is None:
-                setattr(self, name, np.full(m, np.nan))
-        if self.full_covariance is None:
-            self.full_covariance = np.full((len(self.parameters),) * 2, np.nan)
+        # a message of the paper's model, or of a log written before the fields were appended
+        fill_paper_model(self)
 
 
 def solution_message(solution, newest_time: float | None) -> BiasEstimateMsg:
