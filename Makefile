@@ -4,8 +4,13 @@
 demo: setup
 	.venv/bin/radar-bias demo --config config/novosibirsk.yaml
 
+# The suite on TEST_JOBS processes (pytest-xdist; each its own ROS domain, test/conftest.py): its
+# time is mostly node processes waiting on DDS. Tests marked serial (timing-sensitive) run after, alone.
+TEST_JOBS ?= 4
+
 test: setup
-	.venv/bin/python -m pytest test
+	.venv/bin/python -m pytest test -n $(TEST_JOBS) --dist worksteal -m "not serial"
+	.venv/bin/python -m pytest test -m serial
 
 setup:
 	@bash tools/bootstrap.sh

@@ -12,7 +12,23 @@ SHARED = ROOT.parent / "shared"
 # never talk to a user's running nodes (nor inject bad plots into them): a domain of their own,
 # whatever the shell exported (RADAR_BIAS_TEST_DOMAIN pins one if needed).
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ["ROS_DOMAIN_ID"] = os.environ.get("RADAR_BIAS_TEST_DOMAIN", str(120 + os.getpid() % 100))
+
+
+def _domain_id() -> int:
+    """This process's ROS domain: under pytest-xdist, worker gwN gets base + N (the workers' node
+    tests never discover each other), the base drawn per run (other runs on the machine use other
+    domains); Fast DDS takes ids 0–232 (ports 7400 + 250·id)."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    index, count = int(worker.removeprefix("gw") or 0), int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", 1))
+    if os.environ.get("RADAR_BIAS_TEST_DOMAIN"):
+        return int(os.environ["RADAR_BIAS_TEST_DOMAIN"]) + index
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    draw = int(run, 16) if run else os.getpid()
+    slots = max(1, 112 // count)
+    return 120 + ((draw % slots) * count + index) % 113
+
+
+os.environ["ROS_DOMAIN_ID"] = str(_domain_id())
 
 
 @pytest.fixture(scope="session")
@@ -39,3 +55,18 @@ def ros_available() -> bool:
 
 requires_ros = pytest.mark.skipif(not ros_available() and os.environ.get("CI") != "true",
                                   reason="rclpy / radar_bias_msgs not installed (run `make test`)")
+
+
+# Tests whose exact counts depend on a node keeping pace with a paced publisher: under
+# `make test` they run after the parallel part, alone (4 workers on 2 cores starve them).
+SERIAL = ("test_bad_input_node.py", "test_replay_record.py")
+
+
+def pytest_configure(config) -> None:
+    config.addinivalue_line("markers", "serial: run outside the parallel part of `make test` (timing-sensitive)")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        if item.path.name in SERIAL:
+            item.add_marker(pytest.mark.serial)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import subprocess
+import threading
+import time
 import sys
 from pathlib import Path
 
@@ -16,18 +18,25 @@ CONFIG = ROOT / "config" / "novosibirsk.yaml"
 BIN = Path(sys.prefix) / "bin"
 
 
-def start(exe: str, *ros_args: str, seconds: float = 4.0) -> tuple[int | None, str]:
-    """Run a node for a few seconds; (exit code or None if still running, output)."""
+def start(exe: str, *ros_args: str, seconds: float = 30.0, until: str | None = None) -> tuple[int | None, str]:
+    """Run a node until it exits, at most `seconds`, or with `until` until its output shows that
+    text (then stopped); (exit code or None if it was still running, output). Waits end on the
+    event, not after a fixed time: a loaded machine may take seconds to start a node."""
     proc = subprocess.Popen([str(BIN / exe), "--ros-args", *ros_args], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env={**__import__("os").environ,
                                                                       "RCUTILS_LOGGING_BUFFERED_STREAM": "0"})
-    try:
-        out, _ = proc.communicate(timeout=seconds)
-        return proc.returncode, out
-    except subprocess.TimeoutExpired:
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + seconds
+    while proc.poll() is None and time.monotonic() < deadline and not (until and until in "".join(lines)):
+        time.sleep(0.05)
+    code = proc.poll()
+    if code is None:
         proc.send_signal(2)
-        out, _ = proc.communicate(timeout=10)
-        return None, out
+        proc.wait(timeout=30)
+    reader.join(timeout=10)
+    return code, "".join(lines)
 
 
 def params(tmp_path: Path, text: str) -> str:
@@ -37,7 +46,8 @@ def params(tmp_path: Path, text: str) -> str:
 
 
 def test_p_after_the_params_file_overrides_the_config(tmp_path):
-    code, out = start("bias_estimator", "--params-file", str(CONFIG), "-p", "window_length:=600.0")
+    code, out = start("bias_estimator", "--params-file", str(CONFIG), "-p", "window_length:=600.0",
+                      until="window 600 s")
     assert code is None and "window 600 s" in out, out
 
 
@@ -50,7 +60,7 @@ radars:
 def test_integers_are_accepted_for_real_parameters(tmp_path):
     # (rcl keeps the first file's value when a later file changes its type: hence a file of its own)
     code, out = start("synthetic_radars", "--params-file", params(tmp_path, NETWORK_ONLY + "\n"
-                      "n_targets: 12.0\ntime_scale: 5\ntrue_azimuth_bias: [0.001, 0.0]"))
+                      "n_targets: 12.0\ntime_scale: 5\ntrue_azimuth_bias: [0.001, 0.0]"), until="×5")
     assert code is None and "simulating 12 aircraft" in out and "×5" in out, out
 
 

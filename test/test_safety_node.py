@@ -21,8 +21,9 @@ CONFIG = ROOT / "config" / "novosibirsk.yaml"
 BIN = Path(sys.prefix) / "bin"
 
 
-def start(*ros_args: str, seconds: float = 5.0) -> tuple[int | None, str]:
-    """Run bias_estimator for a few seconds; (exit code, or None if still running; output)."""
+def start(*ros_args: str, seconds: float = 30.0) -> tuple[int | None, str]:
+    """Run bias_estimator until it exits, at most `seconds` (a refusal exits at once; a loaded
+    machine may take a while to start it); (exit code, or None if still running; output)."""
     proc = subprocess.Popen([str(BIN / "bias_estimator"), "--ros-args", "--params-file", str(CONFIG), *ros_args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, "RCUTILS_LOGGING_BUFFERED_STREAM": "0"})

@@ -35,6 +35,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .estimator import EstimatorSettings, OnlineEstimator, trusted_vector
+from .gls import SegmentInformation
 from .network import Network
 from .plots import PlotBatch
 from .segmenter import ClosedSegment
@@ -115,8 +116,23 @@ class BackEstimator(OnlineEstimator):
         return self._take(self.segmenter.add(plots, clock=clock, **self.fixed))
 
     def back_result(self) -> dict:
-        return {"segments": list(self.window.segments), "segmenter": Counter(self.segmenter.stats),
+        return {"segments": pack_segments(self.window.segments), "segmenter": Counter(self.segmenter.stats),
                 "closed": Counter(self.closed), "open_segments": self.segmenter.open_count}
+
+
+SEGMENT_ARRAYS = ("information", "vector", "plot_count", "t_start", "t_end", "chi2", "dof")
+
+
+def pack_segments(segments: list[SegmentInformation]) -> dict:
+    """A share's window as one stacked array per field: it crosses the pipe as a few buffers,
+    not three arrays and an object per segment (half the parent's memory at the end of a pass)."""
+    return {name: np.array([getattr(s, name) for s in segments]) for name in SEGMENT_ARRAYS}
+
+
+def unpack_segments(packed: dict) -> list[SegmentInformation]:
+    """The segments of pack_segments, exactly (their arrays are views of the stacked ones)."""
+    return [SegmentInformation(info, vec, count, float(a), float(b), float(chi2), int(dof))
+            for info, vec, count, a, b, chi2, dof in zip(*(packed[name] for name in SEGMENT_ARRAYS))]
 
 
 def combine(network: Network, settings: EstimatorSettings, shares: list[dict]) -> tuple[OnlineEstimator, dict]:
@@ -124,7 +140,7 @@ def combine(network: Network, settings: EstimatorSettings, shares: list[dict]) -
     statistics of OnlineEstimator.statistics() for the whole stream."""
     est = OnlineEstimator(network, fixed_settings(settings))
     for part in shares:
-        for seg in part["segments"]:
+        for seg in unpack_segments(part["segments"]):
             est.window.add(seg)
     newest = max((p["newest_time"] for p in shares if p["newest_time"] is not None), default=None)
     est.newest_time = newest

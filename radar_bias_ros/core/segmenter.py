@@ -67,6 +67,7 @@ from .plots import PlotBatch
 TWO_PI = 2.0 * np.pi
 REASONS = ("gap", "duration", "range_change", "direction_change")  # run-closing reasons, by priority
 LOCAL_SPAN = 3.0  # antenna turns either side of a plot in its local velocity (τ column of the χ² tests)
+SPLIT_BATCH_PLOTS = 4096  # plots of closing runs split together (at most this plus one run): bounds memory
 
 
 @dataclass
@@ -487,7 +488,16 @@ class Segmenter:
             return []
         self._use_test_model(BiasModel(self.m) if self.settled or self.model.is_paper else self.free_model)
         closing, self._closing = self._closing, []
-        return _SplitBatch(self, closing, *self._store.take([c[0] for c in closing])).segments()
+        cols, bounds = self._store.take([c[0] for c in closing])
+        # consecutive runs in batches of about SPLIT_BATCH_PLOTS plots: a batch's arrays are
+        # ~10 kB per plot with every kind, and a flush (or a whole fleet's max_duration) closes all
+        cut = np.flatnonzero(np.diff(bounds[:-1] // SPLIT_BATCH_PLOTS)) + 1
+        out: list[ClosedSegment] = []
+        for lo, hi in zip([0, *cut.tolist()], [*cut.tolist(), len(closing)]):
+            a, b = int(bounds[lo]), int(bounds[hi])
+            part = {k: v[a:b] for k, v in cols.items()}
+            out += _SplitBatch(self, closing[lo:hi], part, bounds[lo:hi + 1] - a).segments()
+        return out
 
     def rebuild(self, closed: list[ClosedSegment], reference) -> list[ClosedSegment]:
         """The closed segments (of this segmenter, with sources) rebuilt about θ_ref (P,)."""
