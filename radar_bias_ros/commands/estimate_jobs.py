@@ -46,18 +46,20 @@ from .estimate import OfflineResult, _unknown_ids
 FIRST_PASS_SPAN = 1800.0  # plot time [s] of the first pass that fixes the linearisation point
 MAX_JOBS = 64  # worker processes at most (each holds an interpreter, ~100 MB)
 GROUP_SPAN = 5.0  # consecutive messages within this much plot time [s] go to the estimator together
+SEND_BATCH = 32  # groups sent to a worker in one pipe message (fewer pickles, writes and wake-ups)
 
 
 def _serve_shares(conn, network, settings) -> None:
-    """A worker: for each pass, (fixed, flush) then (plots, clock) items for one share's
+    """A worker: for each pass, (fixed, flush) then lists of (plots, clock) items for one share's
     BackEstimator until None, then its result sent back; a None pass header ends the worker."""
     from ..core.partition import BackEstimator
 
     while (head := conn.recv()) is not None:
         fixed, flush = head
         back = BackEstimator(network, settings, fixed)
-        while (item := conn.recv()) is not None:
-            back.add_share(*item)
+        while (items := conn.recv()) is not None:
+            for item in items:
+                back.add_share(*item)
         if flush:
             back.flush()
         conn.send(back.back_result())
@@ -166,9 +168,19 @@ def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, wor
         conns = workers.conns
         for c in conns:
             c.send((fixed, flush))
-        front = FrontEstimator(network, settings, jobs, lambda j, plots, clock: conns[j].send((plots, clock)))
+        queued: list[list] = [[] for _ in conns]  # each share's items, sent SEND_BATCH at a time
+
+        def send(j: int, plots, clock) -> None:
+            queued[j].append((plots, clock))
+            if len(queued[j]) >= SEND_BATCH:
+                conns[j].send(queued[j])
+                queued[j] = []
+
+        front = FrontEstimator(network, settings, jobs, send)
         counts = _read(bag, front, network, span)
-        for c in conns:
+        for c, q in zip(conns, queued):
+            if q:
+                c.send(q)
             c.send(None)
         results = [c.recv() for c in conns]
     head = {**front.front_result(), **counts}
@@ -192,6 +204,7 @@ def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = 
             first, _ = combine(network, settings,
                                _pass(Path(bag), network, settings, fixed, jobs, True, workers, FIRST_PASS_SPAN))
             fixed = linearisation_point(first)
+            del first  # its window is not needed any more (memory)
             passes = 2
         shares = _pass(Path(bag), network, settings, fixed, jobs, flush, workers)
     est, stats = combine(network, settings, shares)
