@@ -1,0 +1,20 @@
+"""Tabulated χ² quantiles of the segmenter's tests (core.segmenter)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import chdtri
+
+
+class _Chi2Threshold:
+    """χ²_dof quantile at 1 − α for integer dof (scalar or array), tabulated."""
+
+    def __init__(self, alpha: float) -> None:
+        self.alpha, self.table = alpha, np.zeros(1)
+
+    def __call__(self, dof: np.ndarray) -> np.ndarray:
+        dof = np.maximum(dof, 0)
+        top = int(dof.max()) if dof.size else 0
+        if top >= len(self.table):
+            self.table = chdtri(np.maximum(np.arange(max(2 * top, 256)), 1), self.alpha)
+        return self.table[dof]
