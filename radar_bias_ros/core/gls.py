@@ -80,15 +80,15 @@ def _swap(a: np.ndarray) -> np.ndarray:
     return np.swapaxes(a, -1, -2)
 
 
-def _c(a: np.ndarray) -> np.ndarray:
-    """Each matrix of a stack in row-major memory order, _f: column-major. Small products are
-    rounded differently per layout (BLAS kernels), so batched code keeps the layouts of the
-    one-matrix code: every segment gets the same bits whether eliminated alone or in a batch."""
-    return np.ascontiguousarray(a)
+def _block(a: np.ndarray, rows: np.ndarray, cols: np.ndarray | None = None) -> np.ndarray:
+    """a[:, rows, cols] of a stack (S, D, D), or a[:, rows] of (S, D), as a new row-major stack.
 
-
-def _f(a: np.ndarray) -> np.ndarray:
-    return _swap(np.ascontiguousarray(_swap(a)))
+    np.take lays every result out the same way for any S, where fancy indexing makes the stack
+    axis the fastest for S > 1 only: small products are rounded differently per layout (BLAS
+    kernels), and a segment must get the same bits alone (NormalEquations.eliminate) as in any
+    batch (segmenter, --jobs shares)."""
+    out = np.take(a, rows, axis=1)
+    return out if cols is None else np.take(out, cols, axis=2)
 
 
 def _scaled_eigh(information: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -111,7 +111,7 @@ def _scaled_pinv(s: np.ndarray, w: np.ndarray, q: np.ndarray, rtol: float = EIG_
     """Pseudo-inverse (..., n, n) of PSD matrices from their _scaled_eigh, and the kept mask (..., n):
     eigenvalues <= rtol · largest are the numerical null space (dropped)."""
     keep = w > rtol * np.maximum(w[..., -1:], 0.0)
-    qk = _f(q * keep[..., None, :])
+    qk = q * keep[..., None, :]
     pinv = ((qk / np.where(keep, w, np.inf)[..., None, :]) @ _swap(qk)) * s[..., :, None] * s[..., None, :]
     return pinv, keep
 
@@ -142,6 +142,15 @@ def estimable_solve(information: np.ndarray, vector: np.ndarray, rtol: float = E
     return EstimableSolution(sol, cov, est, int(keep.sum()), float(vector[idx] @ x))
 
 
+def fit_residual(weighted_sq, quadratic, plot_count, determined) -> tuple[np.ndarray, np.ndarray]:
+    """χ² = zᵀWz − bᵀΛ⁺b (clipped at 0 against rounding) and dof = 2N − (unknowns determined) of
+    fits given by zᵀWz (k,) or scalar, bᵀΛ⁺b = bᵀŷ at their GLS solution, plot counts (k, M) or
+    (M,), and the unknowns each determines: its rank, or a count by rule (fit_chi2). Every fit's
+    χ² and dof (segmenter tests, eliminate_batch, NormalEquations) is made here."""
+    n2 = 2 * np.rint(np.sum(plot_count, axis=-1)).astype(np.int64)
+    return np.maximum(weighted_sq - quadratic, 0.0), n2 - np.minimum(n2, determined)
+
+
 def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray,
              plot_count: np.ndarray, model: BiasModel | None = None, min_plots: int = 1
              ) -> tuple[np.ndarray, np.ndarray]:
@@ -153,7 +162,9 @@ def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarra
     Jacobi-scaled normal matrix; unknowns without information (radars not seen) get a unit
     diagonal, and a RIDGE keeps the exactly degenerate directions (a lone radar's λ, too few
     plots) solvable without changing χ² (b has no component there). The fast batched form of
-    NormalEquations.chi2()/dof() for the segmenter's χ² tests; returns chi2 (k,) >= 0, dof (k,) int.
+    NormalEquations.chi2()/dof() for the segmenter's χ² tests (a ridged solve and the dof counted by
+    rule are several times cheaper than the eigen-decomposition that gives the rank, on thousands
+    of prefix fits per release step); returns chi2 (k,) >= 0, dof (k,) int (fit_residual).
     With a model, the biases other than λ of a radar are fitted only once it has min_plots plots
     in the fit (and two radars are seen): a radar's first plot would otherwise be absorbed by its
     own range and time bias, whatever gross error it carries.
@@ -169,12 +180,10 @@ def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarra
     scaled.reshape(k, d * d)[:, ::d + 1] += ~on + RIDGE
     rhs = vector * s
     x = np.linalg.solve(scaled, rhs[..., None])[..., 0]
-    chi2 = np.maximum(weighted_sq - (rhs * x).sum(axis=1), 0.0)
-    seen = (plot_count > 0.5).sum(axis=1)
-    n2 = 2 * np.rint(plot_count.sum(axis=1)).astype(np.int64)
     if model is None or model.is_paper:
+        seen = (plot_count > 0.5).sum(axis=1)
         free = np.where(seen >= 2, seen, 0)
-    return chi2, n2 - np.minimum(n2, MOTION + free)
+    return fit_residual(weighted_sq, (rhs * x).sum(axis=1), plot_count, MOTION + free)
 
 
 # --------------------------------------------------------------------------------------------
@@ -495,30 +504,31 @@ class NormalEquations:
         free = np.isin(self.model.radar_of(), self.free_radars())
         return np.concatenate((np.arange(MOTION), MOTION + np.flatnonzero(free)))
 
-    def _solve_free(self) -> tuple[np.ndarray, EstimableSolution]:
+    def _solve_free(self) -> tuple[np.ndarray, EstimableSolution, float, int]:
+        """Free unknowns, their GLS, and the fit's χ², dof (fit_residual, dof = 2N − rank)."""
         f = self._free()
-        return f, estimable_solve(self.information[np.ix_(f, f)], self.vector[f])
+        est = estimable_solve(self.information[np.ix_(f, f)], self.vector[f])
+        chi2, dof = fit_residual(self.weighted_sq, est.quadratic, self.plot_count, est.rank)
+        return f, est, float(chi2), int(dof)
 
     def chi2(self) -> float:
         """Residual χ² = zᵀWz − bᵀΛ⁻¹b at the GLS solution (clipped at 0 against rounding)."""
-        return max(self.weighted_sq - self._solve_free()[1].quadratic, 0.0)
+        return self._solve_free()[2]
 
     def dof(self) -> int:
         """2N − rank: 2N − 4 − (bias unknowns determined) in general position (BiasModel.active)."""
-        return int(2 * self.plot_count.sum() - self._solve_free()[1].rank)
+        return self._solve_free()[3]
 
     def solve(self) -> SegmentSolution:
         """The segment's GLS (eq. 5): state with absolute λ, full P, P_λλ; NaN where not estimable."""
-        f, est = self._solve_free()
+        f, est, chi2, dof = self._solve_free()
         n, lam = MOTION + self.model.size, slice(MOTION, MOTION + self.radar_count)
         state, cov = np.full(n, np.nan), np.full((n, n), np.nan)
         state[f] = est.solution
         cov[np.ix_(f, f)] = est.covariance
         state[lam] += self.reference_bias
         observable = np.isfinite(state[lam])
-        return SegmentSolution(state, cov, state[lam].copy(), cov[lam, lam].copy(),
-                               max(self.weighted_sq - est.quadratic, 0.0),
-                               int(2 * self.plot_count.sum() - est.rank), observable)
+        return SegmentSolution(state, cov, state[lam].copy(), cov[lam, lam].copy(), chi2, dof, observable)
 
     def eliminate(self, reference_bias=None) -> SegmentInformation:
         """Information about the absolute λ (Schur complement of the motion block, eq. 5).
@@ -550,7 +560,7 @@ def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np
     its common time bias is observed and kept (else projected out, _without_common_time).
     Segments are grouped by their free radars (those with plots, when at least two have) and
     each group is solved as one stack of matrices:
-      - chi2, dof of the segment's own fit (χ² = zᵀWz − bᵀΛ⁺b, dof = 2N − rank) on the free block;
+      - chi2, dof of the segment's own fit (fit_residual: dof = 2N − rank) on the free block;
       - information = Λ_λλ − Λ_λm Λ_mm⁺ Λ_mλ over the free radars, its eigen-directions below
         SEGMENT_RTOL (scaled; rounding noise) removed, and vector = b_λ − Λ_λm Λ_mm⁺ b_m
         projected accordingly, + information·λ_ref, so segments about different references add.
@@ -570,10 +580,10 @@ def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np
         fr = np.flatnonzero(pattern[owner])
         f = np.concatenate((mo, MOTION + fr))
         lam, b = information[rows], vector[rows]
-        bf = _c(b[:, f])
-        pinv, keep = _scaled_pinv(*_scaled_eigh(lam[:, f[:, None], f]))
-        chi2[rows] = np.maximum(weighted_sq[rows] - (bf[:, None, :] @ (pinv @ bf[..., None]))[:, 0, 0], 0.0)
-        dof[rows] = 2 * np.sum(plot_count[rows], axis=1) - np.sum(keep, axis=1)
+        bf = _block(b, f)
+        pinv, keep = _scaled_pinv(*_scaled_eigh(_block(lam, f, f)))
+        chi2[rows], dof[rows] = fit_residual(weighted_sq[rows], (bf[:, None, :] @ (pinv @ bf[..., None]))[:, 0, 0],
+                                             plot_count[rows], np.sum(keep, axis=1))
         if fr.size:
             i_f, v_f = _schur_lambda(lam, b, MOTION + fr)
             if model.has("time_bias"):
@@ -590,15 +600,15 @@ def _schur_lambda(lam: np.ndarray, b: np.ndarray, la: np.ndarray) -> tuple[np.nd
     """Information (G, F, F) and vector (G, F) about λ at indices la after eliminating the motion,
     for a stack of normal equations lam (G, D, D), b (G, D) (see eliminate_batch)."""
     mo = np.arange(MOTION)
-    pinv_mm, _ = _scaled_pinv(*_scaled_eigh(lam[:, mo[:, None], mo]))
-    k = _c(lam[:, la[:, None], mo]) @ pinv_mm
-    lam_ll = _c(lam[:, la[:, None], la])
-    schur = lam_ll - k @ _c(lam[:, mo[:, None], la])
-    v = _c(b[:, la]) - (k @ _c(b[:, mo])[..., None])[..., 0]
+    pinv_mm, _ = _scaled_pinv(*_scaled_eigh(_block(lam, mo, mo)))
+    k = _block(lam, la, mo) @ pinv_mm
+    lam_ll = _block(lam, la, la)
+    schur = lam_ll - k @ _block(lam, mo, la)
+    v = _block(b, la) - (k @ _block(b, mo)[..., None])[..., 0]
     sq = np.sqrt(np.diagonal(lam_ll, axis1=1, axis2=2))
     sq = np.where(sq > 0, sq, 1.0)  # an unknown without any column entry (e.g. τ about v̄ = 0)
     w, q = np.linalg.eigh(0.5 * (schur + _swap(schur)) / sq[:, :, None] / sq[:, None, :])
-    qk = _f(q * (w > SEGMENT_RTOL)[:, None, :])
+    qk = q * (w > SEGMENT_RTOL)[:, None, :]
     block = ((qk * w[:, None, :]) @ _swap(qk)) * sq[:, :, None] * sq[:, None, :]
     vec = sq * (qk @ (_swap(qk) @ (v / sq)[..., None]))[..., 0]
     return 0.5 * (block + _swap(block)), vec  # exactly symmetric: states re-load it
@@ -616,7 +626,7 @@ def _without_common_time(info: np.ndarray, vec: np.ndarray, free: np.ndarray, mo
     u /= np.sqrt(u.sum())
     proj = np.eye(len(free)) - np.outer(u, u)
     out = proj @ info @ proj
-    return 0.5 * (out + _swap(out)), vec @ proj
+    return 0.5 * (out + _swap(out)), (proj @ vec[..., None])[..., 0]  # one product per segment: bits independent of G
 
 
 def fit_solution(information: np.ndarray, vector: np.ndarray) -> np.ndarray:
@@ -692,8 +702,7 @@ def linearised_normal_equations(network: Network, model: BiasModel, time, radar,
     if any(model.has(k) for k in LINEARISED):
         info, vec, _ = normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None],
                                               azimuth[:, None], t0[:, None], ref)  # motion block: λ only
-        velocity, track = loo_tracks(network, time, radar, t0, segment, _c(info[:, :MOTION, :MOTION]),
-                                     _c(vec[:, :MOTION]))
+        velocity, track = loo_tracks(network, time, radar, t0, segment, info[:, :MOTION, :MOTION], vec[:, :MOTION])
         velocity, track = velocity[:, None, :], track[:, None]
     return normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None], azimuth[:, None],
                                   t0[:, None], ref, model, velocity, track)
