@@ -48,6 +48,7 @@ from .geometry import unit_vectors
 from .model import PAPER, BiasModel
 from .network import Network
 from .plots import PlotBatch
+from .validation import plot_faults
 
 MOTION = 4  # x0, y0, vx, vy
 EIG_RTOL = 1e-10  # null space of a diagonally scaled information: eigenvalue <= EIG_RTOL · largest
@@ -217,15 +218,16 @@ def _reference(network: Network, reference_bias, lead: tuple = ()) -> np.ndarray
 
 
 def _check_plots(m: int, time, radar, rng, azimuth) -> None:
+    """ValueError on plot arrays of different shapes or a malformed plot (validation.plot_faults)."""
     if not (np.shape(time) == np.shape(radar) == np.shape(rng) == np.shape(azimuth)):
         raise ValueError("plot arrays (time, radar, range, azimuth) differ in shape")
-    if np.size(radar) and (np.min(radar) < 0 or np.max(radar) >= m):
+    faults = plot_faults(time, radar, rng, azimuth, m)
+    if "unknown_radar" in faults:
         raise ValueError(f"plot radar index outside 0..{m - 1}")
-    bad = ~(np.isfinite(time) & np.isfinite(rng) & np.isfinite(azimuth))
-    if bad.any():
-        raise ValueError(f"{int(bad.sum())} plots with NaN/inf time, range or azimuth")
-    if np.any(rng <= 0):
-        raise ValueError(f"{int(np.sum(rng <= 0))} plots with range <= 0 (azimuth undefined)")
+    if "non_finite" in faults:
+        raise ValueError(f"{int(faults['non_finite'].sum())} plots with NaN/inf time, range or azimuth")
+    if "bad_range" in faults:
+        raise ValueError(f"{int(faults['bad_range'].sum())} plots with range <= 0 (azimuth undefined)")
 
 
 def _model(network: Network, model: BiasModel | None) -> BiasModel:

@@ -71,6 +71,7 @@ from .run_store import _RunStore
 from .segment_rows import LOCAL_SPAN, _corrected, _local_velocity, build_information  # noqa: F401
 from .segmenter_config import ClosedSegment, SegmenterConfig
 from .split_batch import _SplitBatch
+from .validation import plot_faults
 
 __all__ = ["LOCAL_SPAN", "REASONS", "ClosedSegment", "Segmenter", "SegmenterConfig", "build_information"]
 
@@ -217,11 +218,9 @@ class Segmenter:
         self.stats["plots"] += n
         if n == 0:
             return plots
-        radar = np.asarray(plots.radar)
-        with np.errstate(invalid="ignore"):
-            ok = (np.isfinite(plots.time) & np.isfinite(plots.range) & np.isfinite(plots.azimuth)
-                  & (plots.range > 0) & (radar >= 0) & (radar < self.m))
-        if not ok.all():
+        faults = plot_faults(plots.time, np.asarray(plots.radar), plots.range, plots.azimuth, self.m)
+        if faults:
+            ok = ~np.logical_or.reduce(list(faults.values()))
             self.stats["invalid"] += int(n - ok.sum())
             plots = plots[ok]
         target = np.asarray(plots.target)

@@ -17,40 +17,52 @@ TWO_PI = 2.0 * np.pi
 MAX_PLOT_RANGE = 2e6  # [m]: beyond any surveillance radar (and r² of 1e12 m overflows the fit)
 
 
+def plot_faults(time, radar, range_, azimuth, radar_count: int, target=None, bounded: bool = False
+                ) -> dict[str, np.ndarray]:
+    """The malformed plots by reason, masks of the shape of the columns; {} when all are good
+    (one pass decides the usual clean batch). Each plot counts under its first failing reason:
+    ``unknown_radar`` (index outside 0..radar_count − 1), ``non_finite`` (NaN/inf time, range or
+    azimuth), ``no_target`` (empty target_id; only when targets are given), ``bad_range``
+    (range <= 0, or above MAX_PLOT_RANGE when bounded), ``bad_azimuth`` (outside [0, 2π); only
+    when bounded). The one plot check of the node and the offline tools (validate_plots), the
+    segmenter (counted) and the GLS (raised).
+    """
+    top = MAX_PLOT_RANGE if bounded else np.inf
+    with np.errstate(invalid="ignore"):
+        known = (radar >= 0) & (radar < radar_count)
+        finite = np.isfinite(time) & np.isfinite(range_) & np.isfinite(azimuth)
+        good_range = (range_ > 0) & (range_ <= top)
+        good_azimuth = (azimuth >= 0) & (azimuth < TWO_PI) if bounded else np.True_
+        named = (target != "") if target is not None and np.size(target) else np.True_
+        if np.all(known & finite & good_range & good_azimuth & named):
+            return {}
+    checks = {"unknown_radar": ~known, "non_finite": ~finite,
+              "no_target": np.broadcast_to(~np.asarray(named), known.shape),
+              "bad_range": finite & ~good_range, "bad_azimuth": np.broadcast_to(finite & ~good_azimuth, known.shape)}
+    faults, bad = {}, np.zeros(known.shape, dtype=bool)
+    for reason, mask in checks.items():  # first failing reason wins, so each plot counts once
+        mask = mask & ~bad
+        if mask.any():
+            faults[reason] = mask
+        bad |= mask
+    return faults
+
+
 def validate_plots(network: Network, time: np.ndarray, radar_id: np.ndarray, target: np.ndarray,
                    range_: np.ndarray, azimuth: np.ndarray) -> tuple[PlotBatch, Counter]:
-    """Map radar ids to indices and drop malformed plots.
+    """Map radar ids to indices and drop malformed plots (plot_faults, bounded).
 
     time [s], range [m], azimuth [rad] are (N,) floats; radar_id and target (N,) strings.
-    Rejection reasons: ``unknown_radar``, ``non_finite`` (NaN/inf in time, range or azimuth),
-    ``bad_range`` (range <= 0 or above MAX_PLOT_RANGE), ``bad_azimuth`` (outside [0, 2π)), ``no_target`` (empty target_id).
     Returns the accepted plots (input order kept) and a Counter of rejections by reason.
     """
     time, range_, azimuth = (np.asarray(a, dtype=float) for a in (time, range_, azimuth))
     radar = network.indices(radar_id)
     target = np.asarray(target)
-    with np.errstate(invalid="ignore"):  # the usual message is clean: one pass decides it
-        clean = ((radar >= 0) & np.isfinite(time) & (range_ > 0) & (range_ <= MAX_PLOT_RANGE) & (azimuth >= 0)
-                 & (azimuth < TWO_PI)
-                 & (target != "")).all() if target.size else True
-    if clean:
+    faults = plot_faults(time, radar, range_, azimuth, len(network), target, bounded=True)
+    if not faults:
         return PlotBatch(time, radar, target, range_, azimuth), Counter()
-    checks = {
-        "unknown_radar": radar < 0,
-        "non_finite": ~(np.isfinite(time) & np.isfinite(range_) & np.isfinite(azimuth)),
-        "no_target": target == "" if target.size else np.zeros(0, bool),
-    }
-    with np.errstate(invalid="ignore"):
-        checks["bad_range"] = ~checks["non_finite"] & ~((range_ > 0) & (range_ <= MAX_PLOT_RANGE))
-        checks["bad_azimuth"] = ~checks["non_finite"] & ~((azimuth >= 0) & (azimuth < TWO_PI))
-    rejected = Counter()
-    bad = np.zeros(time.shape, dtype=bool)
-    for reason, mask in checks.items():  # first failing reason wins, so each plot counts once
-        mask = mask & ~bad
-        if mask.any():
-            rejected[reason] = int(mask.sum())
-        bad |= mask
-    keep = ~bad
+    keep = ~np.logical_or.reduce(list(faults.values()))
+    rejected = Counter({reason: int(mask.sum()) for reason, mask in faults.items()})
     return PlotBatch(time[keep], radar[keep], target[keep], range_[keep], azimuth[keep]), rejected
 
 
