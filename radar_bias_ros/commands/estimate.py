@@ -102,12 +102,14 @@ def _unknown_ids(network, radar_id: np.ndarray, into: dict) -> None:
 def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overwrite: bool = False,
                  flush: bool = True, progress: bool = True, reference_ids=(), merge=None) -> OfflineResult:
     """Run the node's input path (core.merge.MergedEstimator: event-time merge -> OnlineEstimator)
-    over every plot message of `bag` in log order, the log time as arrival clock (see module doc).
+    over every plot message of `bag` in log order, the log time as arrival clock (see module doc),
+    through the one offline loop (core.pipeline.OfflineLoop).
 
     reference_ids: with reference sources, the bag's ReferencePlotArray/ReferencePlot messages
     go in too, in log order among the plots (core.referenced_online.ReferencedEstimator)."""
     from ..core.estimator import OnlineEstimator
     from ..core.merge import MergedEstimator
+    from ..core.pipeline import OfflineLoop
     from ..core.referenced_online import ReferencedEstimator
     from ..io import cdr
     from ..io.bag import BagWarning, BagWriter, open_bag
@@ -123,10 +125,24 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
 
     def emit() -> None:
         if writer is not None:
+            t0 = time.perf_counter()
             msg = cdr.solution_message(core.solve(), core.newest_time)
             writer.write_estimate(ESTIMATE_TOPIC, msg.stamp_ns, msg)
             result.estimates_written += 1
+            loop.seconds += time.perf_counter() - t0
 
+    def add(m) -> list:
+        unknown_before = core.rejected["unknown_radar"]
+        closed = feed.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range,
+                                  m.plots.azimuth, arrival=m.log_time_ns * 1e-9, source=m.topic,
+                                  stamp=m.plots.header_stamp_ns * 1e-9)
+        if core.rejected["unknown_radar"] != unknown_before:
+            _unknown_ids(network, m.plots.radar_id, result.unknown_radars)
+        result.messages += 1
+        result.plots += len(m.plots)
+        return closed
+
+    loop = OfflineLoop(add, feed.flush if flush else feed.idle)
     done = False
     try:
         with warnings.catch_warnings():
@@ -134,23 +150,9 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
             messages = reader.plot_messages(progress=progress)
             if reference_ids:
                 messages = _with_references(reader, core, messages, emit)
-            for m in messages:
-                t0 = time.perf_counter()
-                unknown_before = core.rejected["unknown_radar"]
-                closed = feed.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range,
-                                          m.plots.azimuth, arrival=m.log_time_ns * 1e-9, source=m.topic,
-                                          stamp=m.plots.header_stamp_ns * 1e-9)
-                if core.rejected["unknown_radar"] != unknown_before:
-                    _unknown_ids(network, m.plots.radar_id, result.unknown_radars)
-                if closed:
-                    emit()
-                result.estimate_s += time.perf_counter() - t0
-                result.messages += 1
-                result.plots += len(m.plots)
-            t0 = time.perf_counter()
-            if feed.flush() if flush else feed.idle():
+            for _ in loop.run(messages):
                 emit()
-            result.estimate_s += time.perf_counter() - t0
+        result.estimate_s = loop.seconds
         if reader.stats.rejected_messages:  # counted with the plots' rejections, as the node counts them
             core.count_rejected("undecodable_message", reader.stats.rejected_messages)
         result.decode_s = time.perf_counter() - start - result.estimate_s

@@ -1,6 +1,11 @@
-"""The offline estimation pipeline: a thin layer over estimator.OnlineEstimator.
+"""The offline estimation loop (OfflineLoop), used by `radar-bias estimate`, the tests and the
+benches, and a thin pipeline over estimator.OnlineEstimator for plot batches.
 
-Batches go to an OnlineEstimator in the given order, exactly as the live node feeds it per
+OfflineLoop feeds inputs to an estimator in order and says when segments closed (an estimate is
+due), then ends the stream (flush, or idle as a node going on running). `radar-bias estimate`
+(commands/estimate.py) runs it over a log's messages into core.merge.MergedEstimator, the live
+node's input path; estimate_sequence over PlotBatches into an OnlineEstimator:
+batches go to an OnlineEstimator in the given order, exactly as the live node feeds it per
 received RadarPlotArray (segmenter -> GLS information -> sliding window, the window dropping
 segments whose end is older than window_length behind the newest plot), so both agree exactly.
 Unlike the node, the pipeline does not de-rotate new segments by the running λ̂ (derotate=False):
@@ -15,9 +20,10 @@ with the plots de-rotated by the previous λ̂ (the GLS is then linear in the sm
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 from dataclasses import replace
-from typing import Iterable, Iterator
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -29,6 +35,32 @@ from .plots import PlotBatch
 from .segmenter import SegmenterConfig
 
 UNLIMITED = 1e300  # an "infinite" window for InformationWindow (which wants a finite length) [s]
+END = None  # what OfflineLoop yields when the end of the stream closed segments
+
+
+class OfflineLoop:
+    """The one offline loop: every input to add() in order, then end() (flush or idle; None: the
+    stream stays open). Iterating run(inputs) yields each input after which segments closed (add
+    returned any), and END if end() closed any: the caller then solves or writes an estimate.
+    seconds: wall time spent in add() and end() [s]."""
+
+    def __init__(self, add: Callable[[object], list], end: Callable[[], list] | None = None) -> None:
+        self.add, self.end, self.seconds = add, end, 0.0
+
+    def run(self, inputs: Iterable) -> Iterator:
+        clock = time.perf_counter
+        for item in inputs:
+            t0 = clock()
+            closed = self.add(item)
+            self.seconds += clock() - t0
+            if closed:
+                yield item
+        if self.end is not None:
+            t0 = clock()
+            closed = self.end()
+            self.seconds += clock() - t0
+            if closed:
+                yield END
 
 
 def _window_length(length: float) -> float:
@@ -64,11 +96,11 @@ def estimate_sequence(network: Network, batches: Iterable[PlotBatch], config: Se
     if ref is not None and not est.model.is_paper and reference_bias is not None \
             and np.size(reference_bias) == est.model.size:
         est.segmenter.settled = True  # a full θ reference (a previous pass): the tests fix the biases there
-    for batch in batches:
-        if est.add(batch):
+    for item in OfflineLoop(est.add, est.flush).run(batches):
+        if item is END:
+            yield (-math.inf if est.newest_time is None else est.newest_time), est.solve()
+        else:
             yield est.newest_time, est.solve()
-    if est.flush():
-        yield (-math.inf if est.newest_time is None else est.newest_time), est.solve()
     if stats is not None:
         stats.update(est.segmenter.stats)
 
