@@ -197,8 +197,9 @@ def test_agrees_with_rclpy_serialize_message():
                        full_covariance=list(np.arange(16.0)))
     ours = cdr.encode_bias_estimate(cdr.BiasEstimateMsg(
         0, "", list(est.radar_ids), np.array(est.azimuth_bias), np.arange(9.0).reshape(3, 3),
-        np.array([True, False, True]), 4, 80, 1.5e-6, params, np.array(est.range_bias),
-        np.array(est.range_gain), np.array(est.time_bias), np.arange(16.0).reshape(4, 4)))
+        np.array([True, False, True]), 4, 80, 1.5e-6, parameters=params, range_bias=np.array(est.range_bias),
+        range_gain=np.array(est.range_gain), time_bias=np.array(est.time_bias),
+        full_covariance=np.arange(16.0).reshape(4, 4)))
     assert deserialize_message(ours, BiasEstimate) == est
     back = cdr.decode_bias_estimate(serialize_message(est))
     assert back.radar_ids == ["R1", "R22", "R333"] and back.plot_count == 80 and back.parameters == params

@@ -54,8 +54,9 @@ def solution_of(msg: BiasEstimate):
     as_array = lambda v: np.asarray(v, dtype=float) if len(v) == m else np.full(m, np.nan)  # noqa: E731
     return BiasSolution(list(msg.radar_ids), np.asarray(msg.azimuth_bias, dtype=float), cov,
                         np.asarray(msg.observable, dtype=bool), float(msg.accuracy), int(msg.segment_count),
-                        int(msg.plot_count), list(msg.parameters) if n else None, as_array(msg.range_bias),
-                        as_array(msg.range_gain), as_array(msg.time_bias), full if n else None)
+                        int(msg.plot_count), parameters=list(msg.parameters) if n else None,
+                        range_bias=as_array(msg.range_bias), range_gain=as_array(msg.range_gain),
+                        time_bias=as_array(msg.time_bias), full_covariance=full if n else None)
 
 
 def estimates(sol, truth: dict | None) -> dict:

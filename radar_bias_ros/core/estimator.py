@@ -194,15 +194,20 @@ class OnlineEstimator:
 
     def add(self, plots: PlotBatch) -> list[ClosedSegment]:
         """Plots already mapped to radar indices; returns the segments that entered the window."""
+        plots = self._admit(plots)
+        ref = self.reference if self.settings.derotate else None
+        settled = self._settled if self.settings.derotate else None
+        return self._take(self.segmenter.add(plots, reference_bias=ref, settled=settled))
+
+    def _admit(self, plots: PlotBatch) -> PlotBatch:
+        """The plots past the time-jump guard, counted as accepted; the newest times updated."""
         plots = self._guard_time_jumps(plots)
         self.accepted += len(plots)
         if len(plots):
             newest = float(np.max(plots.time))
             self.newest_time = newest if self.newest_time is None else max(self.newest_time, newest)
             np.maximum.at(self.last_plot_time, plots.radar, plots.time)
-        ref = self.reference if self.settings.derotate else None
-        settled = self._settled if self.settings.derotate else None
-        return self._take(self.segmenter.add(plots, reference_bias=ref, settled=settled))
+        return plots
 
     def _guard_time_jumps(self, plots: PlotBatch) -> PlotBatch:
         if self.newest_time is None or not len(plots):

@@ -47,8 +47,24 @@ def fill_paper_model(est) -> None:
         est.full_covariance = np.full((len(est.parameters),) * 2, np.nan)
 
 
+@dataclass(kw_only=True)
+class BeyondPaperFields:
+    """The fields of an estimate beyond the paper's model (interfaces.md), keyword-only, shared by
+    BiasSolution and io.messages.BiasEstimateMsg: parameters, range_bias, range_gain, time_bias,
+    full_covariance; None until __post_init__ fills them (fill_paper_model)."""
+
+    parameters: list | None = None
+    range_bias: np.ndarray | None = None
+    range_gain: np.ndarray | None = None
+    time_bias: np.ndarray | None = None
+    full_covariance: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        fill_paper_model(self)
+
+
 @dataclass
-class BiasSolution:
+class BiasSolution(BeyondPaperFields):
     """The bias estimate.
 
     radar_ids (M); azimuth_bias (M,) λ̂ [rad], NaN where not observable; covariance (M, M) P_λλ
@@ -66,14 +82,6 @@ class BiasSolution:
     accuracy: float
     segment_count: int
     plot_count: int
-    parameters: list | None = None
-    range_bias: np.ndarray | None = None
-    range_gain: np.ndarray | None = None
-    time_bias: np.ndarray | None = None
-    full_covariance: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        fill_paper_model(self)
 
     def sigma(self, kind: str) -> np.ndarray:
         """(M,) standard deviations of kind's estimates (units of kind), NaN where not estimated."""
@@ -170,7 +178,7 @@ def solve_information(information, vector, radar_ids, segment_count: int = 0,
     per_kind = {kind: (est.solution[model.block(kind)] if model.has(kind) else np.full(m, np.nan))
                 for kind in ("range_bias", "range_gain", "time_bias")}
     return BiasSolution(ids, est.solution[lam], cov, obs, acc, int(segment_count), int(plot_count),
-                        model.parameters(ids), full_covariance=est.covariance, **per_kind)
+                        parameters=model.parameters(ids), full_covariance=est.covariance, **per_kind)
 
 
 def _two_sum(total: np.ndarray, comp: np.ndarray, x: np.ndarray) -> None:

@@ -81,12 +81,7 @@ class FrontEstimator(OnlineEstimator):
         self._shares: dict = {}
 
     def add(self, plots: PlotBatch) -> list[ClosedSegment]:
-        plots = self._guard_time_jumps(plots)
-        self.accepted += len(plots)
-        if len(plots):
-            newest = float(np.max(plots.time))
-            self.newest_time = newest if self.newest_time is None else max(self.newest_time, newest)
-            np.maximum.at(self.last_plot_time, plots.radar, plots.time)
+        plots = self._admit(plots)
         if self.jobs == 1 or not len(plots):
             for j in range(self.jobs):
                 self.send(j, plots if j == 0 else plots[:0], self.newest_time)

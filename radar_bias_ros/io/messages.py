@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.information import fill_paper_model
+from ..core.information import BeyondPaperFields
 from .stamps import ns_to_seconds, seconds_to_ns
 
 @dataclass
@@ -64,8 +64,10 @@ class PlotColumns:
 
 
 @dataclass
-class BiasEstimateMsg:
-    """radar_bias_msgs/msg/BiasEstimate as Python values (covariance (M, M) when M² long)."""
+class BiasEstimateMsg(BeyondPaperFields):
+    """radar_bias_msgs/msg/BiasEstimate as Python values (covariance (M, M) when M² long); a
+    message of the paper's model, or of a log written before the fields were appended, gets
+    the rest filled (BeyondPaperFields)."""
 
     stamp_ns: int = 0
     frame_id: str = ""
@@ -76,15 +78,6 @@ class BiasEstimateMsg:
     segment_count: int = 0
     plot_count: int = 0
     accuracy: float = float("nan")
-    parameters: list[str] | None = None
-    range_bias: np.ndarray | None = None
-    range_gain: np.ndarray | None = None
-    time_bias: np.ndarray | None = None
-    full_covariance: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        # a message of the paper's model, or of a log written before the fields were appended
-        fill_paper_model(self)
 
 
 def solution_message(solution, newest_time: float | None) -> BiasEstimateMsg:
