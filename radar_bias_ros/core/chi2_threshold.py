@@ -1,4 +1,5 @@
-"""Tabulated χ² quantiles of the segmenter's tests (core.segmenter)."""
+"""χ² quantiles of the tests: tabulated for the segmenter's fits, and the 2-dof gate of one
+plot or report (segmenter outliers, reference reports)."""
 
 from __future__ import annotations
 
@@ -18,3 +19,9 @@ class _Chi2Threshold:
         if top >= len(self.table):
             self.table = chdtri(np.maximum(np.arange(max(2 * top, 256)), 1), self.alpha)
         return self.table[dof]
+
+
+def gate_threshold(alpha: float) -> float:
+    """χ²₂ quantile at 1 − α: the d² (or χ² increment) of one plot or report above which it is a
+    gross-error candidate."""
+    return float(chdtri(2, alpha))

@@ -166,19 +166,24 @@ def solve_information(information, vector, radar_ids, segment_count: int = 0,
     if model.is_paper:
         est = estimable_solve(info, vec)
         obs = est.estimable
-        acc = float(np.trace(est.covariance[np.ix_(obs, obs)])) if obs.any() else math.inf
-        return BiasSolution(ids, est.solution, est.covariance, obs, acc, int(segment_count), int(plot_count))
+        return BiasSolution(ids, est.solution, est.covariance, obs, estimate_accuracy(est.covariance, obs),
+                            int(segment_count), int(plot_count))
     if not (time_bias_prior > 0 and math.isfinite(time_bias_prior)):
         raise ValueError(f"time_bias_prior must be a positive number of seconds, got {time_bias_prior}")
     est = estimable_solve(info + time_prior(info, model, time_bias_prior), vec)
     lam = model.block("azimuth_bias")
     obs = est.estimable[lam]
     cov = est.covariance[lam, lam]
-    acc = float(np.trace(cov[np.ix_(obs, obs)])) if obs.any() else math.inf
     per_kind = {kind: (est.solution[model.block(kind)] if model.has(kind) else np.full(m, np.nan))
                 for kind in ("range_bias", "range_gain", "time_bias")}
-    return BiasSolution(ids, est.solution[lam], cov, obs, acc, int(segment_count), int(plot_count),
+    return BiasSolution(ids, est.solution[lam], cov, obs, estimate_accuracy(cov, obs), int(segment_count), int(plot_count),
                         parameters=model.parameters(ids), full_covariance=est.covariance, **per_kind)
+
+
+def estimate_accuracy(covariance: np.ndarray, observable: np.ndarray) -> float:
+    """J = tr P_λλ over the observable radars [rad²] (P_λλ (M, M)); inf when none is observable."""
+    obs = np.asarray(observable, bool)
+    return float(np.trace(covariance[np.ix_(obs, obs)])) if obs.any() else math.inf
 
 
 def _two_sum(total: np.ndarray, comp: np.ndarray, x: np.ndarray) -> None:

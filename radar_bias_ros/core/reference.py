@@ -27,7 +27,6 @@ from collections import Counter, deque
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import chdtri
 
 from .gls import MOTION, normal_from_rows, reference_rows
 
@@ -95,10 +94,6 @@ def reference_equations(time, x, y, sigma, t0: float, size: int) -> tuple[np.nda
     info, vec, wsq = normal_from_rows(h.reshape(-1, size), z.reshape(-1))
     return info, vec, float(wsq)
 
-
-def gate_threshold(alpha: float) -> float:
-    """χ²₂ quantile at 1 − α: the d² above which a report is rejected."""
-    return float(chdtri(2, alpha))
 
 
 class SourceHealth:

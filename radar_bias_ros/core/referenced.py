@@ -36,11 +36,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .chi2_threshold import gate_threshold
 from .gls import MOTION, SegmentInformation, _schur_lambda, estimable_solve, normal_equations_batch
 from .model import BiasModel
 from .network import Network
 from .plots import PlotBatch
-from .reference import ReferenceBatch, gate_threshold, reference_equations
+from .reference import ReferenceBatch, reference_equations
 
 
 @dataclass

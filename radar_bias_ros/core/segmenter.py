@@ -59,9 +59,8 @@ from __future__ import annotations
 from collections import Counter
 
 import numpy as np
-from scipy.special import chdtri
 
-from .chi2_threshold import _Chi2Threshold
+from .chi2_threshold import _Chi2Threshold, gate_threshold
 from .gls import MOTION, fit_chi2
 from .model import BiasModel
 from .network import Network
@@ -116,7 +115,7 @@ class Segmenter:
         self._closing: list[tuple[int, str, str, np.ndarray | None]] = []  # (run, target, reason, ref)
         self._threshold = _Chi2Threshold(self.config.significance)
         self._window_threshold = _Chi2Threshold(self.config.window_significance)
-        self._gate = float(chdtri(2, self.config.outlier_gate))
+        self._gate = gate_threshold(self.config.outlier_gate)
 
     # ----------------------------------------------------------------------------- state
     def _grow(self, size: int) -> None:
