@@ -176,8 +176,8 @@ def solve_information(information, vector, radar_ids, segment_count: int = 0,
     cov = est.covariance[lam, lam]
     per_kind = {kind: (est.solution[model.block(kind)] if model.has(kind) else np.full(m, np.nan))
                 for kind in ("range_bias", "range_gain", "time_bias")}
-    return BiasSolution(ids, est.solution[lam], cov, obs, estimate_accuracy(cov, obs), int(segment_count), int(plot_count),
-                        parameters=model.parameters(ids), full_covariance=est.covariance, **per_kind)
+    return BiasSolution(ids, est.solution[lam], cov, obs, estimate_accuracy(cov, obs), int(segment_count),
+                        int(plot_count), parameters=model.parameters(ids), full_covariance=est.covariance, **per_kind)
 
 
 def estimate_accuracy(covariance: np.ndarray, observable: np.ndarray) -> float:
