@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import unit_vectors
+from .geometry import polar_to_plane
 from .gls import SegmentInformation, eliminate_batch, group_sums, linearised_normal_equations
 from .model import BiasModel
 from .network import Network
@@ -47,7 +47,7 @@ def _local_velocity(network: Network, cols: dict, bounds: np.ndarray, ref: np.nd
     run = np.repeat(np.arange(len(bounds) - 1), np.diff(bounds))
     radar = cols["radar"]
     az = cols["azimuth"] - (0.0 if ref is None else np.take_along_axis(ref, radar[:, None], axis=1)[:, 0])
-    pos = network.sites[radar] + cols["range"][:, None] * unit_vectors(az)[0]
+    pos = polar_to_plane(network.sites[radar], cols["range"], az)
     order = np.lexsort((cols["time"], radar, run))
     group = (run * len(network) + radar)[order]
     t = cols["time"][order]
