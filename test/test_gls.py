@@ -66,6 +66,38 @@ def test_dof_and_chi2():
     assert 0.5 * sol.dof < sol.chi2 < 1.5 * sol.dof
 
 
+@pytest.mark.parametrize("kinds", [("azimuth_bias",), ("azimuth_bias", "range_bias", "range_gain", "time_bias")])
+def test_a_segment_gets_the_same_bits_alone_and_in_any_batch(kinds):
+    """eliminate_batch lays every segment's blocks out alike for any batch size (gls._block), so
+    the node, `estimate` and its --jobs shares, which batch segments differently, agree exactly;
+    its χ², dof are the fit's (fit_residual), as NormalEquations and the segmenter's fit_chi2 say."""
+    from radar_bias_ros.core.gls import eliminate_batch, fit_chi2
+    from radar_bias_ros.core.model import BiasModel
+
+    model = BiasModel(3, kinds)
+    rng = np.random.default_rng(11)
+    nes = []
+    for i in range(5):
+        plots = leg(np.array([1e-3, -2e-3, 5e-4]), t_start=200.0 * i, rng=rng,
+                    radars=None if i % 2 else [0, 1])
+        nes.append(normal_equations(NET, plots, 200.0 * i + 60.0, model=model,
+                                    velocity=V if model.has("time_bias") else None))
+    stack = [np.stack([getattr(ne, f) for ne in nes]) for f in ("information", "vector", "plot_count",
+                                                               "t_min", "t_max")]
+    wsq = np.array([ne.weighted_sq for ne in nes])
+    ref = np.zeros((len(nes), model.size))
+    together = eliminate_batch(stack[0], stack[1], wsq, stack[2], stack[3], stack[4], ref, model)
+    for ne, seg in zip(nes, together):
+        alone = ne.eliminate()
+        assert np.array_equal(alone.information, seg.information) and np.array_equal(alone.vector, seg.vector)
+        assert (alone.chi2, alone.dof) == (seg.chi2, seg.dof)
+        assert seg.dof == ne.dof() and np.isclose(seg.chi2, ne.chi2(), rtol=1e-9)
+    if model.is_paper:  # the segmenter's batched fits: the same χ², dof counted by rule
+        chi2, dof = fit_chi2(stack[0], stack[1], wsq, stack[2])
+        assert dof.tolist() == [ne.dof() for ne in nes]
+        np.testing.assert_allclose(chi2, [ne.chi2() for ne in nes], rtol=1e-5)  # its ridge: ~1e-6
+
+
 def joint_gls(nes):
     """All segments at once: state (x0,v0 per segment, shared λ) from the segments' own sums."""
     s, m = len(nes), nes[0].radar_count

@@ -23,6 +23,29 @@ def test_each_bad_plot_counts_once_and_good_ones_keep_their_order():
     assert len(plots) + sum(rejected.values()) == len(time)
 
 
+def test_the_segmenter_and_the_gls_reject_what_validation_rejects():
+    """One check (plot_faults) behind all three: the segmenter counts the plots validation would
+    reject as unknown_radar, non_finite or bad_range (range <= 0), and the GLS refuses each."""
+    import pytest
+
+    from radar_bias_ros.core.gls import normal_equations_batch
+    from radar_bias_ros.core.plots import PlotBatch
+    from radar_bias_ros.core.segmenter import Segmenter
+
+    time = np.array([1.0, 2.0, np.nan, 4.0, 5.0, 6.0])
+    radar = np.array([0, 1, 0, 2, 0, 1])
+    rng = np.array([1e5, 2e5, 1e5, 1e5, 0.0, 1e5])
+    az = np.array([0.1, 1.0, 0.1, 0.1, 0.1, 1.0])
+    seg = Segmenter(NET)
+    seg.add(PlotBatch(time, radar, np.array(["t1"] * 6), rng, az))
+    assert seg.stats["invalid"] == 3 and seg.pending_count == 3
+    for bad in (2, 3, 4):
+        keep = np.r_[0, 1, bad]
+        with pytest.raises(ValueError):
+            normal_equations_batch(NET, time[keep], radar[keep], rng[keep], az[keep])
+    normal_equations_batch(NET, time[:2], radar[:2], rng[:2], az[:2])
+
+
 def test_one_radar_per_message_and_mixed_ids_map_alike():
     assert NET.indices(np.array(["B"] * 4)).tolist() == [1, 1, 1, 1]
     assert NET.indices(["A", "Z", "B", "A"]).tolist() == [0, -1, 1, 0]
