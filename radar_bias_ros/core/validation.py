@@ -27,19 +27,24 @@ def plot_faults(time, radar, range_, azimuth, radar_count: int, target=None, bou
     when bounded). The one plot check of the node and the offline tools (validate_plots), the
     segmenter (counted) and the GLS (raised).
     """
-    top = MAX_PLOT_RANGE if bounded else np.inf
-    with np.errstate(invalid="ignore"):
-        known = (radar >= 0) & (radar < radar_count)
-        finite = np.isfinite(time) & np.isfinite(range_) & np.isfinite(azimuth)
-        good_range = (range_ > 0) & (range_ <= top)
-        good_azimuth = (azimuth >= 0) & (azimuth < TWO_PI) if bounded else np.True_
-        named = (target != "") if target is not None and np.size(target) else np.True_
-        if np.all(known & finite & good_range & good_azimuth & named):
+    with np.errstate(invalid="ignore"):  # NaN fails every comparison: one pass decides a clean batch
+        ok = (radar >= 0) & (radar < radar_count) & np.isfinite(time) & (range_ > 0)
+        if bounded:
+            ok &= (range_ <= MAX_PLOT_RANGE) & (azimuth >= 0) & (azimuth < TWO_PI)
+        else:
+            ok &= (range_ < np.inf) & np.isfinite(azimuth)
+        named = target is None or not np.size(target)
+        if not named:
+            ok &= target != ""
+        if ok.all():
             return {}
-    checks = {"unknown_radar": ~known, "non_finite": ~finite,
-              "no_target": np.broadcast_to(~np.asarray(named), known.shape),
-              "bad_range": finite & ~good_range, "bad_azimuth": np.broadcast_to(finite & ~good_azimuth, known.shape)}
-    faults, bad = {}, np.zeros(known.shape, dtype=bool)
+        finite = np.isfinite(time) & np.isfinite(range_) & np.isfinite(azimuth)
+        checks = {"unknown_radar": ~((radar >= 0) & (radar < radar_count)), "non_finite": ~finite,
+                  "no_target": np.zeros(ok.shape, bool) if named else target == "",
+                  "bad_range": finite & ~((range_ > 0) & (range_ <= (MAX_PLOT_RANGE if bounded else np.inf))),
+                  "bad_azimuth": finite & ~((azimuth >= 0) & (azimuth < TWO_PI)) if bounded
+                  else np.zeros(ok.shape, bool)}
+    faults, bad = {}, np.zeros(ok.shape, dtype=bool)
     for reason, mask in checks.items():  # first failing reason wins, so each plot counts once
         mask = mask & ~bad
         if mask.any():
