@@ -1,4 +1,4 @@
-"""The bag reader's bulk paths: a chunk of Message records split in one pass (io.bag._message_records)
+"""The bag reader's bulk paths: a chunk of Message records split in one pass (io.mcap_scan._message_records)
 and plot messages decoded in batches give what the mcap library's reader and per-message decoding give."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import struct
 import numpy as np
 
 from radar_bias_ros.io import bag as bagmod
-from radar_bias_ros.io import cdr
+from radar_bias_ros.io import cdr, mcap_scan
 from radar_bias_ros.io.bag import BagWriter, open_bag
 
 
@@ -32,7 +32,7 @@ def _read(path):
 def test_bulk_record_split_equals_the_mcap_library(tmp_path, monkeypatch):
     path = _write(tmp_path / "b")
     fast, fast_stats = _read(path)
-    monkeypatch.setattr(bagmod, "_message_records", lambda records: None)  # the library for every chunk
+    monkeypatch.setattr(mcap_scan, "_message_records", lambda records: None)  # the library for every chunk
     slow, slow_stats = _read(path)
     assert len(fast) == len(slow) == 300 and fast_stats == slow_stats
     for (ta, la, ca), (tb, lb, cb) in zip(fast, slow):
