@@ -366,8 +366,11 @@ def slant_to_plane(geometry: SiteGeometry, radar: np.ndarray, slant_range: np.nd
     return np.where(valid, range_, 0.0), np.where(valid, az, 0.0), valid
 
 
-def parse_source_map(entries: list[str], radar_ids: list[str]) -> dict[tuple[int, int], str]:
-    """['25/12=R12', ...] → {(25, 12): 'R12'}; ValueError naming a bad entry."""
+def parse_sac_sic_map(entries: list[str], ids: list[str], option: str, value_name: str,
+                      unknown: str) -> dict[tuple[int, int], str]:
+    """['25/12=R12', ...] → {(25, 12): 'R12'}, each value one of `ids`; ValueError naming a bad
+    entry (option: the parameter's name; value_name: what stands after '='; unknown: why a value
+    not in ids is refused)."""
     out = {}
     for entry in (e.strip() for e in entries):
         if not entry:
@@ -376,14 +379,45 @@ def parse_source_map(entries: list[str], radar_ids: list[str]) -> dict[tuple[int
             key, rid = entry.split("=")
             sac, sic = (int(v) for v in key.split("/"))
         except ValueError:
-            raise ValueError(f"source_map: bad entry {entry!r}: expected 'sac/sic=radar_id'") from None
-        if rid not in radar_ids or not (0 <= sac <= 255 and 0 <= sic <= 255):
-            raise ValueError(f"source_map: {entry!r}: unknown radar or SAC/SIC out of 0..255")
+            raise ValueError(f"{option}: bad entry {entry!r}: expected 'sac/sic={value_name}'") from None
+        if rid not in ids or not (0 <= sac <= 255 and 0 <= sic <= 255):
+            raise ValueError(f"{option}: {entry!r}: {unknown} or SAC/SIC out of 0..255")
         out[(sac, sic)] = rid
     return out
 
 
-# ---------------------------------------------------------------- time
+def parse_source_map(entries: list[str], radar_ids: list[str]) -> dict[tuple[int, int], str]:
+    """['25/12=R12', ...] → {(25, 12): 'R12'}; ValueError naming a bad entry."""
+    return parse_sac_sic_map(entries, radar_ids, "source_map", "radar_id", "unknown radar")
+
+
+class RecentRecords:
+    """The last `window` record keys (an LRU set): a record repeated by a redundant feed is seen."""
+
+    def __init__(self, window: int) -> None:
+        self._keys: OrderedDict = OrderedDict()
+        self._window = window
+
+    def seen(self, key) -> bool:
+        """Whether key is one of the last `window` keys (None never is); remembers it."""
+        if key is None:
+            return False
+        if key in self._keys:
+            self._keys.move_to_end(key)
+            return True
+        self._keys[key] = None
+        if len(self._keys) > self._window:
+            self._keys.popitem(last=False)
+        return False
+
+
+def count_rejected(counts: Counter, mask: np.ndarray, reason: str) -> np.ndarray:
+    """Count the rows of mask under reason; return ~mask (the rows to keep)."""
+    n = int(mask.sum())
+    if n:
+        counts[reason] += n
+    return ~mask
+
 
 def parse_date(text: str | None) -> dt.date | None:
     """'YYYY-MM-DD' → date; '' or None → None. ValueError naming the expected form."""
@@ -464,8 +498,7 @@ class AsterixToPlots:
         self.clock = TimeOfDayClock(date)
         self.default_altitude = default_altitude
         self.dedupe = dedupe
-        self._recent: OrderedDict[str, None] = OrderedDict()
-        self._window = dedupe_window
+        self._recent = RecentRecords(dedupe_window)
         self.counts: Counter = Counter()
 
     def process(self, datagram: Datagram) -> PlotBatch:
@@ -497,7 +530,7 @@ class AsterixToPlots:
     def _rows(self, records: list[dict], capture_time: float | None, rows: list[tuple]) -> None:
         capture = float("nan") if capture_time is None else float(capture_time)
         for record in records:
-            if self.dedupe and self._seen(record.get("hexdata")):
+            if self.dedupe and self._recent.seen(record.get("hexdata")):
                 self.counts["duplicate"] += 1
                 continue
             try:
@@ -515,17 +548,6 @@ class AsterixToPlots:
             mode_s, track = row[6], row[7]
             target = f"TN:{rid}:{track}" if mode_s is None else str(mode_s)
             rows.append((k, row[2], row[3], row[4], row[5], target, capture))
-
-    def _seen(self, key: str | None) -> bool:
-        if key is None:
-            return False
-        if key in self._recent:
-            self._recent.move_to_end(key)
-            return True
-        self._recent[key] = None
-        if len(self._recent) > self._window:
-            self._recent.popitem(last=False)
-        return False
 
     def _convert(self, rows: list[tuple]) -> PlotBatch:
         if not rows:
@@ -555,11 +577,7 @@ class AsterixToPlots:
         return batch
 
     def _count(self, mask: np.ndarray, reason: str) -> np.ndarray:
-        """Count mask under reason; return ~mask (the rows to keep)."""
-        n = int(mask.sum())
-        if n:
-            self.counts[reason] += n
-        return ~mask
+        return count_rejected(self.counts, mask, reason)
 
 
 def chunked(items: Iterable, size: int) -> Iterator[list]:

@@ -30,13 +30,14 @@ from __future__ import annotations
 import datetime as dt
 import math
 import struct
-from collections import Counter, OrderedDict
+from collections import Counter
 from typing import Iterable
 
 import numpy as np
 
 from . import cdr
-from .asterix import DAY, SiteGeometry, TimeOfDayClock
+from .asterix import (DAY, RecentRecords, SiteGeometry, TimeOfDayClock, count_rejected,
+                      parse_sac_sic_map)
 
 EDITIONS = ("2", "0.26")
 
@@ -278,8 +279,7 @@ class Cat021ToReferences:
         self._sources = {k: v for k, v in sources.items() if k is not None}
         self.clock = TimeOfDayClock(date)
         self.dedupe = dedupe
-        self._recent: OrderedDict[bytes, None] = OrderedDict()
-        self._window = dedupe_window
+        self._recent = RecentRecords(dedupe_window)
         self.counts: Counter = Counter()
 
     def rows(self, blocks: Iterable[tuple[bytes, float | None]]) -> list[tuple]:
@@ -297,7 +297,7 @@ class Cat021ToReferences:
                     counts["cat021_records"] += 1
                     record = block[pos:nxt]
                     pos = nxt
-                    if self.dedupe and self._seen(record):
+                    if self.dedupe and self._recent.seen(record):
                         counts["duplicate"] += 1
                         continue
                     row = _row(self.edition, block, items, counts)
@@ -340,20 +340,8 @@ class Cat021ToReferences:
                                     xy[:, 1].copy(), sigma, np.full(n, ""),
                                     header_stamp_ns=int(stamps.max()))
 
-    def _seen(self, key: bytes) -> bool:
-        if key in self._recent:
-            self._recent.move_to_end(key)
-            return True
-        self._recent[key] = None
-        if len(self._recent) > self._window:
-            self._recent.popitem(last=False)
-        return False
-
     def _count(self, mask: np.ndarray, reason: str) -> np.ndarray:
-        n = int(mask.sum())
-        if n:
-            self.counts[reason] += n
-        return ~mask
+        return count_rejected(self.counts, mask, reason)
 
 
 def skipped(counts: Counter) -> dict[str, int]:
@@ -406,19 +394,8 @@ def encode_block(edition: str, sac: int, sic: int, address, latitude, longitude,
 def parse_reference_map(entries: list[str], reference_ids: list[str]) -> dict:
     """['0/1=ADSB', ...] → {(0, 1): 'ADSB'}; with no entry and one reference id, {None: id}
     (every CAT021 source is that reference); ValueError naming a bad entry."""
-    out: dict = {}
-    for entry in (e.strip() for e in entries):
-        if not entry:
-            continue
-        try:
-            key, rid = entry.split("=")
-            sac, sic = (int(v) for v in key.split("/"))
-        except ValueError:
-            raise ValueError(f"reference_source_map: bad entry {entry!r}: expected 'sac/sic=reference_id'") from None
-        if rid not in reference_ids or not (0 <= sac <= 255 and 0 <= sic <= 255):
-            raise ValueError(f"reference_source_map: {entry!r}: not one of reference_ids "
-                             f"({', '.join(reference_ids) or 'none'}) or SAC/SIC out of 0..255")
-        out[(sac, sic)] = rid
+    out: dict = parse_sac_sic_map(entries, reference_ids, "reference_source_map", "reference_id",
+                                  f"not one of reference_ids ({', '.join(reference_ids) or 'none'})")
     if not out and len(reference_ids) == 1:
         out[None] = reference_ids[0]
     elif not out and reference_ids:
