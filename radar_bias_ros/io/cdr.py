@@ -19,11 +19,10 @@ time conversions in stamps.py; their names are re-exported here, where callers i
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass  # noqa: F401  (for the ReferencePlotArray codec merging in; its columns move to messages.py)
 
 import numpy as np
 
-from .messages import BiasEstimateMsg, PlotColumns, solution_message  # noqa: F401  (re-export)
+from .messages import BiasEstimateMsg, PlotColumns, ReferenceColumns, solution_message  # noqa: F401  (re-export)
 from .msgdefs import (  # noqa: F401  (re-export)
     BIAS_ESTIMATE, HEADER, PLOT, PLOT_ARRAY, REFERENCE, REFERENCE_ARRAY, TIME, ament_prefixes,
     msg_text, parse_fields, schema_text, type_hash)
@@ -129,7 +128,8 @@ class _Writer:
 
 def _plot_layout(start, flen, rlen, tlen):
     """Field offsets of RadarPlots starting at payload offsets `start` (ints or arrays), from the
-    CDR lengths (with NUL) of their frame_id, radar_id and target_id: the one place of the layout.
+    CDR lengths (with NUL) of their frame_id, radar_id and target_id: the one place of the layout
+    (a ReferencePlot's too: source_id for radar_id, x, y, sigma from range's offset on).
 
     Returns the offsets of the frame_id, radar_id and target_id length fields and of range;
     azimuth follows range, and the plot ends 16 bytes after it.
@@ -178,19 +178,32 @@ def encode_plot_array(stamp_ns, radar_id, target_id, range_m, azimuth, *, frame_
     head = _Writer()
     head.header(header_stamp_ns, header_frame_id)
     head.pack(_U32, n, align=4)
-    start0 = len(head.buf)
     if n == 0:
         return head.finish()
+    return _encode_elements(head, stamp_ns, [(frame_id, "frame_id"), (radar_id, "radar_id"), (target_id, "target_id")],
+                            np.column_stack([range_m, azimuth]))
+
+
+def _encode_elements(head: _Writer, stamp_ns: np.ndarray, strings: list, floats: np.ndarray) -> bytes:
+    """CDR of an array message (RadarPlotArray, ReferencePlotArray) of N ≥ 1 elements laid out
+    {Header header, string, string, float64 × K} (_plot_layout), after `head` (the array's
+    header and element count), vectorised.
+
+    strings: [(values, name)] of frame_id and the two ids (str or (N,) str; name for errors);
+    floats: (N, K) the float64 fields.
+    """
+    n = len(stamp_ns)
+    start0 = len(head.buf)
     sec, nsec = _split_ns(stamp_ns)
-    fch, flen = _encoded_strings(_as_str_array(frame_id, n, "frame_id"), "frame_id")
-    rch, rlen = _encoded_strings(_as_str_array(radar_id, n, "radar_id"), "radar_id")
-    tch, tlen = _encoded_strings(_as_str_array(target_id, n, "target_id"), "target_id")
-    # Every plot after the first starts 8-aligned (it follows a float64), so its size does not
+    (fch, flen), (ach, alen), (bch, blen) = (_encoded_strings(_as_str_array(v, n, what), what)
+                                             for v, what in strings)
+    tail = 8 * floats.shape[1]
+    # Every element after the first starts 8-aligned (it follows a float64), so its size does not
     # depend on where it is; the first one starts where the header left off.
-    size = _plot_layout(0, flen + 1, rlen + 1, tlen + 1)[3] + 16
-    size[0] = _plot_layout(start0, flen[0] + 1, rlen[0] + 1, tlen[0] + 1)[3] + 16 - start0
+    size = _plot_layout(0, flen + 1, alen + 1, blen + 1)[3] + tail
+    size[0] = _plot_layout(start0, flen[0] + 1, alen[0] + 1, blen[0] + 1)[3] + tail - start0
     start = start0 + np.concatenate([[0], np.cumsum(size[:-1])])
-    o_frame, o_radar, o_target, o_range = _plot_layout(start, flen + 1, rlen + 1, tlen + 1)
+    o_frame, o_a, o_b, o_floats = _plot_layout(start, flen + 1, alen + 1, blen + 1)
     total = int(start[-1] + size[-1])
     buf = np.zeros(4 + _align(total, 4), np.uint8)
     buf[:4] = np.frombuffer(ENCAPSULATION_CDR_LE, np.uint8)
@@ -199,9 +212,9 @@ def encode_plot_array(stamp_ns, radar_id, target_id, range_m, azimuth, *, frame_
     _put(p, start, sec)
     _put(p, start + 4, nsec)
     _put_strings(p, o_frame, fch, flen)
-    _put_strings(p, o_radar, rch, rlen)
-    _put_strings(p, o_target, tch, tlen)
-    _put(p, o_range, np.column_stack([range_m, azimuth]))
+    _put_strings(p, o_a, ach, alen)
+    _put_strings(p, o_b, bch, blen)
+    _put(p, o_floats, floats)
     return buf.tobytes()
 
 
@@ -215,11 +228,16 @@ def encode_plot_columns(cols: PlotColumns) -> bytes:
 def encode_plot(stamp_ns: int, radar_id: str, target_id: str, range_m: float, azimuth: float,
                 frame_id: str = "") -> bytes:
     """CDR of one RadarPlot."""
+    return _encode_element(stamp_ns, frame_id, radar_id, target_id, _F64X2, range_m, azimuth)
+
+
+def _encode_element(stamp_ns: int, frame_id: str, a: str, b: str, floats: struct.Struct, *values) -> bytes:
+    """CDR of one {Header header, string a, string b, float64 values…} (RadarPlot, ReferencePlot)."""
     w = _Writer()
     w.header(stamp_ns, frame_id)
-    w.string(radar_id)
-    w.string(target_id)
-    w.pack(_F64X2, float(range_m), float(azimuth), align=8)
+    w.string(a)
+    w.string(b)
+    w.pack(floats, *(float(v) for v in values), align=8)
     return w.finish()
 
 
@@ -583,59 +601,6 @@ def decode_bias_estimate(data: bytes) -> BiasEstimateMsg:
 # so with equal string lengths the elements form a constant stride (decoded as strided views).
 
 
-@dataclass
-class ReferenceColumns:
-    """The reports of one ReferencePlotArray (or one ReferencePlot, N = 1) as arrays.
-
-    stamp_ns: (N,) int64 time of applicability [ns since the epoch];
-    source_id, target_id, frame_id: (N,) numpy unicode arrays;
-    x, y: (N,) float64 position in plane Π [m]; sigma: (N,) float64 1-σ per coordinate [m];
-    header_stamp_ns, header_frame_id: the array's own header.
-    """
-
-    stamp_ns: np.ndarray
-    source_id: np.ndarray
-    target_id: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    sigma: np.ndarray
-    frame_id: np.ndarray
-    header_stamp_ns: int = 0
-    header_frame_id: str = ""
-
-    FIELDS = ("stamp_ns", "source_id", "target_id", "x", "y", "sigma", "frame_id")
-
-    def __len__(self) -> int:
-        return int(self.stamp_ns.shape[0])
-
-    @property
-    def time(self) -> np.ndarray:
-        """(N,) times of applicability [s] as float."""
-        return ns_to_seconds(self.stamp_ns)
-
-    @staticmethod
-    def empty() -> "ReferenceColumns":
-        s = np.empty(0, dtype="<U1")
-        f = np.empty(0)
-        return ReferenceColumns(np.empty(0, np.int64), s, s.copy(), f, f.copy(), f.copy(), s.copy())
-
-    @staticmethod
-    def concatenate(parts: "list[ReferenceColumns]") -> "ReferenceColumns":
-        if not parts:
-            return ReferenceColumns.empty()
-        cols = [np.concatenate([getattr(p, f) for p in parts]) for f in ReferenceColumns.FIELDS]
-        return ReferenceColumns(*cols, header_stamp_ns=parts[-1].header_stamp_ns,
-                                header_frame_id=parts[-1].header_frame_id)
-
-
-def _reference_layout(start, flen, slen, tlen):
-    """Offsets of frame_id, source_id, target_id and x of elements starting at `start`."""
-    o_frame = start + 8
-    o_source = _align(o_frame + 4 + flen + 1, 4)
-    o_target = _align(o_source + 4 + slen + 1, 4)
-    return o_frame, o_source, o_target, _align(o_target + 4 + tlen + 1, 8)
-
-
 def encode_reference_array(stamp_ns, source_id, target_id, x, y, sigma, *, frame_id="",
                            header_stamp_ns: int | None = None, header_frame_id: str = "") -> bytes:
     """CDR of a ReferencePlotArray from columns, vectorised.
@@ -655,27 +620,8 @@ def encode_reference_array(stamp_ns, source_id, target_id, x, y, sigma, *, frame
     head.pack(_U32, n, align=4)
     if n == 0:
         return head.finish()
-    start0 = len(head.buf)
-    sec, nsec = _split_ns(stamp_ns)
-    fch, flen = _encoded_strings(_as_str_array(frame_id, n, "frame_id"), "frame_id")
-    sch, slen = _encoded_strings(_as_str_array(source_id, n, "source_id"), "source_id")
-    tch, tlen = _encoded_strings(_as_str_array(target_id, n, "target_id"), "target_id")
-    size = _align(_reference_layout(np.zeros(n, np.int64), flen, slen, tlen)[3], 8) + 24
-    size[0] = _reference_layout(np.array([start0]), flen[:1], slen[:1], tlen[:1])[3][0] + 24 - start0
-    start = start0 + np.concatenate([[0], np.cumsum(size[:-1])])
-    o_frame, o_source, o_target, o_x = _reference_layout(start, flen, slen, tlen)
-    total = int(start[-1] + size[-1])
-    buf = np.zeros(4 + _align(total, 4), np.uint8)
-    buf[:4] = np.frombuffer(ENCAPSULATION_CDR_LE, np.uint8)
-    buf[4:4 + start0] = np.frombuffer(bytes(head.buf), np.uint8)
-    p = buf[4:]
-    _put(p, start, sec)
-    _put(p, start + 4, nsec)
-    _put_strings(p, o_frame, fch, flen)
-    _put_strings(p, o_source, sch, slen)
-    _put_strings(p, o_target, tch, tlen)
-    _put(p, o_x, floats)
-    return buf.tobytes()
+    return _encode_elements(head, stamp_ns, [(frame_id, "frame_id"), (source_id, "source_id"),
+                                             (target_id, "target_id")], floats)
 
 
 def encode_reference_columns(cols: ReferenceColumns) -> bytes:
@@ -703,7 +649,7 @@ def _uniform_references(r: _Reader, first: int, m: int) -> list[np.ndarray] | No
     if lens is None or min(lens) < 1:
         return None
     fl, sl, tl = lens  # CDR lengths including NUL
-    o_frame, o_source, o_target, o_x = (int(v) for v in _reference_layout(0, fl - 1, sl - 1, tl - 1))
+    o_frame, o_source, o_target, o_x = (int(v) for v in _plot_layout(0, fl, sl, tl))
     stride = o_x + 24
     if first + m * stride > r.end:
         return None
@@ -760,9 +706,4 @@ def decode_reference(data: bytes) -> ReferenceColumns:
 def encode_reference(stamp_ns: int, source_id: str, target_id: str, x: float, y: float, sigma: float,
                      frame_id: str = "") -> bytes:
     """CDR of one ReferencePlot."""
-    w = _Writer()
-    w.header(stamp_ns, frame_id)
-    w.string(source_id)
-    w.string(target_id)
-    w.pack(_F64X3, float(x), float(y), float(sigma), align=8)
-    return w.finish()
+    return _encode_element(stamp_ns, frame_id, source_id, target_id, _F64X3, x, y, sigma)

@@ -1,5 +1,5 @@
-"""The package's messages as Python values: a RadarPlotArray as columns, a BiasEstimate as a
-dataclass, and the one translation of a core solution into a BiasEstimate.
+"""The package's messages as Python values: a RadarPlotArray and a ReferencePlotArray as
+columns, a BiasEstimate as a dataclass, and the one translation of a core solution into a BiasEstimate.
 
 Definitions (interfaces.md): RadarPlot = {Header header, string radar_id, string target_id,
 float64 range [m], float64 azimuth [rad]}; RadarPlotArray = {Header header, RadarPlot[] plots};
@@ -21,8 +21,31 @@ import numpy as np
 from ..core.information import fill_paper_model
 from .stamps import ns_to_seconds, seconds_to_ns
 
+
+class _Columns:
+    """What the column messages share: a length, float times, concatenation by FIELDS."""
+
+    FIELDS: tuple[str, ...] = ()
+
+    def __len__(self) -> int:
+        return int(self.stamp_ns.shape[0])
+
+    @property
+    def time(self) -> np.ndarray:
+        """(N,) stamps [s] as float (the PlotBatch convention)."""
+        return ns_to_seconds(self.stamp_ns)
+
+    @classmethod
+    def concatenate(cls, parts: list):
+        """One message of the parts' rows in order, with the last part's header."""
+        if not parts:
+            return cls.empty()
+        cols = [np.concatenate([getattr(p, f) for p in parts]) for f in cls.FIELDS]
+        return cls(*cols, header_stamp_ns=parts[-1].header_stamp_ns, header_frame_id=parts[-1].header_frame_id)
+
+
 @dataclass
-class PlotColumns:
+class PlotColumns(_Columns):
     """The plots of one RadarPlotArray (or one RadarPlot, N = 1) as arrays.
 
     stamp_ns: (N,) int64 plot header.stamp [ns since the epoch];
@@ -40,27 +63,41 @@ class PlotColumns:
     header_stamp_ns: int = 0
     header_frame_id: str = ""
 
-    def __len__(self) -> int:
-        return int(self.stamp_ns.shape[0])
-
-    @property
-    def time(self) -> np.ndarray:
-        """(N,) plot times [s] as float (the PlotBatch convention)."""
-        return ns_to_seconds(self.stamp_ns)
+    FIELDS = ("stamp_ns", "radar_id", "target_id", "range", "azimuth", "frame_id")
 
     @staticmethod
     def empty() -> "PlotColumns":
         s = np.empty(0, dtype="<U1")
         return PlotColumns(np.empty(0, np.int64), s, s.copy(), np.empty(0), np.empty(0), s.copy())
 
+
+@dataclass
+class ReferenceColumns(_Columns):
+    """The reports of one ReferencePlotArray (or one ReferencePlot, N = 1) as arrays.
+
+    stamp_ns: (N,) int64 time of applicability [ns since the epoch];
+    source_id, target_id, frame_id: (N,) numpy unicode arrays;
+    x, y: (N,) float64 position in plane Π [m]; sigma: (N,) float64 1-σ per coordinate [m];
+    header_stamp_ns, header_frame_id: the array's own header.
+    """
+
+    stamp_ns: np.ndarray
+    source_id: np.ndarray
+    target_id: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    sigma: np.ndarray
+    frame_id: np.ndarray
+    header_stamp_ns: int = 0
+    header_frame_id: str = ""
+
+    FIELDS = ("stamp_ns", "source_id", "target_id", "x", "y", "sigma", "frame_id")
+
     @staticmethod
-    def concatenate(parts: "list[PlotColumns]") -> "PlotColumns":
-        if not parts:
-            return PlotColumns.empty()
-        cols = [np.concatenate([getattr(p, f) for p in parts])
-                for f in ("stamp_ns", "radar_id", "target_id", "range", "azimuth", "frame_id")]
-        return PlotColumns(*cols, header_stamp_ns=parts[-1].header_stamp_ns,
-                           header_frame_id=parts[-1].header_frame_id)
+    def empty() -> "ReferenceColumns":
+        s = np.empty(0, dtype="<U1")
+        f = np.empty(0)
+        return ReferenceColumns(np.empty(0, np.int64), s, s.copy(), f, f.copy(), f.copy(), s.copy())
 
 
 @dataclass
