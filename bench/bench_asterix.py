@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 import asterix
+from _common import print_bridge_stages
 
 from radar_bias_ros.io import asterix as ax
 from radar_bias_ros.io import cdr
@@ -63,27 +64,8 @@ def main() -> None:
     datagrams = list(ax.read_recording(asterix.get_sample_file("cat_034_048.pcap")))
     dt, n = decoder_only(datagrams, args.repeat)
     print(f"asterix.parse alone:               {n / dt:10,.0f} CAT048 records/s")
-    dt, n, plots = run(datagrams, cfg, args.repeat, args.burst, None)
-    print(f"decode + convert:                  {n / dt:10,.0f} CAT048 records/s  ({plots / dt:,.0f} plots/s)")
-    dt, n, plots = run(datagrams, cfg, args.repeat, args.burst, lambda data: None)
-    print(f"decode + convert + CDR:            {n / dt:10,.0f} CAT048 records/s  ({plots / dt:,.0f} plots/s)")
-    if args.no_ros:
-        return
-    try:
-        import rclpy
-
-        from radar_bias_msgs.msg import RadarPlotArray
-        from radar_bias_ros.nodes.common import PLOT_QOS
-    except ImportError:
-        print("rclpy / radar_bias_msgs not importable: publish stage skipped")
-        return
-    rclpy.init()
-    node = rclpy.create_node("bench_asterix")
-    pub = node.create_publisher(RadarPlotArray, "radar_plots", PLOT_QOS)
-    dt, n, plots = run(datagrams, cfg, args.repeat, args.burst, pub.publish)
-    print(f"decode + convert + CDR + publish:  {n / dt:10,.0f} CAT048 records/s  ({plots / dt:,.0f} plots/s)")
-    node.destroy_node()
-    rclpy.try_shutdown()
+    print_bridge_stages(lambda publish: run(datagrams, cfg, args.repeat, args.burst, publish), "CAT048", "plots",
+                        "RadarPlotArray", "radar_plots", "bench_asterix", ros=not args.no_ros)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _common import print_bridge_stages
 
 from radar_bias_ros.io import asterix as ax
 from radar_bias_ros.io import cat021 as c21
@@ -73,27 +74,8 @@ def main() -> None:
         print(f"asterix.parse alone (2.6 dicts):   {n / (time.perf_counter() - t0):10,.0f} CAT021 records/s")
     except ImportError:
         pass
-    dt_, n, refs = run(payloads, cfg, args.burst, None)
-    print(f"decode + convert:                  {n / dt_:10,.0f} CAT021 records/s  ({refs / dt_:,.0f} reports/s)")
-    dt_, n, refs = run(payloads, cfg, args.burst, lambda data: None)
-    print(f"decode + convert + CDR:            {n / dt_:10,.0f} CAT021 records/s  ({refs / dt_:,.0f} reports/s)")
-    if args.no_ros:
-        return
-    try:
-        import rclpy
-
-        from radar_bias_msgs.msg import ReferencePlotArray
-        from radar_bias_ros.nodes.common import PLOT_QOS
-    except ImportError:
-        print("rclpy / radar_bias_msgs not importable: publish stage skipped")
-        return
-    rclpy.init()
-    node = rclpy.create_node("bench_cat021")
-    pub = node.create_publisher(ReferencePlotArray, "adsb/plots", PLOT_QOS)
-    dt_, n, refs = run(payloads, cfg, args.burst, pub.publish)
-    print(f"decode + convert + CDR + publish:  {n / dt_:10,.0f} CAT021 records/s  ({refs / dt_:,.0f} reports/s)")
-    node.destroy_node()
-    rclpy.try_shutdown()
+    print_bridge_stages(lambda publish: run(payloads, cfg, args.burst, publish), "CAT021", "reports",
+                        "ReferencePlotArray", "adsb/plots", "bench_cat021", ros=not args.no_ros)
 
 
 if __name__ == "__main__":

@@ -20,11 +20,8 @@ Run: .venv/bin/python bench/bench_estimate_real_shape.py [--targets 600] [--dura
 from __future__ import annotations
 
 import argparse
-import cProfile
-import io
 import json
 import os
-import pstats
 import subprocess
 import sys
 import tempfile
@@ -33,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from _common import CONFIG, ROOT, offline_scenario, profile_estimate
+
 sys.path.insert(0, str(ROOT))
 
-CONFIG = ROOT / "config" / "novosibirsk.yaml"
 CACHE = ROOT / "build" / "bench_cache"
 CACHE_VERSION = 1  # bump when the bag layout below changes
 TARGET_RATE = 500_000.0  # plots/s whole process, one core (issue 12)
@@ -61,15 +58,11 @@ def make_bags(targets: int, duration: float, variants: list[str]) -> dict[str, P
     todo = [v for v in variants if not (bags[v] / "done.json").is_file()]
     if not todo:
         return bags  # nothing imported: --profile then profiles the --src checkout
-    from radar_bias_ros.commands import simulate as sim
     from radar_bias_ros.core.simulator import Simulator
     from radar_bias_ros.io import cdr
     from radar_bias_ros.io.bag import BagWriter
 
-    args = argparse.Namespace(config=CONFIG, duration=duration, seed=7, targets=targets, turn_fraction=0.2,
-                              true_bias="0.1,-0.2,0.3,-0.05", detection_probability=0.95,
-                              gross_error_probability=0.001, start_time=None, sectors=None)
-    cfg, scenario, _ = sim.build_scenario(args)
+    cfg, scenario, _ = offline_scenario(targets, duration, seed=7)
     ids = list(cfg.network.radar_ids)
     t0 = time.perf_counter()
     writers = {v: BagWriter(bags[v], overwrite=True, custom_data={"source": "bench_estimate_real_shape"})
@@ -155,25 +148,6 @@ def run_process(exe: list[str], bag: Path, jobs: int | None, config: Path = CONF
         return wall, total, peak, json.loads(out.read()), idle
 
 
-def profile(bag: Path, config: Path = CONFIG, top: int = 25) -> None:
-    from radar_bias_ros.commands.estimate import estimate_bag, estimator_settings
-    from radar_bias_ros.io.config import load_config
-
-    cfg = load_config(config, node_name="bias_estimator")
-    prof = cProfile.Profile()
-    prof.enable()
-    res = estimate_bag(bag, cfg.network, estimator_settings(cfg.parameters), progress=False)
-    prof.disable()
-    s = io.StringIO()
-    st = pstats.Stats(prof, stream=s)
-    import radar_bias_ros
-
-    print(f"profile of estimate_bag ({Path(radar_bias_ros.__file__).parent}) on {bag.name}: {res.plots:,} plots, "
-          f"total {st.total_tt:.2f} s (decode {res.decode_s:.2f} s, estimator {res.estimate_s:.2f} s); by own time:")
-    st.sort_stats("tottime").print_stats(top)
-    print("\n".join(s.getvalue().splitlines()[6:]))
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--targets", type=int, default=600, help="aircraft in the air [600]")
@@ -215,7 +189,7 @@ def main() -> None:
                   f"{note}; λ̂ [mrad] {', '.join(f'{x * 1e3:+.4f}' for x in doc['azimuth_bias'])}, "
                   f"{doc.get('segment_count')} segments", flush=True)
     if args.profile:
-        profile(bags[variants[0]], config)
+        profile_estimate(bags[variants[0]], config)
 
 
 if __name__ == "__main__":

@@ -13,9 +13,6 @@ Run: .venv/bin/python bench/bench_offline_estimate.py [--targets 500] [--duratio
 from __future__ import annotations
 
 import argparse
-import cProfile
-import io
-import pstats
 import subprocess
 import sys
 import tempfile
@@ -25,21 +22,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _common import CONFIG, offline_scenario, profile_estimate  # noqa: E402
+
 from radar_bias_ros.commands import simulate as sim  # noqa: E402
 from radar_bias_ros.commands.estimate import estimate_bag, estimator_settings  # noqa: E402
 from radar_bias_ros.io.bag import open_bag  # noqa: E402
 from radar_bias_ros.io.config import load_config  # noqa: E402
 
-CONFIG = ROOT / "config" / "novosibirsk.yaml"
 TARGET_RATE = 100_000.0  # plots/s, issue 4
 
 
 def make_bag(path: Path, targets: int, duration: float) -> dict:
-    args = argparse.Namespace(config=CONFIG, duration=duration, out=path, seed=1, targets=targets,
-                              turn_fraction=0.2, true_bias="0.1,-0.2,0.3,-0.05", detection_probability=0.95,
-                              gross_error_probability=0.001, start_time=None, topic="/radar_plots", sectors=None)
-    cfg, scenario, sectors = sim.build_scenario(args)
-    return sim.write_bag(cfg, scenario, sectors, path, args.topic)
+    cfg, scenario, sectors = offline_scenario(targets, duration, seed=1)
+    return sim.write_bag(cfg, scenario, sectors, path, "/radar_plots")
 
 
 def decode_only(bag: Path) -> tuple[int, float]:
@@ -88,14 +83,7 @@ def main() -> None:
             print(f"radar-bias estimate process (with interpreter start-up): {t_cli:.2f} s = "
                   f"{res.plots / t_cli:,.0f} plots/s")
         if args.profile:
-            prof = cProfile.Profile()
-            prof.enable()
-            estimate_bag(bag, cfg.network, settings, progress=False)
-            prof.disable()
-            out = io.StringIO()
-            pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(20)
-            print("profile (by own time, top 20):")
-            print("\n".join(out.getvalue().splitlines()[4:]))
+            profile_estimate(bag, top=20)
 
 
 if __name__ == "__main__":

@@ -76,25 +76,51 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--adsb-topic", default="/adsb/plots", help="ReferencePlotArray topic [/adsb/plots]")
 
 
+def scenario_options(config: str | Path, duration: float, **options) -> argparse.Namespace:
+    """The options of `radar-bias simulate` with its defaults and `options` on top (names as in
+    the Namespace: targets, true_bias, …): a scenario built exactly as the command builds it
+    (build_scenario), for benchmarks. TypeError on an option the command does not have."""
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    args = p.parse_args(["--config", str(config), "--duration", "0", "--out", ""])
+    args.duration = duration
+    for name, value in options.items():
+        if not hasattr(args, name):
+            raise TypeError(f"radar-bias simulate has no option {name!r}")
+        setattr(args, name, value)
+    return args
+
+
 def _true_bias(args: argparse.Namespace, params: dict, m: int) -> np.ndarray:
     """(M,) true λ_k [rad]: --true-bias [deg] or the config's true_azimuth_bias [rad], else zeros."""
-    if args.true_bias is not None:
-        try:
-            deg = [float(v) for v in str(args.true_bias).replace(" ", "").split(",") if v]
-        except ValueError:
-            raise ValueError(f"--true-bias: expected {m} numbers in degrees, got {args.true_bias!r}") from None
-        if len(deg) != m:
-            raise ValueError(f"--true-bias: expected {m} values (one per radar), got {len(deg)}")
-        if not all(math.isfinite(d) and abs(d) <= MAX_BIAS_DEG for d in deg):
-            raise ValueError(f"--true-bias: each value must be within ±{MAX_BIAS_DEG:g}°, got {args.true_bias[:60]}")
-        return np.radians(deg)
-    value = params.get("true_azimuth_bias")
+    if args.true_bias is None:
+        return _configured(params, "true_azimuth_bias", m, " [rad]")
+    deg = _listed("--true-bias", args.true_bias, m, "numbers in degrees")
+    if not all(math.isfinite(d) and abs(d) <= MAX_BIAS_DEG for d in deg):
+        raise ValueError(f"--true-bias: each value must be within ±{MAX_BIAS_DEG:g}°, got {args.true_bias[:60]}")
+    return np.radians(deg)
+
+
+def _listed(option: str, text, m: int, what: str = "numbers") -> list[float]:
+    """The m numbers of a comma list option, or ValueError naming the option."""
+    try:
+        values = [float(v) for v in str(text).replace(" ", "").split(",") if v]
+    except ValueError:
+        raise ValueError(f"{option}: expected {m} {what}, got {text!r}") from None
+    if len(values) != m:
+        raise ValueError(f"{option}: expected {m} values (one per radar), got {len(values)}")
+    return values
+
+
+def _configured(params: dict, key: str, m: int, unit: str = "") -> np.ndarray:
+    """(M,) values of the config's synthetic_radars `key`, zeros when it is not set."""
+    value = params.get(key)
     if value is None:
         return np.zeros(m)
-    bias = np.asarray(value, dtype=float).reshape(-1)
-    if bias.shape != (m,):
-        raise ValueError(f"synthetic_radars.true_azimuth_bias: expected {m} values [rad], got {len(bias)}")
-    return bias
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (m,):
+        raise ValueError(f"synthetic_radars.{key}: expected {m} values{unit}, got {arr.size}")
+    return arr
 
 
 # Limits of a simulation (README "Bad input"): beyond them a run takes hours or wrecks stamps.
@@ -119,20 +145,8 @@ def _checked(what: str, value, low: float, high: float) -> float:
 def _true_values(option: str, text, params: dict, key: str, m: int) -> np.ndarray:
     """(M,) true values from a comma list option or the config's `key`, else zeros."""
     if text is not None:
-        try:
-            values = [float(v) for v in str(text).replace(" ", "").split(",") if v]
-        except ValueError:
-            raise ValueError(f"{option}: expected {m} numbers, got {text!r}") from None
-        if len(values) != m:
-            raise ValueError(f"{option}: expected {m} values (one per radar), got {len(values)}")
-        return np.asarray(values)
-    value = params.get(key)
-    if value is None:
-        return np.zeros(m)
-    arr = np.asarray(value, dtype=float).reshape(-1)
-    if arr.shape != (m,):
-        raise ValueError(f"synthetic_radars.{key}: expected {m} values, got {arr.size}")
-    return arr
+        return np.asarray(_listed(option, text, m))
+    return _configured(params, key, m)
 
 
 def _pick(cli, params: dict, key: str, default):

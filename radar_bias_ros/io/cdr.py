@@ -173,6 +173,20 @@ def encode_plot_array(stamp_ns, radar_id, target_id, range_m, azimuth, *, frame_
     azimuth = np.asarray(azimuth, dtype="<f8").reshape(-1)
     if range_m.shape != (n,) or azimuth.shape != (n,):
         raise ValueError(f"range and azimuth must have {n} values like the stamps")
+    return _encode_array(stamp_ns, [(frame_id, "frame_id"), (radar_id, "radar_id"), (target_id, "target_id")],
+                         np.column_stack([range_m, azimuth]), header_stamp_ns, header_frame_id)
+
+
+def _encode_array(stamp_ns: np.ndarray, strings: list, floats: np.ndarray | None, header_stamp_ns: int | None,
+                  header_frame_id: str) -> bytes:
+    """CDR of an array message (RadarPlotArray, ReferencePlotArray): its header (stamp default:
+    the newest element, 0 when empty), then N elements laid out {Header header, string, string,
+    float64 × K} (_plot_layout), vectorised.
+
+    stamp_ns: (N,) int64 [ns]; strings: [(values, name)] of frame_id and the two ids (str or
+    (N,) str; name for errors); floats: (N, K) the float64 fields (unused when N = 0).
+    """
+    n = len(stamp_ns)
     if header_stamp_ns is None:
         header_stamp_ns = int(stamp_ns.max()) if n else 0
     head = _Writer()
@@ -180,19 +194,6 @@ def encode_plot_array(stamp_ns, radar_id, target_id, range_m, azimuth, *, frame_
     head.pack(_U32, n, align=4)
     if n == 0:
         return head.finish()
-    return _encode_elements(head, stamp_ns, [(frame_id, "frame_id"), (radar_id, "radar_id"), (target_id, "target_id")],
-                            np.column_stack([range_m, azimuth]))
-
-
-def _encode_elements(head: _Writer, stamp_ns: np.ndarray, strings: list, floats: np.ndarray) -> bytes:
-    """CDR of an array message (RadarPlotArray, ReferencePlotArray) of N ≥ 1 elements laid out
-    {Header header, string, string, float64 × K} (_plot_layout), after `head` (the array's
-    header and element count), vectorised.
-
-    strings: [(values, name)] of frame_id and the two ids (str or (N,) str; name for errors);
-    floats: (N, K) the float64 fields.
-    """
-    n = len(stamp_ns)
     start0 = len(head.buf)
     sec, nsec = _split_ns(stamp_ns)
     (fch, flen), (ach, alen), (bch, blen) = (_encoded_strings(_as_str_array(v, n, what), what)
@@ -613,15 +614,8 @@ def encode_reference_array(stamp_ns, source_id, target_id, x, y, sigma, *, frame
     floats = np.column_stack([np.asarray(v, dtype="<f8").reshape(-1) for v in (x, y, sigma)]) if n else None
     if n and floats.shape != (n, 3):
         raise ValueError(f"x, y and sigma must have {n} values like the stamps")
-    if header_stamp_ns is None:
-        header_stamp_ns = int(stamp_ns.max()) if n else 0
-    head = _Writer()
-    head.header(header_stamp_ns, header_frame_id)
-    head.pack(_U32, n, align=4)
-    if n == 0:
-        return head.finish()
-    return _encode_elements(head, stamp_ns, [(frame_id, "frame_id"), (source_id, "source_id"),
-                                             (target_id, "target_id")], floats)
+    return _encode_array(stamp_ns, [(frame_id, "frame_id"), (source_id, "source_id"), (target_id, "target_id")],
+                         floats, header_stamp_ns, header_frame_id)
 
 
 def encode_reference_columns(cols: ReferenceColumns) -> bytes:
