@@ -28,6 +28,12 @@ def offline_scenario(targets: int, duration: float, seed: int):
         detection_probability=0.95, gross_error_probability=0.001))
 
 
+def add_scenario_arguments(ap, targets: int, duration: float, duration_note: str = "") -> None:
+    """--targets and --duration of offline_scenario, with these defaults."""
+    ap.add_argument("--targets", type=int, default=targets, help=f"aircraft in the air [{targets}]")
+    ap.add_argument("--duration", type=float, default=duration, help=f"simulated seconds [{duration:g}{duration_note}]")
+
+
 def profile_estimate(bag: Path, config: Path = CONFIG, top: int = 25) -> None:
     """Run commands.estimate.estimate_bag under cProfile and print the `top` functions by own time."""
     from radar_bias_ros.commands.estimate import estimate_bag, estimator_settings

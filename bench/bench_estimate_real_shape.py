@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import CONFIG, ROOT, offline_scenario, profile_estimate
+from _common import CONFIG, ROOT, add_scenario_arguments, offline_scenario, profile_estimate
 
 sys.path.insert(0, str(ROOT))
 
@@ -150,8 +150,7 @@ def run_process(exe: list[str], bag: Path, jobs: int | None, config: Path = CONF
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--targets", type=int, default=600, help="aircraft in the air [600]")
-    ap.add_argument("--duration", type=float, default=7200.0, help="simulated seconds [7200: ≈ 2.5 M plots]")
+    add_scenario_arguments(ap, 600, 7200.0, ": ≈ 2.5 M plots")
     ap.add_argument("--variants", default="real,77,100", help="bag shapes to run [real,77,100]")
     ap.add_argument("--jobs", default="0,1,2", help="comma list of --jobs values; 0 = no --jobs option [0,1,2]")
     ap.add_argument("--venv", type=Path, default=Path(sys.executable).parent.parent,

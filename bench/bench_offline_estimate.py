@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from _common import CONFIG, offline_scenario, profile_estimate  # noqa: E402
+from _common import CONFIG, add_scenario_arguments, offline_scenario, profile_estimate  # noqa: E402
 
 from radar_bias_ros.commands import simulate as sim  # noqa: E402
 from radar_bias_ros.commands.estimate import estimate_bag, estimator_settings  # noqa: E402
@@ -45,8 +45,7 @@ def decode_only(bag: Path) -> tuple[int, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--targets", type=int, default=500, help="aircraft in the air [500]")
-    ap.add_argument("--duration", type=float, default=3600.0, help="simulated seconds [3600]")
+    add_scenario_arguments(ap, 500, 3600.0)
     ap.add_argument("--profile", action="store_true", help="also profile the estimator (cProfile)")
     ap.add_argument("--cli", action="store_true", help="also time the radar-bias estimate process")
     args = ap.parse_args()

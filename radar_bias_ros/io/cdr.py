@@ -678,9 +678,7 @@ def decode_reference_array(data: bytes) -> ReferenceColumns:
     header_stamp, header_frame = r.header()
     n = r.count(24)
     if n == 0:
-        out = ReferenceColumns.empty()
-        out.header_stamp_ns, out.header_frame_id = header_stamp, header_frame
-        return out
+        return _reference_columns([[]] * 7, header_stamp, header_frame)
     first = _reference_struct(r)
     tail = _uniform_references(r, r.pos, n - 1) if n > 1 else None
     if tail is None:
