@@ -80,36 +80,6 @@ TURNING_SEGMENTS = [  # (target, reason, t_start - T0, t_end - T0, plots per rad
     ('A183EA', 'flush', 538.7907981872559, 599.4711437225342, [13, 13, 6, 6]),
     ('DE5132', 'flush', 471.1130383014679, 599.9041609764099, [26, 26, 13, 13]),
 ]
-TURNING_BIAS = [0.005164137448235607, -0.003523194749179893, 0.004346163591621504, -0.006113391776387149]
-TURNING_STATS = {'accepted': 54,
-                 'direction_change': 19,
-                 'duplicate': 0,
-                 'duration': 5,
-                 'flush': 12,
-                 'manoeuvre': 143,
-                 'out_of_order': 0,
-                 'outlier': 30,
-                 'plots': 4319,
-                 'range_change': 22,
-                 'too_short': 147,
-                 'trimmed': 5,
-                 'used': 3004}
-TURNING_PIPELINE = ([0.005229105596545489, -0.0035094181655433362, 0.004367770887521835,
-                     -0.006109897947842212],
-                    39, 2208)
-TURNING_PIPELINE_STATS = {'accepted': 54,
-                          'direction_change': 19,
-                          'duplicate': 0,
-                          'duration': 5,
-                          'flush': 12,
-                          'manoeuvre': 143,
-                          'out_of_order': 0,
-                          'outlier': 30,
-                          'plots': 4319,
-                          'range_change': 22,
-                          'too_short': 147,
-                          'trimmed': 5,
-                          'used': 3004}
 STRAIGHT_SEGMENTS = [  # (target, reason, t_start - T0, t_end - T0, plots per radar)
     ('5E01D2', 'direction_change', 0.48927903175354004, 44.678467988967896, [9, 9, 5, 4]),
     ('5E01D2', 'direction_change', 45.244632720947266, 89.43161821365356, [9, 9, 4, 5]),
@@ -180,41 +150,26 @@ STRAIGHT_SEGMENTS = [  # (target, reason, t_start - T0, t_end - T0, plots per ra
     ('A183EA', 'flush', 533.5260186195374, 599.2814199924469, [14, 14, 6, 7]),
     ('DE5132', 'flush', 481.4897117614746, 599.8916907310486, [24, 24, 12, 12]),
 ]
-STRAIGHT_BIAS = [0.00512394139501729, -0.003521066399427229, 0.004322279898972772, -0.006098344923478096]
-STRAIGHT_STATS = {'accepted': 68,
-                  'direction_change': 20,
-                  'duplicate': 0,
-                  'duration': 4,
-                  'flush': 12,
-                  'manoeuvre': 51,
-                  'out_of_order': 0,
-                  'outlier': 1,
-                  'plots': 4321,
-                  'range_change': 25,
-                  'too_short': 44,
-                  'trimmed': 1,
-                  'used': 3921}
-STRAIGHT_PIPELINE = ([0.005152200220774757, -0.003518173344437871, 0.004369732893790655, -0.00607201577161791],
-                     49, 2881)
-STRAIGHT_PIPELINE_STATS = {'accepted': 68,
-                           'direction_change': 20,
-                           'duplicate': 0,
-                           'duration': 4,
-                           'flush': 12,
-                           'manoeuvre': 51,
-                           'out_of_order': 0,
-                           'outlier': 1,
-                           'plots': 4321,
-                           'range_change': 25,
-                           'too_short': 44,
-                           'trimmed': 1,
-                           'used': 3921}
 
 
+
+# Recorded per case: turn fraction, gross-error probability, the accepted segments, λ̂ of
+# OnlineEstimator [rad], the segmenter's counters (the same for OnlineEstimator and
+# pipeline.estimate: one segmenter over the same plots, so one dict checks both) and
+# pipeline.estimate's (λ̂ [rad], segment count, plot count).
 CASES = {
-    "turning": (0.3, 0.01, TURNING_SEGMENTS, TURNING_BIAS, TURNING_STATS, TURNING_PIPELINE, TURNING_PIPELINE_STATS),
-    "straight": (0.0, 0.0, STRAIGHT_SEGMENTS, STRAIGHT_BIAS, STRAIGHT_STATS, STRAIGHT_PIPELINE,
-                 STRAIGHT_PIPELINE_STATS),
+    "turning": (0.3, 0.01, TURNING_SEGMENTS,
+                [0.005164137448235607, -0.003523194749179893, 0.004346163591621504, -0.006113391776387149],
+                dict(accepted=54, direction_change=19, duplicate=0, duration=5, flush=12, manoeuvre=143,
+                     out_of_order=0, outlier=30, plots=4319, range_change=22, too_short=147, trimmed=5, used=3004),
+                ([0.005229105596545489, -0.0035094181655433362, 0.004367770887521835, -0.006109897947842212],
+                 39, 2208)),
+    "straight": (0.0, 0.0, STRAIGHT_SEGMENTS,
+                 [0.00512394139501729, -0.003521066399427229, 0.004322279898972772, -0.006098344923478096],
+                 dict(accepted=68, direction_change=20, duplicate=0, duration=4, flush=12, manoeuvre=51,
+                      out_of_order=0, outlier=1, plots=4321, range_change=25, too_short=44, trimmed=1, used=3921),
+                 ([0.005152200220774757, -0.003518173344437871, 0.004369732893790655, -0.00607201577161791],
+                  49, 2881)),
 }
 
 
@@ -233,7 +188,7 @@ def case(request):
 
 
 def test_online_estimator_segments_and_bias_unchanged(case):
-    net, batches, (segments, bias, stats, _, _) = case
+    net, batches, (segments, bias, stats, _) = case
     est = OnlineEstimator(net, EstimatorSettings(estimate=PAPER))  # the paper's model, as recorded
     closed = [c for b in batches for c in est.add(b)] + est.flush()
     got = [(str(c.target_id), c.reason, c.information.t_start - T0, c.information.t_end - T0,
@@ -245,7 +200,7 @@ def test_online_estimator_segments_and_bias_unchanged(case):
 
 
 def test_pipeline_bias_unchanged(case):
-    net, batches, (_, _, _, (bias, segment_count, plot_count), stats) = case
+    net, batches, (_, _, stats, (bias, segment_count, plot_count)) = case
     solution, got_stats = estimate(net, batches, window_length=400.0, iterations=2, estimate=PAPER)
     assert (solution.segment_count, solution.plot_count) == (segment_count, plot_count)
     assert got_stats == Counter(stats)
