@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _helpers.cdr import random_ids, rclpy_array
 from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
 from radar_bias_ros.io import cdr, msgdefs
@@ -18,14 +19,9 @@ def decoder(type_name):
 
 
 def random_columns(rng, n, uniform):
-    def ids(prefix, maxlen):
-        if uniform:
-            return np.full(n, prefix + "x" * int(rng.integers(0, maxlen)))
-        return np.array([prefix + "x" * int(rng.integers(0, maxlen)) for _ in range(n)], dtype=str)
-
-    return dict(stamp_ns=rng.integers(-2**60, 2**60, n), radar_id=ids("R", 6), target_id=ids("", 8),
-                range_m=rng.normal(size=n) * 1e5, azimuth=rng.uniform(0, 2 * np.pi, n),
-                frame_id=ids("", 4))
+    return dict(stamp_ns=rng.integers(-2**60, 2**60, n), radar_id=random_ids(rng, n, uniform, "R", 6),
+                target_id=random_ids(rng, n, uniform, "", 8), range_m=rng.normal(size=n) * 1e5,
+                azimuth=rng.uniform(0, 2 * np.pi, n), frame_id=random_ids(rng, n, uniform, "", 4))
 
 
 @pytest.mark.parametrize("uniform", [True, False])
@@ -174,14 +170,8 @@ def test_agrees_with_rclpy_serialize_message():
         n = int(rng.integers(0, 6))
         c = random_columns(rng, n, uniform=trial % 2 == 0)
         c["stamp_ns"] = rng.integers(0, 2**31, n) * 10**9 + rng.integers(0, 10**9, n)
-        msg = RadarPlotArray()
-        msg.header.frame_id = "h" * (trial % 4)
-        for i in range(n):
-            p = RadarPlot(radar_id=str(c["radar_id"][i]), target_id=str(c["target_id"][i]),
-                          range=float(c["range_m"][i]), azimuth=float(c["azimuth"][i]))
-            p.header.frame_id = str(c["frame_id"][i])
-            p.header.stamp.sec, p.header.stamp.nanosec = divmod(int(c["stamp_ns"][i]), 10**9)
-            msg.plots.append(p)
+        msg = rclpy_array(RadarPlotArray, RadarPlot, c, {"radar_id": "radar_id", "target_id": "target_id",
+                                                         "range": "range_m", "azimuth": "azimuth"}, "h" * (trial % 4))
         ours = cdr.encode_plot_array(c["stamp_ns"], c["radar_id"], c["target_id"], c["range_m"],
                                      c["azimuth"], frame_id=c["frame_id"], header_stamp_ns=0,
                                      header_frame_id=msg.header.frame_id)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _helpers.cdr import random_ids, rclpy_array
 from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
 from radar_bias_ros.io import cdr
@@ -15,14 +16,9 @@ except ImportError:  # pragma: no cover
 
 
 def columns(rng, n, uniform):
-    def ids(prefix, maxlen):
-        if uniform:
-            return np.full(n, prefix + "x" * int(rng.integers(0, maxlen)))
-        return np.array([prefix + "x" * int(rng.integers(0, maxlen)) for _ in range(n)], dtype=str)
-
-    return dict(stamp_ns=rng.integers(-2**60, 2**60, n), source_id=ids("A", 6), target_id=ids("", 8),
-                x=rng.normal(size=n) * 1e5, y=rng.normal(size=n) * 1e5, sigma=rng.uniform(1, 100, n),
-                frame_id=ids("", 4))
+    return dict(stamp_ns=rng.integers(-2**60, 2**60, n), source_id=random_ids(rng, n, uniform, "A", 6),
+                target_id=random_ids(rng, n, uniform, "", 8), x=rng.normal(size=n) * 1e5,
+                y=rng.normal(size=n) * 1e5, sigma=rng.uniform(1, 100, n), frame_id=random_ids(rng, n, uniform, "", 4))
 
 
 def encode(c, **kw):
@@ -93,14 +89,8 @@ def test_reference_agrees_with_rclpy_serialize_message():
         n = int(rng.integers(0, 6))
         c = columns(rng, n, uniform=trial % 2 == 0)
         c["stamp_ns"] = rng.integers(0, 2**31, n) * 10**9 + rng.integers(0, 10**9, n)
-        msg = ReferencePlotArray()
-        msg.header.frame_id = "h" * (trial % 4)
-        for i in range(n):
-            p = ReferencePlot(source_id=str(c["source_id"][i]), target_id=str(c["target_id"][i]),
-                              x=float(c["x"][i]), y=float(c["y"][i]), sigma=float(c["sigma"][i]))
-            p.header.frame_id = str(c["frame_id"][i])
-            p.header.stamp.sec, p.header.stamp.nanosec = divmod(int(c["stamp_ns"][i]), 10**9)
-            msg.plots.append(p)
+        fields = {f: f for f in ("source_id", "target_id", "x", "y", "sigma")}
+        msg = rclpy_array(ReferencePlotArray, ReferencePlot, c, fields, "h" * (trial % 4))
         ours = encode(c, header_stamp_ns=0, header_frame_id=msg.header.frame_id)
         theirs = serialize_message(msg)
         assert len(ours) == len(theirs) and deserialize_message(ours, ReferencePlotArray) == msg

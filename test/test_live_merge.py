@@ -56,11 +56,6 @@ class _Watcher(_Listener):
     def _on_diag(self, msg) -> None:
         self.status.update({s.name: {kv.key: kv.value for kv in s.values} | {"": s.message} for s in msg.status})
 
-    def spin_for(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.spin(0.05)
-
 
 def _replay(bag: Path, *args) -> subprocess.Popen:
     return subprocess.Popen([str(RADAR_BIAS), "replay", str(bag), "--wait-timeout", "30", "--quiet", *args],

@@ -2,32 +2,21 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from _helpers.cli import run_node
 from conftest import ROOT, requires_ros
 
 pytestmark = requires_ros
 
 CONFIG = ROOT / "config" / "novosibirsk.yaml"
-BIN = Path(sys.prefix) / "bin"
 
 
 def start(exe: str, *ros_args: str, seconds: float = 4.0) -> tuple[int | None, str]:
     """Run a node for a few seconds; (exit code or None if still running, output)."""
-    proc = subprocess.Popen([str(BIN / exe), "--ros-args", *ros_args], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env={**__import__("os").environ,
-                                                                      "RCUTILS_LOGGING_BUFFERED_STREAM": "0"})
-    try:
-        out, _ = proc.communicate(timeout=seconds)
-        return proc.returncode, out
-    except subprocess.TimeoutExpired:
-        proc.send_signal(2)
-        out, _ = proc.communicate(timeout=10)
-        return None, out
+    return run_node(exe, *ros_args, seconds=seconds)
 
 
 def params(tmp_path: Path, text: str) -> str:

@@ -4,38 +4,29 @@ writes what it saw into a bag that estimates the same (issue 4)."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import math
 import os
-import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _helpers.replay import RADAR_BIAS, replay_to_node_and_recorder, start_recorder, stop_recorder
+from _helpers.replay import Listener as _Listener
+from _helpers.replay import cli as _cli
+from _helpers.replay import stamp_ns as _stamp_ns
 from conftest import requires_ros
 
-from radar_bias_ros.cli import main
 from radar_bias_ros.commands.replay import Pacer, topic_map
 from radar_bias_ros.io import cdr
 from radar_bias_ros.io.bag import open_bag
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "novosibirsk.yaml"
-RADAR_BIAS = Path(sys.executable).parent / "radar-bias"
 # A paced replay (the recorder takes every message too); --fast unpaced: test_live_merge.py.
 REPLAY_RATE = "5000"
-
-
-def _cli(*argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main([str(a) for a in argv])
-    return code, out.getvalue(), err.getvalue()
 
 
 def _estimate(bag: Path) -> dict:
@@ -67,40 +58,6 @@ def test_topic_map_and_pacer_arguments():
         Pacer(1.0, -1.0)
 
 
-class _Listener:
-    """A subscriber of bias_estimate (latched) in this test process, on its own context."""
-
-    def __init__(self) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        from radar_bias_msgs.msg import BiasEstimate
-        from radar_bias_ros.nodes.common import LATCHED_QOS
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("replay_test_listener", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.last = None
-        self.node.create_subscription(BiasEstimate, "/bias_estimate", self._on, LATCHED_QOS)
-
-    def _on(self, msg) -> None:
-        self.last = msg
-
-    def spin(self, seconds: float) -> None:
-        self.executor.spin_once(timeout_sec=seconds)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
-
-
-def _stamp_ns(msg) -> int:
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
-
 def _assert_same(node_msg, offline: dict) -> None:
     """The node's BiasEstimate equals the offline JSON to 1e-12 relative (NaN ⇔ null)."""
     m = len(offline["radar_ids"])
@@ -129,38 +86,25 @@ def test_live_node_fed_by_replay_equals_offline_estimate_and_record_keeps_it(bag
     total_plots = int(open_bag(bag).read_columns().stamp_ns.size)
     recorded = tmp_path / "recorded"
     estimator = NodeProcess("bias_estimator", params_files=[CONFIG])
-    recorder = subprocess.Popen([str(RADAR_BIAS), "record", str(recorded), "--topics", "radar_plots"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ,
-                                start_new_session=True)
+    recorder = start_recorder(recorded, "--topics", "radar_plots")
     listener = None
     try:
         # the node and the recorder must both be subscribed before the first plot goes out
-        replay = subprocess.run([str(RADAR_BIAS), "replay", str(bag), "--fast", "--max-plot-rate", REPLAY_RATE,
-                                 "--wait-subscribers", "2", "--wait-timeout", "30"],
-                                capture_output=True, text=True, timeout=120, env=os.environ)
-        assert replay.returncode == 0, replay.stderr + estimator.output()[-2000:]
+        replay = replay_to_node_and_recorder(bag, REPLAY_RATE, estimator)
         assert f"{total_plots} plots on /radar_plots" in replay.stdout, replay.stdout
         listener = _Listener()
         # the node has taken the last message once it has the offline segments; idle past
         # its 5 s grace + merge.max_lateness (5 s), it holds exactly the plots estimate --no-flush holds
         wait_for(lambda: listener.last is not None and listener.last.segment_count == offline["segment_count"],
                  30.0, listener.spin, "bias_estimate with the offline segments", [estimator])
-        end = time.monotonic() + 11.5
-        while time.monotonic() < end:
-            listener.spin(0.05)
+        listener.spin_for(11.5)
         _assert_same(listener.last, offline)
         last_stamp = _stamp_ns(listener.last)
         time.sleep(1.5)  # the recorder gets the node's periodic (unchanged) estimate too
     finally:
         if listener is not None:
             listener.close()
-        if recorder.poll() is None:
-            recorder.send_signal(signal.SIGINT)
-        try:
-            rec_out, rec_err = recorder.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            recorder.kill()
-            rec_out, rec_err = recorder.communicate()
+        rec_out, rec_err = stop_recorder(recorder)
         estimator.stop()
     assert recorder.returncode == 0, rec_err
     assert "/radar_plots" in rec_out and "/bias_estimate" in rec_out

@@ -13,33 +13,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _helpers.cli import BIN, simulated_bag
+from _helpers.cli import assert_one_line_error as one_line_error
+from _helpers.cli import radar_bias as cli
+from _helpers.cli import tree as snapshot
 from conftest import ROOT
 
-EXE = str(Path(sys.prefix) / "bin" / "radar-bias")
+EXE = str(BIN / "radar-bias")
 CONFIG = ROOT / "config" / "novosibirsk.yaml"
-
-
-def cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([EXE, *map(str, args)], capture_output=True, text=True, timeout=timeout)
-
-
-def one_line_error(r: subprocess.CompletedProcess, says: str = "") -> None:
-    assert r.returncode == 2, (r.returncode, r.stdout[-500:], r.stderr[-2000:])
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and len(lines[0]) < 300 and "Traceback" not in r.stderr, r.stderr[-2000:]
-    assert says in lines[0], lines[0]
-
-
-def snapshot(path: Path) -> dict:
-    return {str(p.relative_to(path)): (p.read_bytes() if p.is_file() else None) for p in sorted(path.rglob("*"))}
 
 
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("sim") / "bag"
-    r = cli("simulate", "--config", CONFIG, "--duration", "300", "--targets", "4", "--out", out)
-    assert r.returncode == 0, r.stderr
-    return out
+    return simulated_bag(tmp_path_factory.mktemp("sim") / "bag", CONFIG, 300, 4)
 
 
 # --------------------------------------------------------------------------- item 2

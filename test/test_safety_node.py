@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import subprocess
 import sys
 import time
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from _helpers.cli import run_node, tree
 from conftest import ROOT, requires_ros
 
 pytestmark = requires_ros
@@ -23,21 +23,7 @@ BIN = Path(sys.prefix) / "bin"
 
 def start(*ros_args: str, seconds: float = 5.0) -> tuple[int | None, str]:
     """Run bias_estimator for a few seconds; (exit code, or None if still running; output)."""
-    proc = subprocess.Popen([str(BIN / "bias_estimator"), "--ros-args", "--params-file", str(CONFIG), *ros_args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "RCUTILS_LOGGING_BUFFERED_STREAM": "0"})
-    try:
-        out, _ = proc.communicate(timeout=seconds)
-        return proc.returncode, out
-    except subprocess.TimeoutExpired:
-        proc.send_signal(2)
-        out, _ = proc.communicate(timeout=20)
-        return None, out
-
-
-def tree(path: Path) -> dict:
-    """Every entry under path with its bytes (files) or None (directories)."""
-    return {str(p.relative_to(path)): (p.read_bytes() if p.is_file() else None) for p in sorted(path.rglob("*"))}
+    return run_node("bias_estimator", "--params-file", str(CONFIG), *ros_args, seconds=seconds)
 
 
 # --------------------------------------------------------------------------- item 1

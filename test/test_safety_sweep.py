@@ -3,41 +3,27 @@ now, at once, where it was a hang, a traceback, a multi-line error or exit 0 on 
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
+from _helpers.cli import BIN, assert_one_line_error, radar_bias, simulated_bag
 from conftest import ROOT, requires_ros
 
-BIN = Path(sys.prefix) / "bin"
 CONFIG = ROOT / "config" / "novosibirsk.yaml"
 ASTERIX = ROOT / "config" / "asterix_sample.yaml"
-
-
-def one_line(r: subprocess.CompletedProcess, says: str) -> None:
-    out = r.stdout + r.stderr if r.returncode == 2 else r.stderr
-    lines = [ln for ln in out.splitlines() if ln.strip()]
-    assert r.returncode == 2, (r.returncode, out[-1500:])
-    assert len(lines) == 1 and len(lines[0]) < 300 and "Traceback" not in out, out[-1500:]
-    assert says in lines[0], lines[0]
-
-
-def cli(*args, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([str(BIN / "radar-bias"), *map(str, args)], capture_output=True, text=True,
-                          timeout=30, cwd=cwd)
+one_line = functools.partial(assert_one_line_error, stdout_too=True)  # nothing on stdout either
+cli = functools.partial(radar_bias, timeout=30)
 
 
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("sweep") / "bag"
-    r = cli("simulate", "--config", CONFIG, "--duration", "120", "--targets", "3", "--out", out)
-    assert r.returncode == 0, r.stderr
-    return out
+    return simulated_bag(tmp_path_factory.mktemp("sweep") / "bag", CONFIG, 120, 3)
 
 
 def _pcap() -> str:

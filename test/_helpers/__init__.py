@@ -1,0 +1,1 @@
+"""Helpers shared by several test modules (imported as `_helpers.<module>`; test/ is on sys.path)."""
