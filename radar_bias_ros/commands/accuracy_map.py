@@ -158,9 +158,6 @@ def render_accuracy_map(cfg, out: Path | str, title_source: Path | str | None = 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.colors import LogNorm
-    from matplotlib.patches import Patch
-    from matplotlib.ticker import FuncFormatter
 
     from ..core.closed_form import accuracy_grid
 
@@ -172,18 +169,41 @@ def render_accuracy_map(cfg, out: Path | str, title_source: Path | str | None = 
     ok = np.isfinite(root)
     if not ok.any():
         raise ValueError("λ is not observable anywhere on this grid (one radar, or all sites on one line?)")
-    lo, hi = float(root[ok].min()), float(np.percentile(root[ok], 99.5))
-    hi = max(hi, lo * 1.05)
     xk, yk = spec.x / 1e3, spec.y / 1e3
-
     fig, ax = plt.subplots(figsize=(8.2, 8.2 * min(1.6, max(0.6, (yk[-1] - yk[0]) / (xk[-1] - xk[0])))) )
     ax.set_facecolor("#d9d9d9")
     blind = ~ok & ~_at_sites(spec, network)  # a site on a node alone is not worth a legend entry
+    _draw_accuracy(fig, ax, xk, yk, root, ok, blind.any(), unit)
+    _draw_sites(ax, network, xk, yk, blind.any())
+    ax.set_aspect("equal")
+    ax.set_xlim(xk[0], xk[-1])
+    ax.set_ylim(yk[0], yk[-1])
+    ax.set_xlabel("x, east [km]")
+    ax.set_ylabel("y, north [km]")
+    _draw_titles(ax, cfg, title or f"Geometric accuracy of the azimuth-bias estimate: "
+                 f"{network_name(cfg, title_source)} ({len(network)} radars)", spec, scale, unit)
+    ax.grid(True, color="white", lw=0.4, alpha=0.5)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi, bbox_inches="tight", format="png")  # at out exactly, whatever its suffix
+    plt.close(fig)
+    return out
+
+
+def _draw_accuracy(fig, ax, xk, yk, root: np.ndarray, ok: np.ndarray, hatch: bool, unit: str) -> None:
+    """√J on a log colour scale with labelled contours and its colour bar; where it is not
+    observable (~ok), hatched grey (hatch: when more than the sites' own nodes)."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+    from matplotlib.ticker import FuncFormatter
+
+    lo, hi = float(root[ok].min()), float(np.percentile(root[ok], 99.5))
+    hi = max(hi, lo * 1.05)
     shown = _dilate(~ok)  # u = 0 often holds on lines one node wide: widen them to be seen
     cmap = plt.get_cmap("viridis_r").with_extremes(bad="#d9d9d9")
     mesh = ax.pcolormesh(xk, yk, np.ma.masked_where(shown, root), cmap=cmap, shading="nearest",
                          norm=LogNorm(vmin=lo, vmax=hi), rasterized=True)
-    if blind.any():  # not observable: hatched grey
+    if hatch:  # not observable: hatched grey
         ax.contourf(xk, yk, shown.astype(float), levels=[0.5, 1.5], colors="none", hatches=["/////"])
     levels = contour_levels(lo, hi)
     if levels.size:
@@ -199,6 +219,11 @@ def render_accuracy_map(cfg, out: Path | str, title_source: Path | str | None = 
     if levels.size:
         bar.add_lines(cs)
 
+
+def _draw_sites(ax, network, xk, yk, blind: bool) -> None:
+    """The radar sites, labelled, and the legend (with the not-observable hatch when blind)."""
+    from matplotlib.patches import Patch
+
     sites = network.sites / 1e3
     span = max(xk[-1] - xk[0], yk[-1] - yk[0])
     ax.plot(sites[:, 0], sites[:, 1], "^", ms=8, mfc="#d62728", mec="white", mew=1.2, zorder=5, label="radar site")
@@ -206,30 +231,22 @@ def render_accuracy_map(cfg, out: Path | str, title_source: Path | str | None = 
         ax.annotate(rid, (sx, sy), xytext=off, textcoords="offset points", fontsize=8.5, zorder=6,
                     bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
     handles = [ax.lines[-1]]
-    if blind.any():
+    if blind:
         handles.append(Patch(fc="#d9d9d9", ec="k", hatch="////", lw=0.5, label="λ not observable"))
     ax.legend(handles=handles, loc="lower right", fontsize=8, framealpha=0.9)
 
-    ax.set_aspect("equal")
-    ax.set_xlim(xk[0], xk[-1])
-    ax.set_ylim(yk[0], yk[-1])
-    ax.set_xlabel("x, east [km]")
-    ax.set_ylabel("y, north [km]")
+
+def _draw_titles(ax, cfg, title: str, spec, scale: float, unit: str) -> None:
+    """The title, and under it the model's figures: N_k, σ_φ, σ_r, the accuracy floor, the grid."""
+    network = cfg.network
     n_k = sorted({int(n) for n in network.plots_per_segment})
     sf = sorted({f"{1e3 * s:g}" for s in network.sigma_azimuth})
     sr = sorted({f"{s:g}" for s in network.sigma_range})
     floor = math.sqrt(float(np.sum(network.sigma_azimuth ** 2 / network.plots_per_segment))) * scale
-    ax.set_title(title or f"Geometric accuracy of the azimuth-bias estimate: {network_name(cfg, title_source)} "
-                 f"({len(network)} radars)", fontsize=11, pad=22)
+    ax.set_title(title, fontsize=11, pad=22)
     ax.text(0.5, 1.012, f"paper eq. 8; N$_k$ = {'/'.join(map(str, n_k))} plots per radar, σ$_φ$ = {'/'.join(sf)} mrad, "
             f"σ$_r$ = {'/'.join(sr)} m; floor √Σσ$_φ^2$/N$_k$ = {floor:.3g} {unit}; grid {spec.resolution / 1e3:g} km", transform=ax.transAxes,
             ha="center", va="bottom", fontsize=8.5, color="#444444")
-    ax.grid(True, color="white", lw=0.4, alpha=0.5)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi, bbox_inches="tight", format="png")  # at out exactly, whatever its suffix
-    plt.close(fig)
-    return out
 
 
 def run(args: argparse.Namespace) -> int:

@@ -50,7 +50,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..cli import UserError
     from ..io import asterix as ax
-    from ..io import cat021 as c21
     from ..io.bag import BagWriter
     from ..io.config import load_config
     from ..io.names import check_topic
@@ -70,32 +69,10 @@ def run(args: argparse.Namespace) -> int:
     pipe = ax.AsterixToPlots(cfg.network, ax.geometry_from_config(cfg), cfg.sources, date=date,
                              default_altitude=args.default_altitude, dedupe=not args.no_dedupe)
     reading: Counter = Counter()
-    messages = 0
     # the bag appears only when complete (io.staging): a failure part-way leaves nothing
     with BagWriter(args.out, overwrite=args.overwrite, custom_data={"source": f"asterix:{args.file.name}"}) as writer:
-        wanted = (d for d in ax.read_recording(args.file, reading) if _wanted(d, args.port, reading))
-        for chunk in ax.chunked(wanted, CHUNK):
-            blocks: list | None = [] if refs is not None else None
-            batch = pipe.process_many(chunk, blocks)
-            captured = [d.capture_time for d in chunk if d.capture_time is not None]
-            reports = refs[0].process_blocks(blocks) if refs is not None else None
-            if reports is not None and len(reports):
-                log_time = max(captured) if captured else float(reports.time.max())
-                writer.write_references(refs[1], int(round(log_time * 1e9)), reports)
-                messages += 1
-            for _, part in ax.split_by_radar(batch):
-                log_time = max(captured) if captured else float(part.time.max())
-                writer.write_plot_batch(args.topic, int(round(log_time * 1e9)), part, cfg.network)
-                messages += 1
-        counts = Counter(pipe.counts)
-        counts.update(reading)
-        report = {"plots": int(counts["plots"]), "messages": messages,
-                  "cat048_records": int(counts["cat048_records"]), "datagrams": int(counts["datagrams"]),
-                  "skipped": ax.skipped(counts), "out": str(args.out)}
-        if refs is not None:
-            rc = refs[0].counts
-            report.update({"references": int(rc["references"]), "cat021_records": int(rc["cat021_records"]),
-                           "skipped_cat021": c21.skipped(rc)})
+        messages = _convert(args, cfg, pipe, refs, writer, reading)
+        report = _report(args, pipe, refs, reading, messages)
         if not messages:
             cat021, what = "", "no plot for the configured radars"
             if refs is not None:
@@ -106,14 +83,59 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
     else:
-        skipped = ", ".join(f"{k} {v}" for k, v in report["skipped"].items()) or "none"
-        print(f"wrote {report['plots']} plots in {messages} messages to {args.out} "
-              f"({report['cat048_records']} CAT048 records; skipped: {skipped})")
-        if refs is not None:
-            skipped21 = ", ".join(f"{k} {v}" for k, v in report["skipped_cat021"].items()) or "none"
-            print(f"wrote {report['references']} reference reports on {refs[1]} "
-                  f"({report['cat021_records']} CAT021 records; skipped: {skipped21})")
+        _print_report(report, args.out, refs)
     return 0
+
+
+def _convert(args, cfg, pipe, refs, writer, reading: Counter) -> int:
+    """Every wanted datagram of the recording into the bag, CHUNK at a time: one RadarPlotArray
+    per radar and one ReferencePlotArray per chunk, logged at the chunk's newest capture time
+    (the newest plot or report without one); returns the messages written."""
+    from ..io import asterix as ax
+
+    messages = 0
+    wanted = (d for d in ax.read_recording(args.file, reading) if _wanted(d, args.port, reading))
+    for chunk in ax.chunked(wanted, CHUNK):
+        blocks: list | None = [] if refs is not None else None
+        batch = pipe.process_many(chunk, blocks)
+        captured = [d.capture_time for d in chunk if d.capture_time is not None]
+        reports = refs[0].process_blocks(blocks) if refs is not None else None
+        if reports is not None and len(reports):
+            log_time = max(captured) if captured else float(reports.time.max())
+            writer.write_references(refs[1], int(round(log_time * 1e9)), reports)
+            messages += 1
+        for _, part in ax.split_by_radar(batch):
+            log_time = max(captured) if captured else float(part.time.max())
+            writer.write_plot_batch(args.topic, int(round(log_time * 1e9)), part, cfg.network)
+            messages += 1
+    return messages
+
+
+def _report(args, pipe, refs, reading: Counter, messages: int) -> dict:
+    """The --json report: plots, messages, records and datagrams read, skip reasons (CAT021's too)."""
+    from ..io import asterix as ax
+    from ..io import cat021 as c21
+
+    counts = Counter(pipe.counts)
+    counts.update(reading)
+    report = {"plots": int(counts["plots"]), "messages": messages,
+              "cat048_records": int(counts["cat048_records"]), "datagrams": int(counts["datagrams"]),
+              "skipped": ax.skipped(counts), "out": str(args.out)}
+    if refs is not None:
+        rc = refs[0].counts
+        report.update({"references": int(rc["references"]), "cat021_records": int(rc["cat021_records"]),
+                       "skipped_cat021": c21.skipped(rc)})
+    return report
+
+
+def _print_report(report: dict, out, refs) -> None:
+    skipped = ", ".join(f"{k} {v}" for k, v in report["skipped"].items()) or "none"
+    print(f"wrote {report['plots']} plots in {report['messages']} messages to {out} "
+          f"({report['cat048_records']} CAT048 records; skipped: {skipped})")
+    if refs is not None:
+        skipped21 = ", ".join(f"{k} {v}" for k, v in report["skipped_cat021"].items()) or "none"
+        print(f"wrote {report['references']} reference reports on {refs[1]} "
+              f"({report['cat021_records']} CAT021 records; skipped: {skipped21})")
 
 
 def _references(cfg, args):

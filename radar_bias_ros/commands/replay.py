@@ -133,6 +133,56 @@ def _publish(pub, data: bytes, timeout: float = 60.0) -> None:
             time.sleep(0.001)
 
 
+def _plot_topics(reader, args: argparse.Namespace) -> tuple[dict[str, str], set[str] | None]:
+    """({recorded plot topic: type name} to publish, the --topics asked for as absolute names or
+    None); UserError naming a --topics entry the log does not have."""
+    from ..io import cdr
+
+    kinds = {c.topic: c.type_name for c in reader.channels() if c.type_name in (cdr.PLOT_ARRAY, cdr.PLOT)}
+    if args.topics is None:
+        return kinds, None
+    wanted = {"/" + t.lstrip("/") for t in args.topics}
+    missing = sorted(wanted - {"/" + t.lstrip("/") for t in kinds})
+    if missing:
+        from ..cli import UserError
+
+        raise UserError(f"--topics: {', '.join(missing)} not in {args.bag} "
+                        f"(plot topics: {', '.join(sorted(kinds))})")
+    return {t: k for t, k in kinds.items() if "/" + t.lstrip("/") in wanted}, wanted
+
+
+class _ReferenceFeed:
+    """The log's reference reports, published among the plots in log order (publishers:
+    {recorded topic: publisher}; none: nothing is read)."""
+
+    def __init__(self, reader, publishers: dict) -> None:
+        self.publishers = publishers
+        self._reports = reader.reference_messages()
+        self._pending = next(self._reports, None) if publishers else None
+        self.messages = 0
+
+    def publish_until(self, log_time_ns: int | None, pacer: Pacer, plots: int) -> None:
+        """Publish every report logged at or before log_time_ns (all that are left when None)."""
+        from ..io import cdr
+
+        while self._pending is not None and (log_time_ns is None or self._pending[1] <= log_time_ns):
+            topic, log_time, reports = self._pending
+            pacer.wait(log_time, plots)
+            self.publishers[topic].publish(cdr.encode_reference_columns(reports))
+            self.messages += 1
+            self._pending = next(self._reports, None)
+
+
+def _plot_cdr(kind: str, c) -> bytes:
+    """The CDR of a decoded plot message as it was logged (RadarPlot or RadarPlotArray)."""
+    from ..io import cdr
+
+    if kind == cdr.PLOT:
+        return cdr.encode_plot(int(c.stamp_ns[0]), str(c.radar_id[0]), str(c.target_id[0]),
+                               float(c.range[0]), float(c.azimuth[0]), str(c.frame_id[0]))
+    return cdr.encode_plot_columns(c)
+
+
 def replay(args: argparse.Namespace, node) -> dict:
     """Publish the bag's plots through `node`; returns the counts and the achieved rates."""
     from ..io import cdr
@@ -140,34 +190,22 @@ def replay(args: argparse.Namespace, node) -> dict:
     from ..io.progress import Progress
     from ..nodes.common import PLOT_INPUT_QOS, PLOT_QOS
     from radar_bias_msgs.msg import RadarPlot, RadarPlotArray, ReferencePlotArray
-    from rclpy.duration import Duration
 
     reader = open_bag(args.bag)
     name = topic_map(args.remap, args.topic_prefix)
-    kinds = {c.topic: c.type_name for c in reader.channels() if c.type_name in (cdr.PLOT_ARRAY, cdr.PLOT)}
-    wanted = None if args.topics is None else {"/" + t.lstrip("/") for t in args.topics}
-    if wanted is not None:
-        from ..cli import UserError
-
-        missing = sorted(wanted - {"/" + t.lstrip("/") for t in kinds})
-        if missing:
-            raise UserError(f"--topics: {', '.join(missing)} not in {args.bag} "
-                            f"(plot topics: {', '.join(sorted(kinds))})")
-        kinds = {t: k for t, k in kinds.items() if "/" + t.lstrip("/") in wanted}
+    kinds, wanted = _plot_topics(reader, args)
     publishers = {t: node.create_publisher(RadarPlotArray if k == cdr.PLOT_ARRAY else RadarPlot, name(t),
                                            PLOT_INPUT_QOS) for t, k in kinds.items()}
     ref_topics = [] if getattr(args, "no_references", False) else \
         sorted({c.topic for c in reader.channels() if c.type_name in (cdr.REFERENCE_ARRAY, cdr.REFERENCE)})
-    ref_publishers = {t: node.create_publisher(ReferencePlotArray, name(t), PLOT_QOS) for t in ref_topics}
-    references = reader.reference_messages()
-    pending = next(references, None) if ref_publishers else None
+    references = _ReferenceFeed(reader, {t: node.create_publisher(ReferencePlotArray, name(t), PLOT_QOS)
+                                         for t in ref_topics})
     if args.wait_subscribers > 0:
-        _wait_subscribers({name(t): p for t, p in {**publishers, **ref_publishers}.items()}, args.wait_subscribers,
-                          args.wait_timeout)
+        _wait_subscribers({name(t): p for t, p in {**publishers, **references.publishers}.items()},
+                          args.wait_subscribers, args.wait_timeout)
     pacer = Pacer(math.inf if args.fast else args.rate, args.max_plot_rate)
     meter = Progress("plots sent") if not args.quiet else None
-    messages = plots = reference_messages = 0
-    first_log = last_log = None
+    sent = _Sent()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BagWarning)
         for m in reader.plot_messages():
@@ -178,41 +216,46 @@ def replay(args: argparse.Namespace, node) -> dict:
                 kind = RadarPlotArray if len(m.plots) != 1 or kinds.get(m.topic) != cdr.PLOT else RadarPlot
                 pub = publishers[m.topic] = node.create_publisher(kind, name(m.topic), PLOT_QOS)
                 kinds.setdefault(m.topic, cdr.PLOT_ARRAY)
-            while pending is not None and pending[1] <= m.log_time_ns:  # reports due before this message
-                pacer.wait(pending[1], plots)
-                ref_publishers[pending[0]].publish(cdr.encode_reference_columns(pending[2]))
-                reference_messages += 1
-                pending = next(references, None)
-            pacer.wait(m.log_time_ns, plots)
-            if kinds[m.topic] == cdr.PLOT:
-                c = m.plots
-                data = cdr.encode_plot(int(c.stamp_ns[0]), str(c.radar_id[0]), str(c.target_id[0]),
-                                       float(c.range[0]), float(c.azimuth[0]), str(c.frame_id[0]))
-            else:
-                data = cdr.encode_plot_columns(m.plots)
-            _publish(pub, data)
-            messages += 1
-            plots += len(m.plots)
-            first_log = m.log_time_ns if first_log is None else first_log
-            last_log = m.log_time_ns
+            references.publish_until(m.log_time_ns, pacer, sent.plots)  # reports due before this message
+            pacer.wait(m.log_time_ns, sent.plots)
+            _publish(pub, _plot_cdr(kinds[m.topic], m.plots))
+            sent.add(m.log_time_ns, len(m.plots))
             if meter:
                 meter.update(len(m.plots))
-    while pending is not None:
-        pacer.wait(pending[1], plots)
-        ref_publishers[pending[0]].publish(cdr.encode_reference_columns(pending[2]))
-        reference_messages += 1
-        pending = next(references, None)
+    references.publish_until(None, pacer, sent.plots)
     if meter:
         meter.close()
+    return _summary(args, pacer, reader, name, publishers, references, sent)
+
+
+class _Sent:
+    """Plot messages and plots published, and the log times of the first and the last."""
+
+    def __init__(self) -> None:
+        self.messages = self.plots = 0
+        self.first_log = self.last_log = None
+
+    def add(self, log_time_ns: int, plots: int) -> None:
+        self.messages += 1
+        self.plots += plots
+        self.first_log = log_time_ns if self.first_log is None else self.first_log
+        self.last_log = log_time_ns
+
+
+def _summary(args, pacer: Pacer, reader, name, publishers: dict, references: _ReferenceFeed, sent: _Sent) -> dict:
+    """The replay's counts and achieved rates, once every subscriber has acknowledged (topics
+    not acknowledged within --ack-timeout are listed)."""
+    from rclpy.duration import Duration
+
     elapsed = time.monotonic() - pacer.start if pacer.start is not None else 0.0
-    unacked = [name(t) for t, p in {**publishers, **ref_publishers}.items()
+    unacked = [name(t) for t, p in {**publishers, **references.publishers}.items()
                if args.wait_subscribers > 0 and not p.wait_for_all_acked(Duration(seconds=args.ack_timeout))]
-    span = (last_log - first_log) * 1e-9 if messages else 0.0
-    return {"messages": messages, "plots": plots, "elapsed_s": elapsed, "log_span_s": span,
-            "plot_rate": plots / elapsed if elapsed > 0 else math.inf,
+    span = (sent.last_log - sent.first_log) * 1e-9 if sent.messages else 0.0
+    return {"messages": sent.messages, "plots": sent.plots, "elapsed_s": elapsed, "log_span_s": span,
+            "plot_rate": sent.plots / elapsed if elapsed > 0 else math.inf,
             "speed": span / elapsed if elapsed > 0 else math.inf, "warnings": list(reader.warnings),
             "topics": sorted(name(t) for t in publishers), "unacknowledged": unacked,
-            "reference_messages": reference_messages}
+            "reference_messages": references.messages}
 
 
 MAX_WAIT = 86400.0  # [s]

@@ -63,16 +63,7 @@ class AsterixBridge(Node):
         self.pipeline = ax.AsterixToPlots(
             self.network, geometry, sources, date=ax.parse_date(s["date"]),
             default_altitude=s["default_altitude"] if s["default_altitude"] >= 0 else None, dedupe=s["dedupe"])
-        self.references: c21.Cat021ToReferences | None = None
-        self.reference_publisher = None
-        if reference_ids:
-            topics = [t for t in s["reference_topics"] if t]
-            if not topics:
-                raise ValueError("reference_ids is set but reference_topics is empty: where to publish CAT021")
-            self.references = c21.Cat021ToReferences(
-                geometry, c21.parse_reference_map(s["reference_source_map"], reference_ids),
-                s["cat021_edition"], date=ax.parse_date(s["date"]), dedupe=s["dedupe"])
-            self.reference_publisher = self.create_publisher(ReferencePlotArray, topics[0], PLOT_QOS)
+        self._setup_references(s, geometry, reference_ids)
         self.reference_messages = 0
         self.read_counts: Counter = Counter()
         self.per_radar = np.zeros(len(self.network), dtype=np.int64)
@@ -86,6 +77,31 @@ class AsterixBridge(Node):
         self._pending: tuple[ax.Datagram, PlotBatch | None] | None = None
         self._clock0: tuple[float, float] | None = None   # (wall, feed time) at the first replayed datagram
         self._ready_since: float | None = None
+        where = self._open_source(s)
+        self.create_timer(TICK, self._on_tick)
+        self.create_timer(s["diagnostics_period"], self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(f"bridging ASTERIX CAT048 from {self.source} {where} for "
+                               f"{', '.join(f'{a}/{b}={r}' for (a, b), r in sorted(sources.items()))} "
+                               f"onto {self.publisher.topic_name}"
+                               + (f"; CAT021 edition {self.references.edition} onto "
+                                  f"{self.reference_publisher.topic_name}" if self.references is not None else ""))
+
+    def _setup_references(self, s: dict, geometry, reference_ids: list[str]) -> None:
+        """CAT021 → ReferencePlotArray on the first reference_topics entry, when reference_ids is set."""
+        self.references: c21.Cat021ToReferences | None = None
+        self.reference_publisher = None
+        if reference_ids:
+            topics = [t for t in s["reference_topics"] if t]
+            if not topics:
+                raise ValueError("reference_ids is set but reference_topics is empty: where to publish CAT021")
+            self.references = c21.Cat021ToReferences(
+                geometry, c21.parse_reference_map(s["reference_source_map"], reference_ids),
+                s["cat021_edition"], date=ax.parse_date(s["date"]), dedupe=s["dedupe"])
+            self.reference_publisher = self.create_publisher(ReferencePlotArray, topics[0], PLOT_QOS)
+
+    def _open_source(self, s: dict) -> str:
+        """Open the UDP socket or the recording to replay; returns where the data comes from (for the log)."""
         if self.source == "udp":
             self.sock = _open_socket(s["address"], s["port"], s["multicast_group"], s["interface"])
             where = f"{s['multicast_group'] or s['address']}:{s['port']}"
@@ -105,14 +121,7 @@ class AsterixBridge(Node):
             where = f"{s['file_path']} at ×{self.replay_rate:g}" if self.replay_rate > 0 else s["file_path"]
         else:
             raise ValueError(f"source must be 'udp' or 'file', got {self.source!r}")
-        self.create_timer(TICK, self._on_tick)
-        self.create_timer(s["diagnostics_period"], self._publish_diagnostics)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.get_logger().info(f"bridging ASTERIX CAT048 from {self.source} {where} for "
-                               f"{', '.join(f'{a}/{b}={r}' for (a, b), r in sorted(sources.items()))} "
-                               f"onto {self.publisher.topic_name}"
-                               + (f"; CAT021 edition {self.references.edition} onto "
-                                  f"{self.reference_publisher.topic_name}" if self.references is not None else ""))
+        return where
 
     # -- parameters -------------------------------------------------------------------------
     def _declare_settings(self) -> dict:

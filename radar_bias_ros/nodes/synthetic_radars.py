@@ -39,6 +39,37 @@ class SyntheticRadars(Node):
         super().__init__("synthetic_radars")
         self.network = declare_network(self).network
         m = len(self.network)
+        scenario, topic, per_radar = self._declare_scenario(m)
+        self.simulator = Simulator(scenario)  # sets up the aircraft only; plots come lazily from chunks()
+        self.adsb = self._declare_adsb(scenario.seed)
+        check_overrides(self)  # refused before anything is published or logged
+        self.true_bias = scenario.azimuth_bias
+        self.t0 = scenario.t0
+        self.chunks = self.simulator.chunks(chunk_duration=CHUNK, until=self.duration or None)
+        self.pending: deque[tuple[int, PlotBatch]] = deque()
+        self.pending_references: deque[tuple[float, bytes]] = deque()  # (newest time [s], CDR)
+        self.references_published = 0
+        self._chunk_start = 0.0
+        self.publishers_ = ([self.create_publisher(RadarPlotArray, f"{topic}/{rid}", PLOT_QOS)
+                             for rid in self.network.radar_ids] if per_radar
+                            else [self.create_publisher(RadarPlotArray, topic, PLOT_QOS)] * m)
+        self._publish_truth(scenario)
+        self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.sim_time = 0.0
+        self.published = 0
+        self.finished = False
+        self._wall = time.monotonic()
+        if self.adsb is not None:
+            self.reference_publisher = self.create_publisher(ReferencePlotArray, self._adsb_topic, PLOT_QOS)
+        self.create_timer(0.01, self._tick)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(f"simulating {scenario.n_targets} aircraft for {', '.join(self.network.radar_ids)}"
+                               f" at ×{self.time_scale:g}, seed {scenario.seed}")
+
+    def _declare_scenario(self, m: int) -> tuple[Scenario, str, bool]:
+        """The scenario's parameters, declared and checked (the true biases: m values each), and the
+        pacing ones (time_scale, duration, max_plot_rate, …) set on self; (scenario, plot topic,
+        per_radar_topics)."""
         bias = self.declare_parameter("true_azimuth_bias", [0.0] * m, describe(
             "True λ_k [rad], in radar_ids order", True)).value
         others = {name: self.declare_parameter(f"true_{name}", [0.0] * m, describe(
@@ -74,36 +105,17 @@ class SyntheticRadars(Node):
             detection_probability=declare(self, "detection_probability", 1.0, "P_D per beam crossing"),
             gross_error_probability=declare(self, "gross_error_probability", 0.0, "Share of plots with a gross error"),
             t0=float(start) if start > 0 else float(math.floor(time.time())))
-        self.simulator = Simulator(scenario)  # sets up the aircraft only; plots come lazily from chunks()
-        self.adsb = self._declare_adsb(scenario.seed)
-        check_overrides(self)  # refused before anything is published or logged
-        self.true_bias = scenario.azimuth_bias
-        self.t0 = scenario.t0
-        self.chunks = self.simulator.chunks(chunk_duration=CHUNK, until=self.duration or None)
-        self.pending: deque[tuple[int, PlotBatch]] = deque()
-        self.pending_references: deque[tuple[float, bytes]] = deque()  # (newest time [s], CDR)
-        self.references_published = 0
-        self._chunk_start = 0.0
-        self.publishers_ = ([self.create_publisher(RadarPlotArray, f"{topic}/{rid}", PLOT_QOS)
-                             for rid in self.network.radar_ids] if per_radar
-                            else [self.create_publisher(RadarPlotArray, topic, PLOT_QOS)] * m)
+        return scenario, topic, per_radar
+
+    def _publish_truth(self, scenario: Scenario) -> None:
+        """The scenario's true biases on true_bias (latched), as a BiasEstimate of zero covariance."""
+        m = len(self.network)
         truth = self.create_publisher(BiasEstimate, "true_bias", LATCHED_QOS)
-        truth.publish(BiasEstimate(radar_ids=self.network.radar_ids, azimuth_bias=self.true_bias.tolist(),
+        truth.publish(BiasEstimate(radar_ids=self.network.radar_ids, azimuth_bias=scenario.azimuth_bias.tolist(),
                                    covariance=[0.0] * (m * m), observable=[True] * m,
                                    parameters=[f"{rid}/{kind}" for kind in KINDS for rid in self.network.radar_ids],
                                    range_bias=scenario.range_bias.tolist(), range_gain=scenario.range_gain.tolist(),
                                    time_bias=scenario.time_bias.tolist(), full_covariance=[0.0] * (16 * m * m)))
-        self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
-        self.sim_time = 0.0
-        self.published = 0
-        self.finished = False
-        self._wall = time.monotonic()
-        if self.adsb is not None:
-            self.reference_publisher = self.create_publisher(ReferencePlotArray, self._adsb_topic, PLOT_QOS)
-        self.create_timer(0.01, self._tick)
-        self.create_timer(1.0, self._publish_diagnostics)
-        self.get_logger().info(f"simulating {scenario.n_targets} aircraft for {', '.join(self.network.radar_ids)}"
-                               f" at ×{self.time_scale:g}, seed {scenario.seed}")
 
     def _tick(self) -> None:
         now = time.monotonic()
