@@ -197,10 +197,10 @@ class BagReader:
         for f in self.files:
             scan = _FileScan(f)
             read_before = self.stats.messages
-            for log_time, topic, kind, data in _typed_messages(scan, PLOT_TYPES):
+            for msg in _typed_messages(scan, PLOT_TYPES):  # (log time, topic, type, CDR)
                 seen_plot_channel = True
-                pending.append((log_time, topic, kind, data))
-                if len(pending) >= DECODE_BATCH or kind != cdr.PLOT_ARRAY:
+                pending.append(msg)
+                if len(pending) >= DECODE_BATCH or msg[2] != cdr.PLOT_ARRAY:
                     yield from self._decoded(pending, meter)
                     pending = []
             yield from self._decoded(pending, meter)
