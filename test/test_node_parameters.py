@@ -2,41 +2,22 @@
 
 from __future__ import annotations
 
-import subprocess
-import threading
-import time
-import sys
 from pathlib import Path
 
 import pytest
 
+from _helpers.cli import run_node
 from conftest import ROOT, requires_ros
 
 pytestmark = requires_ros
 
 CONFIG = ROOT / "config" / "novosibirsk.yaml"
-BIN = Path(sys.prefix) / "bin"
 
 
 def start(exe: str, *ros_args: str, seconds: float = 30.0, until: str | None = None) -> tuple[int | None, str]:
-    """Run a node until it exits, at most `seconds`, or with `until` until its output shows that
-    text (then stopped); (exit code or None if it was still running, output). Waits end on the
-    event, not after a fixed time: a loaded machine may take seconds to start a node."""
-    proc = subprocess.Popen([str(BIN / exe), "--ros-args", *ros_args], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env={**__import__("os").environ,
-                                                                      "RCUTILS_LOGGING_BUFFERED_STREAM": "0"})
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
-    reader.start()
-    deadline = time.monotonic() + seconds
-    while proc.poll() is None and time.monotonic() < deadline and not (until and until in "".join(lines)):
-        time.sleep(0.05)
-    code = proc.poll()
-    if code is None:
-        proc.send_signal(2)
-        proc.wait(timeout=30)
-    reader.join(timeout=10)
-    return code, "".join(lines)
+    """Run a node until it exits (at most `seconds`) or, with `until`, until it logs that text;
+    (exit code or None if still running, output)."""
+    return run_node(exe, *ros_args, seconds=seconds, until=until)
 
 
 def params(tmp_path: Path, text: str) -> str:
