@@ -31,10 +31,16 @@ def polar_to_plane(site: np.ndarray, range: np.ndarray, azimuth: np.ndarray) -> 
     return site + rng[..., None] * e1
 
 
+def plane_range(site: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Range [m] (...) of points (..., 2) seen from site (..., 2), both in Π [m]."""
+    d = np.asarray(points, dtype=float) - np.asarray(site, dtype=float)
+    return np.hypot(d[..., 0], d[..., 1])
+
+
 def plane_to_polar(site: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(range [m], azimuth [rad] in [0, 2π)) of points (..., 2) seen from site (..., 2)."""
     d = np.asarray(points, dtype=float) - np.asarray(site, dtype=float)
-    rng = np.hypot(d[..., 0], d[..., 1])
+    rng = plane_range(site, points)
     az = np.mod(np.arctan2(d[..., 0], d[..., 1]), TWO_PI)
     az = np.where(az >= TWO_PI, 0.0, az)  # mod can round a tiny negative angle up to 2π
     return rng, az
@@ -47,7 +53,7 @@ def directions(site: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.nda
     directions are undefined and returned as NaN; callers treat such points as not observable.
     """
     d = np.asarray(points, dtype=float) - np.asarray(site, dtype=float)
-    r = np.hypot(d[..., 0], d[..., 1])
+    r = plane_range(site, points)
     with np.errstate(invalid="ignore", divide="ignore"):
         e1 = d / r[..., None]
     e1 = np.where((r > 0)[..., None], e1, np.nan)

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import unit_vectors
+from .geometry import plane_range, unit_vectors
 from .model import PAPER, BiasModel
 from .network import Network
 from .plots import PlotBatch
@@ -147,7 +147,7 @@ def fit_residual(weighted_sq, quadratic, plot_count, determined) -> tuple[np.nda
     """χ² = zᵀWz − bᵀΛ⁺b (clipped at 0 against rounding) and dof = 2N − (unknowns determined) of
     fits given by zᵀWz (k,) or scalar, bᵀΛ⁺b = bᵀŷ at their GLS solution, plot counts (k, M) or
     (M,), and the unknowns each determines: its rank, or a count by rule (fit_chi2). Every fit's
-    χ² and dof (segmenter tests, eliminate_batch, NormalEquations) is made here."""
+    χ² and dof (segmenter tests, eliminate_batch, NormalEquations, referenced segments) is made here."""
     n2 = 2 * np.rint(np.sum(plot_count, axis=-1)).astype(np.int64)
     return np.maximum(weighted_sq - quadratic, 0.0), n2 - np.minimum(n2, determined)
 
@@ -686,9 +686,7 @@ def loo_tracks(network: Network, time: np.ndarray, radar: np.ndarray, t0: np.nda
     vec = np.where(few, vtotal, vtotal - vper)
     sol = fit_solution(info.reshape(-1, d, d), vec.reshape(-1, d)).reshape(seg_count, m, d)[segment, radar]
     v = sol[:, 2:4]
-    x = sol[:, 0:2] + v * (time - t0)[:, None]
-    dx = x - network.sites[radar]
-    return v, np.hypot(dx[:, 0], dx[:, 1])
+    return v, plane_range(network.sites[radar], sol[:, 0:2] + v * (time - t0)[:, None])
 
 
 def linearised_normal_equations(network: Network, model: BiasModel, time, radar, range_, azimuth, t0,

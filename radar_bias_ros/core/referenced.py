@@ -37,7 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .chi2_threshold import gate_threshold
-from .gls import MOTION, SegmentInformation, _schur_lambda, estimable_solve, normal_equations_batch
+from .geometry import plane_range
+from .gls import MOTION, SegmentInformation, _schur_lambda, estimable_solve, fit_residual, normal_equations_batch
 from .model import BiasModel
 from .network import Network
 from .plots import PlotBatch
@@ -73,6 +74,11 @@ class ReferenceLeg:
     t0: float
     state: np.ndarray
 
+    def position(self, time: np.ndarray) -> np.ndarray:
+        """(N, 2) position on the leg's line at time (N,) [s]: (x0, y0) + (vx, vy)(t − t0) [m]."""
+        x0, y0, vx, vy = self.state
+        return np.column_stack([x0 + vx * (time - self.t0), y0 + vy * (time - self.t0)])
+
 
 def _line_fit(t, x, y, w) -> tuple[np.ndarray, np.ndarray]:
     """Weighted straight-line fit per axis about t0 = weighted mean time: state (x0, y0, vx, vy)
@@ -85,14 +91,6 @@ def _line_fit(t, x, y, w) -> tuple[np.ndarray, np.ndarray]:
     x0, y0 = (w * x).sum() / s0, (w * y).sum() / s0
     cov = np.diag([1 / s0, 1 / s0, 1 / s2, 1 / s2])
     return np.array([t0, x0, y0, vx, vy]), cov
-
-
-def _d2(fit, cov, t, x, y, sigma) -> np.ndarray:
-    """d² of reports against a line fit (σ²I + prediction covariance per axis; axes independent)."""
-    t0, x0, y0, vx, vy = fit
-    d = t - t0
-    var = sigma * sigma + cov[0, 0] + d * d * cov[2, 2]
-    return ((x - x0 - vx * d) ** 2 + (y - y0 - vy * d) ** 2) / var
 
 
 def reference_legs(refs: ReferenceBatch, settings: ReferenceLegSettings, counts: Counter,
@@ -208,6 +206,8 @@ class _Sums:
 
 
 def _d2_one(fit: tuple, t: float, x: float, y: float, sigma: float) -> float:
+    """d² of a report against a line fit (t0, x0, y0, vx, vy, var of x0, var of v): σ²I plus the
+    prediction's covariance per axis (axes independent)."""
     t0, x0, y0, vx, vy, p0, pv = fit
     d = t - t0
     return ((x - x0 - vx * d) ** 2 + (y - y0 - vy * d) ** 2) / (sigma * sigma + p0 + d * d * pv)
@@ -221,7 +221,8 @@ def _clean_start(leg: list[int], t, x, y, s, w, gate: float, rejected: list) -> 
     for j in range(4):
         rest = np.delete(idx, j)
         fit, cov = _line_fit(t[rest], x[rest], y[rest], w[rest])
-        d2 = float(_d2(fit, cov, t[idx[j:j + 1]], x[idx[j:j + 1]], y[idx[j:j + 1]], s[idx[j:j + 1]])[0])
+        k = idx[j]
+        d2 = float(_d2_one((*fit, cov[0, 0], cov[2, 2]), t[k], x[k], y[k], s[k]))
         if d2 > worst_d2:
             worst, worst_d2 = j, d2
     if worst < 0:
@@ -250,10 +251,8 @@ def segment_equations(network: Network, model: BiasModel, leg: ReferenceLeg, ref
     info, vec, wsq = np.zeros((size, size)), np.zeros(size), 0.0
     count = np.bincount(np.asarray(plots.radar, np.int64), minlength=m) if len(plots) else np.zeros(m, np.int64)
     if len(plots):
-        x0, y0, vx, vy = leg.state
-        pos = np.column_stack([x0 + vx * (plots.time - leg.t0), y0 + vy * (plots.time - leg.t0)])
-        track_range = np.hypot(*(pos - network.sites[plots.radar]).T)
-        velocity = np.broadcast_to(np.array([vx, vy]), (len(plots), 2))
+        track_range = plane_range(network.sites[plots.radar], leg.position(plots.time))
+        velocity = np.broadcast_to(leg.state[2:4], (len(plots), 2))
         info, vec, wsq = normal_equations_batch(network, plots.time, plots.radar, plots.range, plots.azimuth,
                                                 leg.t0, reference_bias, model, velocity, track_range)
         wsq = float(wsq)
@@ -277,9 +276,9 @@ def eliminate_referenced(model: BiasModel, info: np.ndarray, vec: np.ndarray, ws
     ref = np.zeros(m) if reference_bias is None else np.asarray(reference_bias, float)
     out_v = out_v + out_i @ model.expand(ref)
     est = estimable_solve(info, vec)
-    chi2 = max(wsq - est.quadratic, 0.0)
-    dof = int(2 * (plot_count.sum() + n_references) - est.rank)
-    return SegmentInformation(out_i, out_v, plot_count.astype(np.int64), float(t_first), float(t_last), chi2, dof)
+    chi2, dof = fit_residual(wsq, est.quadratic, np.append(plot_count, n_references), est.rank)  # reports as plots
+    return SegmentInformation(out_i, out_v, plot_count.astype(np.int64), float(t_first), float(t_last),
+                              float(chi2), int(dof))
 
 
 def referenced_segment(network: Network, model: BiasModel, leg: ReferenceLeg, refs: ReferenceBatch,
@@ -317,13 +316,11 @@ def _gate_plots(network: Network, model: BiasModel, leg: ReferenceLeg, refs: Ref
     """(kept (N,) bool, EstimableSolution of the kept plots and the reports): each plot's normal
     equations once (plot sets of one, vectorised), then the worst plot above the gate dropped and
     the sums refitted until none is above (one gross plot must not condemn its neighbours)."""
-    x0, y0, vx, vy = leg.state
     n = len(plots)
-    track = np.column_stack([x0 + vx * (plots.time - leg.t0), y0 + vy * (plots.time - leg.t0)])
     info, vec, wsq = normal_equations_batch(
         network, plots.time[:, None], plots.radar[:, None], plots.range[:, None], plots.azimuth[:, None],
-        np.full((n, 1), leg.t0), ref, model, np.broadcast_to(np.array([vx, vy]), (n, 1, 2)),
-        np.hypot(*(track - network.sites[plots.radar]).T)[:, None])
+        np.full((n, 1), leg.t0), ref, model, np.broadcast_to(leg.state[2:4], (n, 1, 2)),
+        plane_range(network.sites[plots.radar], leg.position(plots.time))[:, None])
     r = refs[leg.index]
     ri, rv, _ = reference_equations(r.time, r.x, r.y, r.sigma, leg.t0, info.shape[-1])
     keep = np.ones(n, bool)
