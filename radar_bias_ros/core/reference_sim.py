@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .geometry import unit_vectors
 from .reference import ReferenceBatch
 from .simulator import Simulator, _Fleet
 
@@ -65,7 +66,7 @@ class AdsbSimulator:
         wrong = rng.permutation(self.equipped)[:s.offset_targets]
         heading = rng.uniform(0.0, 2 * np.pi, n)
         self.offset_vector = np.zeros((n, 2))
-        self.offset_vector[wrong] = s.offset * np.column_stack([np.sin(heading[wrong]), np.cos(heading[wrong])])
+        self.offset_vector[wrong] = s.offset * unit_vectors(heading[wrong])[0]
 
     def reports(self, ta: float, tb: float) -> tuple[ReferenceBatch, AdsbTruth]:
         """Reports with time in [t0 + ta, t0 + tb) [s after the scenario's t0], time-sorted."""
@@ -93,7 +94,7 @@ class AdsbSimulator:
         z = position + s.sigma * noise + self.offset_vector[target]
         gross = u[2] < s.gross_probability
         angle = 2 * np.pi * u[3]
-        z[gross] += s.gross_magnitude * np.column_stack([np.sin(angle[gross]), np.cos(angle[gross])])
+        z[gross] += s.gross_magnitude * unit_vectors(angle[gross])[0]
         batch = ReferenceBatch(self.sim.sc.t0 + tau, np.zeros(len(tau), np.int64), self.sim.target_ids[target],
                                z[:, 0].copy(), z[:, 1].copy(), np.full(len(tau), s.sigma))
         wrong = np.any(self.offset_vector[target] != 0, axis=1)

@@ -22,7 +22,7 @@ from typing import Iterator
 import numpy as np
 from scipy.special import ndtr
 
-from .geometry import plane_to_polar
+from .geometry import plane_to_polar, unit_vectors
 from .network import Network
 from .plots import PlotBatch
 
@@ -143,7 +143,7 @@ class _Track:
         self._straight(0.0, p, psi, speed, first)
 
     def _straight(self, ts: float, p: np.ndarray, psi: float, speed: float, length: float) -> None:
-        v = speed * np.array([np.sin(psi), np.cos(psi)])
+        v = speed * unit_vectors(psi)[0]  # heading ψ clockwise from north, as an azimuth
         length = max(min(length, _time_to_exit(p, v, self.sc.area)), 10.0)
         self._append(ts, ts + length, STRAIGHT, p, psi, speed, 0.0)
 
