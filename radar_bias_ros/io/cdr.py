@@ -105,10 +105,8 @@ class _Writer:
         self.buf += raw + b"\x00"
 
     def header(self, stamp_ns: int, frame_id: str) -> None:
-        sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-        if not -2**31 <= sec < 2**31:
-            raise ValueError(f"stamp {stamp_ns} ns outside the int32 seconds of builtin_interfaces/Time")
-        self.pack(_TIME, sec, nsec, align=4)
+        sec, nsec = _split_ns(int(stamp_ns))  # ValueError outside builtin_interfaces/Time's int32 seconds
+        self.pack(_TIME, int(sec), int(nsec), align=4)
         self.string(frame_id)
 
     def float64_array(self, values: np.ndarray) -> None:
