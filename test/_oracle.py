@@ -32,25 +32,6 @@ def leg_information(network, time, radar, rng, azimuth, kinds=("azimuth_bias",),
                     true_range=None) -> np.ndarray:
     """(P, P) bias information of one straight leg's plots, its motion (x0, v0) eliminated
     (λ only: (M, M) [rad⁻²]); velocity (2,) [m/s] and true_range (N,) [m] for the τ and g columns."""
-    m = len(network)
-    if tuple(kinds) != ("azimuth_bias",):
-        return _leg_information_biases(network, time, radar, rng, azimuth, kinds, velocity, true_range)
-    sr = np.array([r.sigma_range for r in network.radars])[radar]
-    sf = np.array([r.sigma_azimuth for r in network.radars])[radar]
-    t = time - time.mean()
-    e1 = np.stack((np.sin(azimuth), np.cos(azimuth)), axis=1)
-    e2 = np.stack((np.cos(azimuth), -np.sin(azimuth)), axis=1)
-    rows = np.zeros((2 * len(t), 4 + m))
-    rows[0::2, 0:2], rows[0::2, 2:4] = e1 / sr[:, None], e1 * (t / sr)[:, None]
-    w = 1.0 / (sf * rng)
-    rows[1::2, 0:2], rows[1::2, 2:4] = e2 * w[:, None], e2 * (t * w)[:, None]
-    rows[1::2, 4:][np.arange(len(t)), radar] = rng * w
-    info = rows.T @ rows
-    mm, ml, ll = info[:4, :4], info[:4, 4:], info[4:, 4:]
-    return ll - ml.T @ np.linalg.pinv(mm, rcond=1e-12, hermitian=True) @ ml
-
-
-def _leg_information_biases(network, time, radar, rng, azimuth, kinds, velocity, true_range) -> np.ndarray:
     m, n = len(network), len(time)
     sr = np.array([r.sigma_range for r in network.radars])[radar]
     sf = np.array([r.sigma_azimuth for r in network.radars])[radar]
@@ -122,3 +103,17 @@ def true_leg_sigma(network, plots, truth, t_from=-np.inf, t_to=np.inf, ended_by=
     """(M,) σ_k [rad] of λ from the GLS over the true straight legs (true_leg_covariance)."""
     return np.sqrt(np.diag(true_leg_covariance(network, plots, truth, t_from, t_to, ended_by, ended_after,
                                                kinds, time_bias)))
+
+
+SIGMA_RATIO = (0.95, 1.15)  # reported σ / true-leg σ: below, turns taken as straight; above, legs lost
+
+
+def check_against_truth(solution, bias, oracle_sigma) -> np.ndarray:
+    """λ̂ within 3σ of the true λ (M,) [rad] on every radar, all observable, and the reported σ
+    within SIGMA_RATIO of oracle_sigma (M,) [rad]; returns the σ ratios."""
+    sd = np.sqrt(np.diag(solution.covariance))
+    assert np.all(solution.observable), solution.observable
+    assert np.all(np.abs(solution.azimuth_bias - bias) < 3 * sd), (solution.azimuth_bias - bias) / sd
+    ratio = sd / oracle_sigma
+    assert np.all((ratio >= SIGMA_RATIO[0]) & (ratio <= SIGMA_RATIO[1])), ratio
+    return ratio

@@ -11,7 +11,7 @@ true straight leg each (plots of other legs or of turns are a small share); the 
 import numpy as np
 import pytest
 
-from _oracle import true_leg_sigma
+from _oracle import check_against_truth, true_leg_sigma
 from radar_bias_ros.core.model import DEFAULT_ESTIMATE
 from radar_bias_ros.core.estimator import OnlineEstimator
 from radar_bias_ros.core.network import Network, Radar
@@ -20,7 +20,6 @@ from radar_bias_ros.core.simulator import STRAIGHT, Scenario, scan_batches, simu
 
 SITES_KM = [(0.0, 0.0, 5.0), (1.0, -2.0, 5.0), (225.0, 33.0, 10.0), (25.0, 380.0, 10.0)]
 BIAS = np.radians([0.3, -0.2, 0.25, -0.35])
-SIGMA_RATIO = (0.95, 1.15)
 # case: (turn_fraction, gross-error probability, largest share of segment plots off their true leg)
 # (turn fraction, gross errors, off-leg share allowed, seed); off-leg share measured 0.028, 0.004.
 # Straight traffic: seed 34, since seed 31's plots lie 2.96 σ off the truth on R1 for the full
@@ -42,19 +41,11 @@ def case(request):
     return net, plots, truth, [b for _, b in scan_batches(plots, net)], off_leg
 
 
-def check_solution(solution, oracle_sigma):
-    sd = np.sqrt(np.diag(solution.covariance))
-    assert solution.observable.all()
-    assert np.all(np.abs(solution.azimuth_bias - BIAS) < 3 * sd), (solution.azimuth_bias - BIAS) / sd
-    ratio = sd / oracle_sigma
-    assert np.all((ratio >= SIGMA_RATIO[0]) & (ratio <= SIGMA_RATIO[1])), ratio
-
-
 def test_online_estimator_against_truth(case):
     net, plots, truth, batches, off_leg = case
     est = OnlineEstimator(net)
     closed = [c for b in batches for c in est.add(b)] + est.flush()
-    check_solution(est.solve(), true_leg_sigma(net, plots, truth, kinds=DEFAULT_ESTIMATE))
+    check_against_truth(est.solve(), BIAS, true_leg_sigma(net, plots, truth, kinds=DEFAULT_ESTIMATE))
     stats = est.segmenter.stats
     assert stats["plots"] == len(plots) and stats["accepted"] == len(closed) >= 40
     assert stats["used"] == sum(int(np.sum(c.information.plot_count)) for c in closed)
@@ -72,5 +63,5 @@ def test_pipeline_against_truth(case):
     solution, stats = estimate(net, batches, window_length=400.0, iterations=2)
     # the window keeps the segments ending in the last 400 s: the oracle keeps those true legs
     oracle = true_leg_sigma(net, plots, truth, ended_after=float(plots.time.max()) - 400.0, kinds=DEFAULT_ESTIMATE)
-    check_solution(solution, oracle)
+    check_against_truth(solution, BIAS, oracle)
     assert 0 < solution.segment_count < stats["accepted"] and solution.plot_count < stats["used"]

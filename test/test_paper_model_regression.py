@@ -6,7 +6,9 @@ turning traffic (turn_fraction 0.3, 1 % gross errors) and straight clean traffic
 accepted segment (aircraft, closing reason, t_start, t_end exactly, plots per radar), the
 segmenter's counters, λ̂ of OnlineEstimator (de-rotating, as the node runs) and of
 pipeline.estimate (window 400 s, two passes) to 1e-12 relative. With `estimate: ["azimuth_bias"]`
-(the paper's model) the core must still give exactly these.
+(the paper's model) the core must still give exactly these. The recorded values detect change,
+not error: the same runs are also judged against the truth (λ̂ within 3σ of the true λ, σ within
+0.95–1.15 of the true-leg oracle, _oracle; measured 1.03–1.11).
 """
 
 from collections import Counter
@@ -14,6 +16,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from _oracle import check_against_truth, true_leg_sigma
 from radar_bias_ros.core.estimator import EstimatorSettings, OnlineEstimator
 from radar_bias_ros.core.model import PAPER
 from radar_bias_ros.core.network import Network, Radar
@@ -182,13 +185,13 @@ def novosibirsk() -> Network:
 def case(request):
     turn_fraction, gross, *expected = CASES[request.param]
     net = novosibirsk()
-    plots, _ = simulate(Scenario(net, BIAS, n_targets=12, duration=600.0, turn_fraction=turn_fraction,
+    plots, truth = simulate(Scenario(net, BIAS, n_targets=12, duration=600.0, turn_fraction=turn_fraction,
                                  gross_error_probability=gross, seed=31))
-    return net, [b for _, b in scan_batches(plots, net)], expected
+    return net, [b for _, b in scan_batches(plots, net)], expected, plots, truth
 
 
 def test_online_estimator_segments_and_bias_unchanged(case):
-    net, batches, (segments, bias, stats, _) = case
+    net, batches, (segments, bias, stats, _), plots, truth = case
     est = OnlineEstimator(net, EstimatorSettings(estimate=PAPER))  # the paper's model, as recorded
     closed = [c for b in batches for c in est.add(b)] + est.flush()
     got = [(str(c.target_id), c.reason, c.information.t_start - T0, c.information.t_end - T0,
@@ -197,11 +200,15 @@ def test_online_estimator_segments_and_bias_unchanged(case):
     assert got == segments
     assert est.segmenter.stats == Counter(stats)  # zero counts may be absent
     np.testing.assert_allclose(est.solve().azimuth_bias, bias, rtol=1e-12, atol=0.0)
+    check_against_truth(est.solve(), BIAS, true_leg_sigma(net, plots, truth, kinds=PAPER))
 
 
 def test_pipeline_bias_unchanged(case):
-    net, batches, (_, _, stats, (bias, segment_count, plot_count)) = case
+    net, batches, (_, _, stats, (bias, segment_count, plot_count)), plots, truth = case
     solution, got_stats = estimate(net, batches, window_length=400.0, iterations=2, estimate=PAPER)
     assert (solution.segment_count, solution.plot_count) == (segment_count, plot_count)
     assert got_stats == Counter(stats)
     np.testing.assert_allclose(solution.azimuth_bias, bias, rtol=1e-12, atol=0.0)
+    # the window keeps the segments ending in the last 400 s: the oracle keeps those true legs
+    check_against_truth(solution, BIAS, true_leg_sigma(net, plots, truth,
+                                                       ended_after=float(plots.time.max()) - 400.0, kinds=PAPER))

@@ -8,7 +8,8 @@ takes turns as straight (σ too good) or throws away half of its good segments (
 import numpy as np
 import pytest
 
-from _oracle import true_leg_sigma
+import _oracle
+from _oracle import SIGMA_RATIO, true_leg_sigma
 from radar_bias_ros.core.model import DEFAULT_ESTIMATE
 from radar_bias_ros.core.network import Network, Radar
 from radar_bias_ros.core.pipeline import estimate
@@ -38,17 +39,10 @@ def run(net, batches, config=None):
     return seg, out
 
 
-SIGMA_RATIO = (0.95, 1.15)  # reported σ / true-leg σ
-
-
 def check_against_truth(net, plots, truth, solution):
     """λ̂ within 3σ of the true λ and σ within SIGMA_RATIO of the true-leg oracle."""
-    sd = np.sqrt(np.diag(solution.covariance))
-    assert solution.observable.all()
-    assert np.all(np.abs(solution.azimuth_bias - BIAS) < 3 * sd)
-    ratio = sd / true_leg_sigma(net, plots, truth, kinds=DEFAULT_ESTIMATE)  # the estimator's model
-    assert np.all((ratio >= SIGMA_RATIO[0]) & (ratio <= SIGMA_RATIO[1])), ratio
-    return ratio
+    oracle = true_leg_sigma(net, plots, truth, kinds=DEFAULT_ESTIMATE)  # the estimator's model
+    return _oracle.check_against_truth(solution, BIAS, oracle)
 
 
 @pytest.fixture(scope="module")
