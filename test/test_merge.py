@@ -128,6 +128,8 @@ def test_watermarks_cells_and_time_jumps():
     # radar 0 silent: after 1 s of arrival clock and 1 s of plot time behind it is not waited for
     assert m.waited(now=0.6).all() and not m.waited(now=2.0)[0]
     assert [c.time.tolist() for c in m.release(now=2.0)] == [[11.7], [12.9]] and m.frontier == 19.0
+    m.push(batch([300.0, 300.5, 301.0], 0), arrival=0.7, source="a")  # a run of 3 > jump_confirm 2
+    assert m.rejected["time_jump"] == 1 and m.watermark[0] == 301.0  # the clock moved: taken
     with pytest.raises(ValueError, match="slack"):
         MergeSettings(slack=-1.0)
     with pytest.raises(ValueError, match="unknown merge"):
@@ -185,3 +187,26 @@ def test_decode_plot_arrays_equals_decode_plot_array(messages):
         np.testing.assert_array_equal(getattr(cols, f), getattr(ref, f))
     assert counts.tolist() == want_counts and len(errors) == len(bad)
     assert stamps[counts >= 0].tolist() == want_stamps
+
+
+def test_the_estimator_guards_time_jumps_as_the_merge_does():
+    """OnlineEstimator's guard (plots.TimeJumpGuard): ahead of the newest plot by more than
+    max_time_jump, rejected until more than jump_confirm in a row; a plot in time resets the run."""
+    from radar_bias_ros.core.estimator import EstimatorSettings, OnlineEstimator
+    from radar_bias_ros.core.network import Network, Radar
+
+    net = Network((Radar("R1", 0.0, 0.0, 70.0, 0.0014, 5.0), Radar("R2", 1e4, 0.0, 70.0, 0.0014, 5.0)))
+    est = OnlineEstimator(net, EstimatorSettings(max_time_jump=60.0, jump_confirm=2))
+
+    def add(*t):
+        t = np.asarray(t, float)
+        est.add(PlotBatch(t, np.zeros(len(t), np.int64), np.array(["A"] * len(t)), np.full(len(t), 1e5),
+                          np.full(len(t), 1.0)))
+
+    add(10.0)
+    add(200.0, 201.0)  # a run of 2: rejected
+    add(20.0)  # in time: the run starts again
+    add(300.0)
+    assert est.rejected["time_jump"] == 3 and est.newest_time == 20.0 and est.accepted == 2
+    add(301.0, 302.0)  # a run of 3 > jump_confirm: the clock moved
+    assert est.rejected["time_jump"] == 3 and est.newest_time == 302.0 and est.accepted == 4

@@ -16,7 +16,7 @@ import numpy as np
 from .information import BiasSolution, InformationWindow
 from .model import DEFAULT_ESTIMATE, DEFAULT_TIME_BIAS_PRIOR, BiasModel, checked_kinds
 from .network import Network
-from .plots import PlotBatch
+from .plots import PlotBatch, TimeJumpGuard
 from .segmenter import ClosedSegment, Segmenter, SegmenterConfig
 from .validation import checked_number, validate_plots
 
@@ -180,7 +180,7 @@ class OnlineEstimator:
         self.closed: Counter = Counter()  # segments that entered the window, by closing reason
         self.newest_time: float | None = None
         self.last_plot_time = np.full(len(network), -np.inf)  # per radar [s]: tells a radar that fell silent
-        self._jump_run = 0  # consecutive plots rejected as time jumps
+        self._jump_guard = TimeJumpGuard()
         self._solution: BiasSolution | None = None
         self._stale: list[ClosedSegment] = []  # closed segments whose reference may still be far off
         self._settled = False  # every bias has a trusted estimate
@@ -201,27 +201,14 @@ class OnlineEstimator:
 
     def _admit(self, plots: PlotBatch) -> PlotBatch:
         """The plots past the time-jump guard, counted as accepted; the newest times updated."""
-        plots = self._guard_time_jumps(plots)
+        lead = -math.inf if self.newest_time is None else self.newest_time
+        plots = self._jump_guard(plots, lead, self.settings.max_time_jump, self.settings.jump_confirm, self.rejected)
         self.accepted += len(plots)
         if len(plots):
             newest = float(np.max(plots.time))
             self.newest_time = newest if self.newest_time is None else max(self.newest_time, newest)
             np.maximum.at(self.last_plot_time, plots.radar, plots.time)
         return plots
-
-    def _guard_time_jumps(self, plots: PlotBatch) -> PlotBatch:
-        if self.newest_time is None or not len(plots):
-            return plots
-        ahead = plots.time > self.newest_time + self.settings.max_time_jump
-        if not ahead.any():
-            self._jump_run = 0
-            return plots
-        self._jump_run += int(ahead.sum())
-        if self._jump_run > self.settings.jump_confirm:  # the feed's clock really moved on
-            self._jump_run = 0
-            return plots
-        self.rejected["time_jump"] += int(ahead.sum())
-        return plots[~ahead]
 
     def flush(self) -> list[ClosedSegment]:
         """Close every open segment (end of a log)."""

@@ -40,7 +40,7 @@ import numpy as np
 
 from .estimator import EstimatorSettings, OnlineEstimator
 from .network import Network
-from .plots import PlotBatch
+from .plots import PlotBatch, TimeJumpGuard
 from .segmenter import ClosedSegment
 from .validation import validate_plots
 
@@ -99,7 +99,7 @@ class EventTimeMerge:
         self._n_ref = 0
         self._pending: list[PlotBatch] = []
         self._held = 0
-        self._jump_run = 0
+        self._jump_guard = TimeJumpGuard()
         self.decided = np.ones(m, dtype=bool)     # the radars waited for at the last release
 
     # -- input ------------------------------------------------------------------------------
@@ -108,7 +108,8 @@ class EventTimeMerge:
         (used as watermark evidence only when the message is empty: a sector with no plot)."""
         arrival = max(float(arrival), self.latest_arrival)
         self.first_arrival = min(self.first_arrival, arrival)
-        plots = self._guard_time_jumps(plots)
+        lead = float(self.watermark.max()) if len(self.watermark) else -np.inf
+        plots = self._jump_guard(plots, lead, self.max_time_jump, self.jump_confirm, self.rejected)
         if len(plots):
             late = plots.time < self.frontier
             if late.any():
@@ -154,7 +155,7 @@ class EventTimeMerge:
         arrival = np.maximum.accumulate(np.maximum(np.asarray(arrival, float), self.latest_arrival))
         self.first_arrival = min(self.first_arrival, float(arrival[0]))
         if len(plots):
-            self._jump_run = 0
+            self._jump_guard.run = 0
             late = plots.time < self.frontier
             if late.any():
                 self.rejected["late"] += int(late.sum())
@@ -181,21 +182,6 @@ class EventTimeMerge:
     def _plausible(self, stamp: float) -> bool:
         lead = float(self.watermark.max())
         return math.isfinite(stamp) and lead > -np.inf and stamp <= lead + self.max_time_jump
-
-    def _guard_time_jumps(self, plots: PlotBatch) -> PlotBatch:
-        lead = float(self.watermark.max()) if len(self.watermark) else -np.inf
-        if lead == -np.inf or not len(plots):
-            return plots
-        ahead = plots.time > lead + self.max_time_jump
-        if not ahead.any():
-            self._jump_run = 0
-            return plots
-        self._jump_run += int(ahead.sum())
-        if self._jump_run > self.jump_confirm:  # the feed's clock really moved on
-            self._jump_run = 0
-            return plots
-        self.rejected["time_jump"] += int(ahead.sum())
-        return plots[~ahead]
 
     # -- release ----------------------------------------------------------------------------
     def lateness(self, now: float | None = None) -> np.ndarray:
