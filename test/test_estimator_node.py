@@ -242,5 +242,15 @@ def test_a_radar_that_falls_silent_is_reported(ros, tmp_path):
         wait_for(lambda: "silent: EAST_225" in getattr(status.get("bias_estimator: radars"), "message", ""),
                  20, spin(ros), "the silent radar in /diagnostics", [est])
         assert est.alive()
+        # observability of every estimated kind (the default: all four), never hidden
+        estimate = status["bias_estimator: estimate"]
+        values = {kv.key: kv.value for kv in estimate.values}
+        assert values["estimate"] == "azimuth_bias,range_bias,range_gain,time_bias"
+        assert values["observable.azimuth_bias"] == values["observable"] != "none"
+        for kind in ("range_bias", "range_gain"):
+            assert set(values[f"observable.{kind}"].split(",")) <= set(net.radar_ids), values
+        assert values["observable.time_bias"].startswith("differences only: ")
+        assert values["time_bias.mean"] == "held by the prior time_bias_prior = 1 s"
+        assert "only differences observable" in estimate.message
     finally:
         est.stop()

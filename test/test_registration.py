@@ -196,3 +196,9 @@ def test_reference_rows_pin_the_common_time_bias():
     pinned = both.eliminate().information[4:, 4:]
     u = np.ones(4) / 2.0
     assert u @ plain @ u < 1e-9 * np.trace(plain) and u @ pinned @ u > 1e-3 * np.trace(pinned)
+    # and the observability report says which holds the mean τ (what the node's /diagnostics shows)
+    for eq_, held in ((eq, "prior"), (both, "observed")):
+        s = eq_.eliminate()
+        report = solve_information(s.information, s.vector, net.radar_ids, 1, 1, model.kinds).observability(1.0)
+        assert report["time_bias.mean"] == held and set(report) == {"azimuth_bias", "time_bias", "time_bias.mean"}
+        assert report["azimuth_bias"] == ",".join(np.array(net.radar_ids)[np.unique(plots.radar)])

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .gls import SegmentInformation, estimable_solve
-from .model import DEFAULT_TIME_BIAS_PRIOR, PAPER, BiasModel
+from .model import DEFAULT_TIME_BIAS_PRIOR, KINDS, PAPER, BiasModel
 
 STATE_FORMAT = "radar_bias_ros.InformationWindow"
 STATE_VERSION = 1
@@ -104,6 +104,28 @@ class BiasSolution:
         rel[ok] = c @ tau[ok]
         sd[ok] = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", c, cov, c), 0.0))
         return rel, sd
+
+    def observability(self, time_bias_prior: float = DEFAULT_TIME_BIAS_PRIOR) -> dict[str, str]:
+        """What the data determine, per estimated kind (for /diagnostics): `<kind>` = the radars
+        whose parameter is estimable, comma-separated, or "none"; with time_bias also
+        `time_bias.mean`: "prior" when the radars' mean τ is held by the prior of σ =
+        time_bias_prior (radars alone observe only τ_k − τ_l), "observed" when data (an unbiased
+        reference) pin it to under half that σ."""
+        index = {p: i for i, p in enumerate(self.parameters)}
+        diag = np.diag(np.asarray(self.full_covariance, float))
+        out = {}
+        for kind in KINDS:
+            names = [(rid, f"{rid}/{kind}") for rid in self.radar_ids]
+            if not any(n in index for _, n in names):
+                continue
+            ok = [rid for rid, n in names if n in index and np.isfinite(diag[index[n]])]
+            out[kind] = ",".join(ok) or "none"
+        if "time_bias" in out and out["time_bias"] != "none":
+            idx = [index[f"{rid}/time_bias"] for rid in out["time_bias"].split(",")]
+            cov = np.asarray(self.full_covariance, float)[np.ix_(idx, idx)]
+            sd_mean = math.sqrt(max(float(cov.mean()), 0.0))  # σ of the mean τ̂ over those radars
+            out["time_bias.mean"] = "observed" if sd_mean < 0.5 * time_bias_prior else "prior"
+        return out
 
     def to_json_dict(self) -> dict:
         """The `estimate --json` object of interfaces.md, null where not observable."""

@@ -379,16 +379,34 @@ class BiasEstimatorNode(Node):
                               f"{stats['open_segments']} open, {solution.segment_count} in window",
                               {"open": stats["open_segments"], "in_window": solution.segment_count,
                                **{f"closed.{k}": v for k, v in sorted(stats["segments"].items())}})
-        observable = [rid for rid, ok in zip(solution.radar_ids, solution.observable) if ok]
-        level = DiagnosticStatus.OK if len(observable) == len(solution.radar_ids) else DiagnosticStatus.WARN
-        estimate = diagnostic("bias_estimator: estimate", level,
-                              f"{len(observable)}/{len(solution.radar_ids)} radars observable",
-                              {"observable": ",".join(observable) or "none",
-                               "last_update_age_s": f"{age:.1f}", "accuracy_rad2": solution.accuracy})
-        statuses = [plots, segments, estimate, self._radar_health(), self._input_health(stats)]
+        statuses = [plots, segments, self._estimate_health(solution, age), self._radar_health(),
+                    self._input_health(stats)]
         if "references" in stats:
             statuses.append(self._reference_health(stats))
         self.diagnostics.publish(diagnostic_array(self, statuses))
+
+    def _estimate_health(self, solution, age: float) -> DiagnosticStatus:
+        """Observability of every estimated kind: `observable.<kind>` lists the radars whose
+        parameter the data determine; of the time biases only τ_k − τ_l are, unless unbiased
+        references pin their mean (`time_bias.mean`: held by the prior or observed). WARN
+        while a radar's λ is not observable."""
+        observable = [rid for rid, ok in zip(solution.radar_ids, solution.observable) if ok]
+        level = DiagnosticStatus.OK if len(observable) == len(solution.radar_ids) else DiagnosticStatus.WARN
+        prior = self.settings.time_bias_prior
+        kinds = solution.observability(prior)
+        values = {"observable": ",".join(observable) or "none",
+                  "estimate": ",".join(k for k in kinds if "." not in k),
+                  **{f"observable.{k}": v for k, v in kinds.items() if k != "time_bias.mean"}}
+        message = f"{len(observable)}/{len(solution.radar_ids)} radars observable"
+        if "time_bias.mean" in kinds:
+            by_prior = kinds["time_bias.mean"] == "prior"
+            values["time_bias.mean"] = (f"held by the prior time_bias_prior = {prior:g} s" if by_prior
+                                        else "observed (reference reports)")
+            if by_prior:
+                values["observable.time_bias"] = f"differences only: {kinds['time_bias']}"
+                message += "; time biases: only differences observable"
+        values.update({"last_update_age_s": f"{age:.1f}", "accuracy_rad2": solution.accuracy})
+        return diagnostic("bias_estimator: estimate", level, message, values)
 
     def _input_health(self, stats: dict) -> DiagnosticStatus:
         """Queue, merge and loss: received = accepted + rejected + held; lost messages are counted."""
