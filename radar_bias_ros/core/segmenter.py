@@ -59,9 +59,8 @@ from __future__ import annotations
 from collections import Counter
 
 import numpy as np
-from scipy.special import chdtri
 
-from .chi2_threshold import _Chi2Threshold
+from .chi2_threshold import _Chi2Threshold, gate_threshold
 from .gls import MOTION, fit_chi2
 from .model import BiasModel
 from .network import Network
@@ -71,6 +70,7 @@ from .run_store import _RunStore
 from .segment_rows import LOCAL_SPAN, _corrected, _local_velocity, build_information  # noqa: F401
 from .segmenter_config import ClosedSegment, SegmenterConfig
 from .split_batch import _SplitBatch
+from .validation import plot_faults
 
 __all__ = ["LOCAL_SPAN", "REASONS", "ClosedSegment", "Segmenter", "SegmenterConfig", "build_information"]
 
@@ -115,7 +115,7 @@ class Segmenter:
         self._closing: list[tuple[int, str, str, np.ndarray | None]] = []  # (run, target, reason, ref)
         self._threshold = _Chi2Threshold(self.config.significance)
         self._window_threshold = _Chi2Threshold(self.config.window_significance)
-        self._gate = float(chdtri(2, self.config.outlier_gate))
+        self._gate = gate_threshold(self.config.outlier_gate)
 
     # ----------------------------------------------------------------------------- state
     def _grow(self, size: int) -> None:
@@ -217,11 +217,9 @@ class Segmenter:
         self.stats["plots"] += n
         if n == 0:
             return plots
-        radar = np.asarray(plots.radar)
-        with np.errstate(invalid="ignore"):
-            ok = (np.isfinite(plots.time) & np.isfinite(plots.range) & np.isfinite(plots.azimuth)
-                  & (plots.range > 0) & (radar >= 0) & (radar < self.m))
-        if not ok.all():
+        faults = plot_faults(plots.time, np.asarray(plots.radar), plots.range, plots.azimuth, self.m)
+        if faults:
+            ok = ~np.logical_or.reduce(list(faults.values()))
             self.stats["invalid"] += int(n - ok.sum())
             plots = plots[ok]
         target = np.asarray(plots.target)
