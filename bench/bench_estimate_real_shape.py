@@ -68,7 +68,8 @@ def make_bags(targets: int, duration: float, variants: list[str]) -> dict[str, P
 
     args = argparse.Namespace(config=CONFIG, duration=duration, seed=7, targets=targets, turn_fraction=0.2,
                               true_bias="0.1,-0.2,0.3,-0.05", detection_probability=0.95,
-                              gross_error_probability=0.001, start_time=None, sectors=None)
+                              gross_error_probability=0.001, start_time=None, sectors=None,
+                              topic="/radar_plots", range_bias=None, range_gain=None, time_bias=None)
     cfg, scenario, _ = sim.build_scenario(args)
     ids = list(cfg.network.radar_ids)
     t0 = time.perf_counter()

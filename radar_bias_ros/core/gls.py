@@ -44,6 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .geometry import unit_vectors
 from .model import PAPER, BiasModel
 from .network import Network
@@ -164,12 +165,15 @@ def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarra
     if model is not None and not model.is_paper:
         active, free = model.active(plot_count, min_plots)
         on[:, MOTION:] &= active
-    s = on / np.sqrt(np.where(on, diag, 1.0))
-    scaled = information * (s[:, :, None] * s[:, None, :])
-    scaled.reshape(k, d * d)[:, ::d + 1] += ~on + RIDGE
-    rhs = vector * s
-    x = np.linalg.solve(scaled, rhs[..., None])[..., 0]
-    chi2 = np.maximum(weighted_sq - (rhs * x).sum(axis=1), 0.0)
+    if kernels.ENABLED:
+        chi2 = kernels.solve_chi2(information, vector, weighted_sq, on, RIDGE)
+    else:
+        s = on / np.sqrt(np.where(on, diag, 1.0))
+        scaled = information * (s[:, :, None] * s[:, None, :])
+        scaled.reshape(k, d * d)[:, ::d + 1] += ~on + RIDGE
+        rhs = vector * s
+        x = np.linalg.solve(scaled, rhs[..., None])[..., 0]
+        chi2 = np.maximum(weighted_sq - (rhs * x).sum(axis=1), 0.0)
     seen = (plot_count > 0.5).sum(axis=1)
     n2 = 2 * np.rint(plot_count.sum(axis=1)).astype(np.int64)
     if model is None or model.is_paper:
@@ -229,6 +233,9 @@ def _model(network: Network, model: BiasModel | None) -> BiasModel:
 
 def normal_from_rows(h: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """HᵀH, Hᵀy, yᵀy of whitened rows h (..., R, D), y (..., R): any rows, with or without bias columns."""
+    if kernels.ENABLED and h.ndim >= 3 and h.shape[-2] == 2:  # per plot: its range and azimuth rows
+        info, vec, wsq = kernels.normal_from_rows(h, y)
+        return info, vec, wsq if wsq.ndim else wsq[()]
     ht = np.swapaxes(h, -1, -2)
     return ht @ h, (ht @ y[..., None])[..., 0], np.sum(y * y, axis=-1)
 
@@ -634,6 +641,8 @@ LOO_MIN_PLOTS = 4  # plots the other radars need for a leave-one-radar-out track
 def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
     """Sums of rows of a (N, ...) by integer key (N,) in [0, count): (count, ...) (sorted
     reduceat: np.add.at is an order of magnitude slower)."""
+    if kernels.ENABLED:
+        return kernels.group_sums(a, key, count)
     out = np.zeros((count,) + a.shape[1:])
     if not len(key):
         return out

@@ -57,6 +57,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import chdtri
 
+from . import kernels
 from .geometry import unit_vectors
 from .gls import (MOTION, SegmentInformation, eliminate_batch, fit_chi2, group_sums,
                   linearised_normal_equations, normal_equations_batch)
@@ -644,8 +645,11 @@ class _SplitBatch:
             a_row = a[row]
             end = (lo - start)[row] + np.arange(len(row))  # prefix [a, end) of each row
             cum = self.cum
-            sums[:0] = [cum[c + x:c + y + 1] - cum[c + z] for c, x, y, z in
-                        zip(self.base[run].tolist(), lo.tolist(), hi.tolist(), a.tolist())]
+            if kernels.ENABLED:
+                sums[:0] = [kernels.prefix_sums(cum, self.base[run], lo, hi, a)]
+            else:
+                sums[:0] = [cum[c + x:c + y + 1] - cum[c + z] for c, x, y, z in
+                            zip(self.base[run].tolist(), lo.tolist(), hi.tolist(), a.tolist())]
         chi2, dof, ok = self.seg._fits(sums[0] if len(sums) == 1 else np.concatenate(sums))
         o = 0
         if prefix:

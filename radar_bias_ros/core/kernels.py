@@ -1,0 +1,212 @@
+"""Compiled forms (numba) of the small-matrix loops of the segmenter and the GLS.
+
+The numpy functions of gls.py stay the readable reference of each formula; where numba is
+installed they call these kernels instead (tests compare the two routes: segments identical,
+estimates within 1e-12 relative). Each kernel does per plot (or per fit) the arithmetic that
+numpy spreads over dozens of whole-array passes and temporaries: for a few hundred flops per
+plot, numpy's per-call and memory traffic costs dominated (profile in README, *Offline throughput*).
+
+Compiled once per install: `cache=True` keeps the machine code in __pycache__ beside this file
+(or numba's user cache when that is read-only); tools/bootstrap.sh compiles them (warm_up).
+Without numba, or with RADAR_BIAS_KERNELS=0 in the environment, the numpy reference runs: the
+results are the same to rounding, only slower (so a ROS install without python3-numba works).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import time
+
+import numpy as np
+
+AVAILABLE = importlib.util.find_spec("numba") is not None
+ENABLED = AVAILABLE and os.environ.get("RADAR_BIAS_KERNELS", "1") != "0"
+_COMPILED: dict = {}
+
+
+def _jit(fn):
+    """fn compiled on its first call (numba is imported only then: ≈ 0.4 s, not paid by the
+    commands that never reach a kernel); the plain function where numba is missing."""
+    if not AVAILABLE:
+        return fn
+
+    def call(*args):
+        compiled = _COMPILED.get(fn.__name__)
+        if compiled is None:
+            import numba
+
+            _define_fma()
+            compiled = _COMPILED[fn.__name__] = numba.njit(cache=True, nogil=True)(fn)
+        return compiled(*args)
+    call.__name__ = fn.__name__
+    return call
+
+
+def _fma(a, b, c):
+    """a·b + c rounded once (the reference, where numba is missing, rounds twice)."""
+    return a * b + c
+
+
+def _define_fma() -> None:
+    """_fma as LLVM's fused multiply-add: OpenBLAS's 2-term products (numpy's stacked matmul of
+    gls.normal_from_rows) are fma(a1, b1, a0·b0) in HᵀH (but in some edge tiles of its kernels)
+    and fma(a0, b0, a1·b1) in Hᵀy (measured on x86-64), so the kernel mostly rounds as the
+    reference does; exactly so for the paper's model of up to 4 radars (D = 8)."""
+    global _fma
+    if getattr(_fma, "_is_intrinsic", False):
+        return
+    from llvmlite import ir
+    from numba.core import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def fma(typingctx, a, b, c):
+        sig = types.float64(types.float64, types.float64, types.float64)
+
+        def codegen(context, builder, signature, args):
+            f64 = ir.DoubleType()
+            fn = builder.module.declare_intrinsic("llvm.fma", [f64], ir.FunctionType(f64, [f64, f64, f64]))
+            return builder.call(fn, args)
+        return sig, codegen
+    fma._is_intrinsic = True
+    _fma = fma
+
+
+@_jit
+def _normal_from_rows(h, y):
+    n, _, d = h.shape
+    info = np.empty((n, d, d))
+    vec = np.empty((n, d))
+    wsq = np.empty(n)
+    for p in range(n):
+        for i in range(d):
+            for j in range(i, d):
+                s = _fma(h[p, 1, i], h[p, 1, j], h[p, 0, i] * h[p, 0, j])
+                info[p, i, j] = s
+                info[p, j, i] = s
+            vec[p, i] = _fma(h[p, 0, i], y[p, 0], h[p, 1, i] * y[p, 1])  # OpenBLAS's gemv order
+        wsq[p] = y[p, 0] * y[p, 0] + y[p, 1] * y[p, 1]
+    return info, vec, wsq
+
+
+def normal_from_rows(h: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """gls.normal_from_rows of one plot's two whitened rows each: h (..., 2, D), y (..., 2)."""
+    lead, (r, d) = h.shape[:-2], h.shape[-2:]
+    info, vec, wsq = _normal_from_rows(np.ascontiguousarray(h, dtype=float).reshape(-1, r, d),
+                                       np.ascontiguousarray(y, dtype=float).reshape(-1, r))
+    return info.reshape(lead + (d, d)), vec.reshape(lead + (d,)), wsq.reshape(lead)
+
+
+@_jit
+def _group_sums(a, key, count):
+    out = np.zeros((count, a.shape[1]))
+    for i in range(a.shape[0]):
+        k = key[i]
+        for j in range(a.shape[1]):
+            out[k, j] += a[i, j]
+    return out
+
+
+def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
+    """gls.group_sums: sums of rows of a (N, ...) by integer key (N,) in [0, count), each key's
+    rows added in their order (as the reference's stable sort + reduceat)."""
+    a = np.asarray(a, dtype=float)
+    flat = np.ascontiguousarray(a.reshape(len(a), -1))
+    return _group_sums(flat, np.asarray(key, dtype=np.int64), int(count)).reshape((count,) + a.shape[1:])
+
+
+@_jit
+def _solve_chi2(information, vector, weighted_sq, on, ridge):
+    """χ² = zᵀWz − bᵀΛ⁻¹b of k fits, on the Jacobi-scaled Λ (unit diagonal where not on, + ridge),
+    by LU with partial pivoting (as LAPACK's gesv)."""
+    k, d = vector.shape
+    chi2 = np.empty(k)
+    a = np.empty((d, d))
+    x = np.empty(d)
+    s = np.empty(d)
+    for f in range(k):
+        for i in range(d):
+            s[i] = 1.0 / np.sqrt(information[f, i, i]) if on[f, i] else 0.0
+        for i in range(d):
+            for j in range(d):
+                a[i, j] = information[f, i, j] * (s[i] * s[j])
+            a[i, i] += (0.0 if on[f, i] else 1.0) + ridge
+            x[i] = vector[f, i] * s[i]
+        rhs_x = 0.0
+        b0 = x.copy()
+        for c in range(d):  # LU with partial pivoting, applied to the right-hand side on the fly
+            p = c
+            big = abs(a[c, c])
+            for i in range(c + 1, d):
+                if abs(a[i, c]) > big:
+                    big, p = abs(a[i, c]), i
+            if p != c:
+                for j in range(d):
+                    a[c, j], a[p, j] = a[p, j], a[c, j]
+                x[c], x[p] = x[p], x[c]
+            piv = a[c, c]
+            for i in range(c + 1, d):
+                l = a[i, c] / piv
+                if l != 0.0:
+                    for j in range(c + 1, d):
+                        a[i, j] -= l * a[c, j]
+                    x[i] -= l * x[c]
+        for i in range(d - 1, -1, -1):
+            t = x[i]
+            for j in range(i + 1, d):
+                t -= a[i, j] * x[j]
+            x[i] = t / a[i, i]
+        for i in range(d):
+            rhs_x += b0[i] * x[i]
+        chi2[f] = max(weighted_sq[f] - rhs_x, 0.0)
+    return chi2
+
+
+def solve_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray, on: np.ndarray,
+               ridge: float) -> np.ndarray:
+    """The χ² part of gls.fit_chi2 (k fits; on (k, D): unknowns with information, kept free)."""
+    return _solve_chi2(information, vector, np.asarray(weighted_sq, dtype=float), on, float(ridge))
+
+
+@_jit
+def _prefix_sums(cum, base, lo, hi, a):
+    n = 0
+    for r in range(len(base)):
+        n += hi[r] - lo[r] + 1
+    out = np.empty((n, cum.shape[1]))
+    o = 0
+    for r in range(len(base)):
+        z = base[r] + a[r]
+        for e in range(base[r] + lo[r], base[r] + hi[r] + 1):
+            for j in range(cum.shape[1]):
+                out[o, j] = cum[e, j] - cum[z, j]
+            o += 1
+    return out
+
+
+def prefix_sums(cum: np.ndarray, base: np.ndarray, lo: np.ndarray, hi: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Packed sums of the prefixes [a, lo) .. [a, hi] of each request: rows cum[base + e] −
+    cum[base + a] for e in lo..hi, request after request (segmenter._SplitBatch._answer)."""
+    return _prefix_sums(cum, *(np.asarray(v, dtype=np.int64) for v in (base, lo, hi, a)))
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) every kernel on tiny inputs; seconds it took."""
+    t0 = time.perf_counter()
+    if AVAILABLE:
+        h, y = np.ones((2, 2, 5)), np.ones((2, 2))
+        _normal_from_rows(h, y)
+        _group_sums(np.ones((3, 2)), np.array([0, 1, 0], np.int64), 2)
+        info = np.eye(5)[None].repeat(2, axis=0)
+        _solve_chi2(info, np.ones((2, 5)), np.ones(2), np.ones((2, 5), np.bool_), 1e-12)
+        sums = np.ones((3, 7))
+        _solve_chi2(sums[:, :4].reshape(-1, 2, 2), sums[:, 4:6], sums[:, 6], np.ones((3, 2), np.bool_), 1e-12)
+        z = np.zeros(1, np.int64)
+        _prefix_sums(np.ones((4, 3)), z, z + 1, z + 2, z)
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":  # tools/bootstrap.sh: compile once per install
+    print(f"radar_bias_ros kernels {'compiled' if AVAILABLE else 'not compiled (numba missing)'} "
+          f"in {warm_up():.1f} s")
