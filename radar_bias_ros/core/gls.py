@@ -278,7 +278,8 @@ def _bias_rows(model: BiasModel, radar, rng, e1, e2, wr, wa, sf, velocity, track
 
 def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray, range: np.ndarray,
                            azimuth: np.ndarray, t0=0.0, reference_bias=None, model: BiasModel | None = None,
-                           velocity=None, track_range=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                           velocity=None, track_range=None, sums_by=None
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Σ C_iᵀ W_i C_i, Σ C_iᵀ W_i z_i and Σ z_iᵀ W_i z_i (eq. 5) for batches of plot sets.
 
     time [s], radar (int index), range [m], azimuth [rad]: (..., N), one plot set per leading
@@ -287,7 +288,9 @@ def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray
     set (..., M), so the λ unknowns are δλ = λ − λ_ref. model: the bias unknowns θ (None: λ
     only, the paper's); velocity (..., N, 2) [m/s]: v̄ the τ column is linearised about (needed
     when time_bias is estimated); track_range (..., N) [m]: r̄ of the g column (None: the
-    measured range). Returns information (..., 4+P, 4+P), vector (..., 4+P), weighted_sq (...).
+    measured range). Returns information (..., 4+P, 4+P), vector (..., 4+P), weighted_sq (...);
+    with sums_by = (key (L,), count) for L plot sets (...) = (L,), their sums by key instead:
+    (count, 4+P, 4+P), (count, 4+P), (count,) (the per-set matrices are never stored).
     """
     m = len(network)
     model = _model(network, model)
@@ -315,7 +318,18 @@ def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray
     lead = time.shape[:-1]
     h = h.reshape(lead + (-1, MOTION + model.size))
     y = y.reshape(lead + (-1,))
+    if sums_by is not None:
+        return grouped_normal_from_rows(h, y, *sums_by)
     return normal_from_rows(h, y)
+
+
+def grouped_normal_from_rows(h: np.ndarray, y: np.ndarray, key: np.ndarray, count: int
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """normal_from_rows of L plot sets' rows h (L, R, D), y (L, R) summed by key (L,) in [0, count)."""
+    if kernels.ENABLED and h.ndim == 3 and h.shape[-2] == 2:
+        return kernels.grouped_normal_from_rows(h, y, key, count)
+    info, vec, wsq = normal_from_rows(h, y)
+    return group_sums(info, key, count), group_sums(vec, key, count), group_sums(wsq, key, count)
 
 
 def normal_equations(network: Network, plots: PlotBatch, t0: float,
@@ -689,11 +703,12 @@ def loo_tracks(network: Network, time: np.ndarray, radar: np.ndarray, t0: np.nda
 
 
 def linearised_normal_equations(network: Network, model: BiasModel, time, radar, range_, azimuth, t0,
-                                reference_bias, segment: np.ndarray
+                                reference_bias, segment: np.ndarray, summed: int | None = None
                                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-plot normal equations (N, D, D), (N, D), (N,) of plots of several segments (segment
     (N,) index; t0 (N,) [s] and reference_bias (N, M) or (M,) [rad] per plot), with the g and τ
-    columns taken about leave-one-radar-out tracks (loo_tracks)."""
+    columns taken about leave-one-radar-out tracks (loo_tracks); summed = S: per segment instead,
+    (S, D, D), (S, D), (S,)."""
     time, range_, azimuth, t0 = (np.asarray(a, dtype=float) for a in (time, range_, azimuth, t0))
     radar = np.asarray(radar, dtype=np.int64)
     ref = None if reference_bias is None else np.asarray(reference_bias, dtype=float)
@@ -705,7 +720,8 @@ def linearised_normal_equations(network: Network, model: BiasModel, time, radar,
                                      _c(vec[:, :MOTION]))
         velocity, track = velocity[:, None, :], track[:, None]
     return normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None], azimuth[:, None],
-                                  t0[:, None], ref, model, velocity, track)
+                                  t0[:, None], ref, model, velocity, track,
+                                  None if summed is None else (segment, summed))
 
 
 def segment_information(network: Network, plots: PlotBatch, reference_bias=None,

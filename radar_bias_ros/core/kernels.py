@@ -99,6 +99,32 @@ def normal_from_rows(h: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 @_jit
+def _grouped_normal_from_rows(h, y, key, count):
+    _, _, d = h.shape
+    info = np.zeros((count, d, d))
+    vec = np.zeros((count, d))
+    wsq = np.zeros(count)
+    for p in range(h.shape[0]):  # each plot as _normal_from_rows, added in plot order
+        g = key[p]
+        for i in range(d):
+            if h[p, 0, i] == 0.0 and h[p, 1, i] == 0.0:
+                continue  # a column of another radar: adds exact zeros
+            for j in range(d):
+                info[g, i, j] += _fma(h[p, 1, i], h[p, 1, j], h[p, 0, i] * h[p, 0, j])
+            vec[g, i] += _fma(h[p, 0, i], y[p, 0], h[p, 1, i] * y[p, 1])
+        wsq[g] += y[p, 0] * y[p, 0] + y[p, 1] * y[p, 1]
+    return info, vec, wsq
+
+
+def grouped_normal_from_rows(h: np.ndarray, y: np.ndarray, key: np.ndarray, count: int
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """gls.grouped_normal_from_rows: each plot's HᵀH, Hᵀy, yᵀy (h (L, 2, D), y (L, 2)) added to
+    its key's sums (count,), in plot order, without storing the per-plot matrices."""
+    return _grouped_normal_from_rows(np.ascontiguousarray(h, dtype=float), np.ascontiguousarray(y, dtype=float),
+                                     np.asarray(key, dtype=np.int64), int(count))
+
+
+@_jit
 def _group_sums(a, key, count):
     out = np.zeros((count, a.shape[1]))
     for i in range(a.shape[0]):
@@ -198,6 +224,7 @@ def warm_up() -> float:
         h, y = np.ones((2, 2, 5)), np.ones((2, 2))
         _normal_from_rows(h, y)
         _group_sums(np.ones((3, 2)), np.array([0, 1, 0], np.int64), 2)
+        _grouped_normal_from_rows(h, y, np.array([0, 0], np.int64), 1)
         info = np.eye(5)[None].repeat(2, axis=0)
         _solve_chi2(info, np.ones((2, 5)), np.ones(2), np.ones((2, 5), np.bool_), 1e-12)
         sums = np.ones((3, 7))

@@ -59,7 +59,7 @@ from scipy.special import chdtri
 
 from . import kernels
 from .geometry import unit_vectors
-from .gls import (MOTION, SegmentInformation, eliminate_batch, fit_chi2, group_sums,
+from .gls import (MOTION, SegmentInformation, eliminate_batch, fit_chi2,
                   linearised_normal_equations, normal_equations_batch)
 from .model import BiasModel
 from .network import Network
@@ -723,15 +723,11 @@ def build_information(network: Network, model: BiasModel, sources: list[dict], r
     first = np.concatenate(([0], np.cumsum(lengths)[:-1]))
     t0 = np.repeat(np.minimum.reduceat(c["time"], first), lengths)
     info, vec, wsq = linearised_normal_equations(network, model, c["time"], c["radar"], c["range"], c["azimuth"],
-                                                 t0, ref[:, :m], seg)
-    d = info.shape[-1]
-    parts = np.concatenate([info.reshape(len(seg), -1), vec, wsq[:, None]], axis=1)
-    sums = group_sums(parts, seg, len(sources))
+                                                 t0, ref[:, :m], seg, summed=len(sources))
     counts = np.stack([np.bincount(src["radar"], minlength=m) for src in sources])
     t_min = np.array([float(src["time"].min()) for src in sources])
     t_max = np.array([float(src["time"].max()) for src in sources])
-    return eliminate_batch(sums[:, :d * d].reshape(-1, d, d), sums[:, d * d:d * d + d], sums[:, d * d + d], counts,
-                           t_min, t_max, np.asarray(reference, dtype=float), model)
+    return eliminate_batch(info, vec, wsq, counts, t_min, t_max, np.asarray(reference, dtype=float), model)
 
 
 def _local_velocity(network: Network, cols: dict, bounds: np.ndarray, ref: np.ndarray | None) -> np.ndarray:
