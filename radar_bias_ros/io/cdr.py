@@ -417,39 +417,15 @@ def decode_plot_array(data: bytes) -> PlotColumns:
     return _assemble(first, tail, header_stamp, header_frame)
 
 
-def decode_plot_arrays(messages: list[bytes], small: int = 16
-                       ) -> tuple[PlotColumns, np.ndarray, np.ndarray, list[str]]:
+def decode_plot_arrays(messages: list[bytes]) -> tuple[PlotColumns, np.ndarray, np.ndarray, list[str]]:
     """Many RadarPlotArray CDR at once (a node's receive queue) → (their plots as one PlotColumns
     in message order, (K,) plots per message with -1 for an undecodable one, (K,) header stamps
-    [ns], one error line per undecodable message). Values are decode_plot_array's exactly. Messages of up to `small` plots are read plot by plot into lists and turned into
-    arrays once for all (a 4-plot message costs a few µs instead of decode_plot_array's ~0.1 ms
-    of numpy calls); larger ones go through decode_plot_array."""
-    counts = np.empty(len(messages), np.int64)
-    heads = np.empty(len(messages), np.int64)
-    errors: list[str] = []
-    parts: list[PlotColumns] = []
-    rows: list[tuple] = []
-    for i, data in enumerate(messages):
-        try:
-            r = _Reader(data, "RadarPlotArray")
-            heads[i] = r.header()[0]
-            n = r.count(24)
-            if n > small:
-                cols = decode_plot_array(data)
-                if rows:
-                    parts.append(_rows_to_columns(rows))
-                    rows = []
-                parts.append(cols)
-            else:
-                rows.extend(_small_plots(r, n))
-            counts[i] = n
-        except CdrError as exc:
-            counts[i] = -1
-            errors.append(str(exc))
-    if rows or not parts:
-        parts.append(_rows_to_columns(rows))
-    out = PlotColumns.concatenate(parts) if len(parts) > 1 else parts[0]
-    return out, counts, heads, errors
+    [ns], one error line per undecodable message): io.cdr_batch.decode_plot_arrays, the one bulk
+    decoder; values are decode_plot_array's exactly."""
+    from .cdr_batch import decode_plot_arrays as bulk  # cdr_batch builds on this module
+
+    batch = bulk(messages)
+    return batch.columns, batch.counts, batch.header_stamp_ns, [text for _, text in batch.errors]
 
 
 def _small_plots(r: _Reader, n: int) -> list[tuple]:

@@ -119,8 +119,17 @@ def _stamps(raw8: np.ndarray) -> np.ndarray:
     return np.asarray(stamp_from_parts(parts[:, 0], parts[:, 1].view("<u4")), np.int64)
 
 
+SMALL_BATCH = 32  # fewer messages: read one by one (the walk's numpy steps cost more), measured
+
+
 def decode_plot_arrays(buffers: Sequence[bytes]) -> DecodedBatch:
-    """RadarPlotArray CDR buffers → DecodedBatch (equal to cdr.decode_plot_array per message)."""
+    """RadarPlotArray CDR buffers → DecodedBatch (equal to cdr.decode_plot_array per message).
+
+    The one bulk decoder of plot messages: bag reading (io.bag) and the node's receive queue
+    (cdr.decode_plot_arrays). Measured on 4–25-plot messages: the walk costs 14 µs per message
+    in batches of 1024, 49 in batches of 64, 345 in batches of 8; read one by one, ≈ 70."""
+    if len(buffers) < SMALL_BATCH:
+        return _one_by_one(buffers)
     k = len(buffers)
     w = _Walk(buffers)
     rows = np.flatnonzero(~w.bad)
@@ -171,6 +180,47 @@ def decode_plot_arrays(buffers: Sequence[bytes]) -> DecodedBatch:
             frames[i] = f
         cols.header_stamp_ns, cols.header_frame_id = int(header_stamp[g[-1]]), frames[g[-1]]
     return _with_fallback(buffers, DecodedBatch(cols, counts, header_stamp, frames))
+
+
+def _one_by_one(buffers: Sequence[bytes], small: int = 16) -> DecodedBatch:
+    """decode_plot_arrays of a few messages, each read alone: up to `small` plots by the tight
+    loop of cdr._small_plots (the rows of all turned into columns once), larger ones or ones
+    it refuses (or with non-ASCII ids, which it reads differently) by cdr.decode_plot_array."""
+    k = len(buffers)
+    counts, stamps, frames = np.full(k, -1, np.int64), np.zeros(k, np.int64), [""] * k
+    parts, rows, errors = [], [], []
+    for i, data in enumerate(buffers):
+        try:
+            r = cdr._Reader(data, "RadarPlotArray")
+            head = r.header()
+            n = r.count(24)
+            got = cdr._small_plots(r, n) if n <= small else None
+        except cdr.CdrError:
+            got = None
+        if got is not None and all(x[2].isascii() and x[3].isascii() and x[4].isascii() for x in got):
+            rows.extend(got)
+        else:
+            try:
+                single = cdr.decode_plot_array(data)
+            except cdr.CdrError as exc:
+                errors.append((i, str(exc)))
+                continue
+            except UnicodeDecodeError:  # as _with_fallback
+                errors.append((i, "RadarPlotArray: string is not ASCII"))
+                continue
+            if rows:
+                parts.append(cdr._rows_to_columns(rows))
+                rows = []
+            parts.append(single)
+            head, n = (single.header_stamp_ns, single.header_frame_id), len(single)
+        counts[i], (stamps[i], frames[i]) = n, head
+    if rows or not parts:
+        parts.append(cdr._rows_to_columns(rows))
+    cols = PlotColumns.concatenate(parts) if len(parts) > 1 else parts[0]
+    good = np.flatnonzero(counts >= 0)
+    if good.size:
+        cols.header_stamp_ns, cols.header_frame_id = int(stamps[good[-1]]), frames[good[-1]]
+    return DecodedBatch(cols, counts, stamps, frames, errors)
 
 
 def _next_field(length_field: np.ndarray, n: np.ndarray) -> np.ndarray:
