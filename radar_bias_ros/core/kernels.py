@@ -217,6 +217,24 @@ def prefix_sums(cum: np.ndarray, base: np.ndarray, lo: np.ndarray, hi: np.ndarra
     return _prefix_sums(cum, *(np.asarray(v, dtype=np.int64) for v in (base, lo, hi, a)))
 
 
+@_jit
+def _run_cumsums(parts, bounds):
+    runs = len(bounds) - 1
+    cum = np.zeros((parts.shape[0] + runs, parts.shape[1]))
+    for r in range(runs):
+        for i in range(bounds[r], bounds[r + 1]):
+            o = i + r + 1
+            for j in range(parts.shape[1]):
+                cum[o, j] = cum[o - 1, j] + parts[i, j]
+    return cum
+
+
+def run_cumsums(parts: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """Cumulative sums of the rows of parts (N, K) within each run [bounds[r], bounds[r+1]),
+    each run's after a zero row: (N + runs, K) (segmenter._SplitBatch's layout, as np.cumsum)."""
+    return _run_cumsums(np.ascontiguousarray(parts), np.asarray(bounds, dtype=np.int64))
+
+
 def warm_up() -> float:
     """Compile (or load from the cache) every kernel on tiny inputs; seconds it took."""
     t0 = time.perf_counter()
@@ -231,6 +249,7 @@ def warm_up() -> float:
         _solve_chi2(sums[:, :4].reshape(-1, 2, 2), sums[:, 4:6], sums[:, 6], np.ones((3, 2), np.bool_), 1e-12)
         z = np.zeros(1, np.int64)
         _prefix_sums(np.ones((4, 3)), z, z + 1, z + 2, z)
+        _run_cumsums(np.ones((4, 3)), np.array([0, 1, 4], np.int64))
     return time.perf_counter() - t0
 
 

@@ -600,14 +600,16 @@ class _SplitBatch:
         self.parts = np.concatenate([info.reshape(n, -1), vec, wsq[:, None], np.eye(m)[cols["radar"]]], axis=1)
         self.offset = bounds[:-1]  # run r's plots (parts, buffers) start here ...
         self.base = self.offset + np.arange(runs)  # ... and its cumulative sums (with a leading 0 row) here
-        self.cum = np.zeros((n + runs, self.parts.shape[1]))
+        self.cum = kernels.run_cumsums(self.parts, bounds) if kernels.ENABLED else \
+            np.zeros((n + runs, self.parts.shape[1]))
         self.window_start = np.zeros(n, dtype=np.int64)  # per plot, run-local: the window ending there starts here
         self.chi, self.dof, self.ok = np.zeros(n), np.zeros(n, np.int64), np.zeros(n, bool)
         self.splitters = []
         for r, ((_, target, reason, ref_r), a, b) in enumerate(zip(closing, bounds[:-1].tolist(),
                                                                   bounds[1:].tolist())):
-            c = int(self.base[r])
-            np.cumsum(self.parts[a:b], axis=0, out=self.cum[c + 1:c + 1 + b - a])
+            if not kernels.ENABLED:
+                c = int(self.base[r])
+                np.cumsum(self.parts[a:b], axis=0, out=self.cum[c + 1:c + 1 + b - a])
             t = cols["time"][a:b]
             self.window_start[a:b] = np.searchsorted(t, t - seg.config.manoeuvre_window, side="left")
             self.splitters.append(_RunSplitter(self, r, target, reason, ref_r, t))
