@@ -16,6 +16,7 @@ setup(
         (f"share/{package_name}/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools"],
+    extras_require={"kernels": ["numba>=0.68"]},  # the compiled hot path (core/kernels.py)
     zip_safe=True,
     maintainer="radar_bias_ros developers",
     maintainer_email="radar-bias@example.com",

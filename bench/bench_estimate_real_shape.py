@@ -12,6 +12,8 @@ time and plots per CPU-second (user + sys of the tree: the fair figure when the 
 shared; wall-time speed-ups of --jobs need idle cores).
 --profile prints where the time goes (cProfile of estimate_bag in this process, by own time),
 --venv runs another checkout's radar-bias (e.g. a branch's .venv) on the same bags.
+The compiled kernels' cost is printed first: compiling them into an empty numba cache (a fresh
+install's first call) against loading them from the cache (every later process).
 
 Run: .venv/bin/python bench/bench_estimate_real_shape.py [--targets 600] [--duration 7200]
      [--jobs 1,2] [--variants real,77,100] [--profile] [--venv PATH/.venv] [--src CHECKOUT]
@@ -175,6 +177,29 @@ def profile(bag: Path, config: Path = CONFIG, top: int = 25) -> None:
     print("\n".join(s.getvalue().splitlines()[6:]))
 
 
+def kernel_cost(python: Path, src: Path | None) -> None:
+    """Print the kernels' (core/kernels.py) compile cost of a fresh install (an empty numba cache)
+    against their load from the cache, as every later process pays it (wall and CPU s)."""
+    code = ("import sys, time; sys.path.insert(0, sys.argv[1]) if sys.argv[1] else None; "
+            "c = time.process_time(); from radar_bias_ros.core import kernels; w = kernels.warm_up(); "
+            "print(kernels.AVAILABLE, w, time.process_time() - c)")
+    out = []
+    with tempfile.TemporaryDirectory() as empty:
+        for env in ({**os.environ, "NUMBA_CACHE_DIR": empty}, dict(os.environ)):
+            res = subprocess.run([str(python), "-c", code, str(src or "")], env=env, capture_output=True, text=True)
+            if res.returncode:
+                print(f"kernels: none in {src or 'this checkout'} ({res.stderr.strip().splitlines()[-1]})")
+                return
+            out.append(res.stdout.split())
+    if out[0][0] != "True":
+        print("kernels: numba is not installed, the numpy reference runs")
+        return
+    (_, cold, cold_cpu), (_, warm, warm_cpu) = ((a, float(b), float(c)) for a, b, c in out)
+    print(f"kernels: first call after a fresh install (compile) {cold:.1f} s wall, {cold_cpu:.1f} CPU s; "
+          f"from the cache in every later process {warm:.2f} s wall, {warm_cpu:.2f} CPU s "
+          f"(tools/bootstrap.sh compiles them once)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--targets", type=int, default=600, help="aircraft in the air [600]")
@@ -196,6 +221,7 @@ def main() -> None:
                "from radar_bias_ros.cli import main; sys.exit(main())", str(args.src.resolve())]
         sys.path.insert(0, str(args.src.resolve()))  # --profile profiles that checkout too
     print(f"radar-bias: {' '.join(exe[:1] + exe[-1:])}")
+    kernel_cost(args.venv / "bin" / "python", args.src)
     for v in variants:
         meta = json.loads((bags[v] / "done.json").read_text())
         size = sum(f.stat().st_size for f in bags[v].glob("*.mcap"))

@@ -84,3 +84,12 @@ if ! fresh pkg "$pkg"; then
   done
   stamp pkg "$pkg"
 fi
+
+# 4. the compiled kernels (numba, cached beside radar_bias_ros/core/kernels.py): paid here once,
+#    not by the first command after an install
+kern=$(digest radar_bias_ros/core/kernels.py requirements.txt)
+if ! fresh kernels "$kern"; then
+  say "compiling the kernels"
+  "$venv/bin/python" -m radar_bias_ros.core.kernels >&2
+  stamp kernels "$kern"
+fi
