@@ -94,3 +94,19 @@ def test_estimator_kernels_equal_reference(reference, traffic, kinds):
     assert stats == want_stats
     np.testing.assert_allclose(solution.azimuth_bias, want.azimuth_bias, rtol=1e-12, atol=0.0)
     np.testing.assert_allclose(solution.covariance, want.covariance, rtol=1e-12, atol=0.0)
+
+
+def test_column_fsums_is_math_fsum():
+    """The window's exact re-sum (information.InformationWindow.resum): correctly rounded, so
+    equal to math.fsum bit for bit, on wide ranges, cancellation and half-way cases."""
+    import math
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        n = int(rng.integers(0, 200))
+        a = rng.normal(size=(n, 4)) * 10.0 ** rng.integers(-20, 20, size=(n, 4))
+        if trial % 3 == 0:  # a segment added, then taken out again
+            a = np.concatenate([a, -a[::-1] * (1 + 1e-16 * rng.normal(size=a.shape))])
+        if trial % 5 == 0:  # ties of the final rounding
+            a = np.round(a * 4) / 4 + (rng.random(a.shape) < 0.5) * 2.0 ** -53
+        want = np.array([math.fsum(c) for c in a.T])
+        assert np.array_equal(kernels.column_fsums(a).view(np.int64), want.view(np.int64)), trial

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .gls import SegmentInformation, estimable_solve
 from .model import DEFAULT_TIME_BIAS_PRIOR, PAPER, BiasModel
 
@@ -285,8 +286,11 @@ class InformationWindow:
         infos = np.stack([s.information for s in segs]).reshape(len(segs), -1)
         vecs = np.stack([s.vector for s in segs])
         p = self.model.size
-        self._info[...] = np.array([math.fsum(c) for c in infos.T]).reshape(p, p)
-        self._vec[...] = np.array([math.fsum(c) for c in vecs.T])
+        if kernels.ENABLED:  # the same correctly rounded sums, compiled
+            self._info[...], self._vec[...] = kernels.column_fsums(infos).reshape(p, p), kernels.column_fsums(vecs)
+        else:
+            self._info[...] = np.array([math.fsum(c) for c in infos.T]).reshape(p, p)
+            self._vec[...] = np.array([math.fsum(c) for c in vecs.T])
         self._plots[...] = np.sum([s.plot_count for s in segs], axis=0)
         self._informative[...] = np.sum([self._informs(s) for s in segs], axis=0)
 

@@ -235,6 +235,64 @@ def run_cumsums(parts: np.ndarray, bounds: np.ndarray) -> np.ndarray:
     return _run_cumsums(np.ascontiguousarray(parts), np.asarray(bounds, dtype=np.int64))
 
 
+@_jit
+def _column_fsums(at):
+    c, n = at.shape  # one column of the caller's array per row here
+    out = np.empty(c)
+    p = np.empty(128)  # non-overlapping partials: at most ≈ 2098 / 53 of them
+    for col in range(c):  # CPython's math.fsum (Modules/mathmodule.c), finite inputs
+        m = 0
+        for r in range(n):
+            x = at[col, r]
+            i = 0
+            for j in range(m):
+                y = p[j]
+                if abs(x) < abs(y):
+                    x, y = y, x
+                hi = x + y
+                lo = y - (hi - x)
+                if lo != 0.0:
+                    p[i] = lo
+                    i += 1
+                x = hi
+            m = i
+            if x != 0.0:
+                p[m] = x
+                m += 1
+        hi = 0.0
+        if m > 0:
+            m -= 1
+            hi = p[m]
+            lo = 0.0
+            while m > 0:
+                x = hi
+                m -= 1
+                y = p[m]
+                hi = x + y
+                lo = y - (hi - x)
+                if lo != 0.0:
+                    break
+            if m > 0 and ((lo < 0.0 and p[m - 1] < 0.0) or (lo > 0.0 and p[m - 1] > 0.0)):
+                y = lo * 2.0
+                x = hi + y
+                if y == x - hi:
+                    hi = x
+        out[col] = hi
+    return out
+
+
+def column_fsums(a: np.ndarray) -> np.ndarray:
+    """math.fsum of every column of a (N, C): the correctly rounded sums (so equal to math.fsum's
+    bit for bit); math.fsum itself where a partial overflows (it raises then, as before)."""
+    a = np.asarray(a, dtype=float)
+    out = _column_fsums(np.ascontiguousarray(a.T))
+    if not np.all(np.isfinite(out)):
+        import math
+
+        return np.array([math.fsum(c) for c in a.T])
+    return out
+
+
 def warm_up() -> float:
     """Compile (or load from the cache) every kernel on tiny inputs; seconds it took."""
     t0 = time.perf_counter()
@@ -250,6 +308,7 @@ def warm_up() -> float:
         z = np.zeros(1, np.int64)
         _prefix_sums(np.ones((4, 3)), z, z + 1, z + 2, z)
         _run_cumsums(np.ones((4, 3)), np.array([0, 1, 4], np.int64))
+        _column_fsums(np.ones((3, 2)))
     return time.perf_counter() - t0
 
 
