@@ -199,6 +199,7 @@ class InformationWindow:
         self.length = self._checked_length(length)
         self.resum_every = int(resum_every)
         self._segments: list[SegmentInformation] = []
+        self._ends: list[float] = []  # t_end of each held segment (expire() scans these at C speed)
         self._oldest_end = math.inf  # min t_end of the held segments: expire() has nothing to do before it
         self._reset_totals()
 
@@ -243,6 +244,7 @@ class InformationWindow:
         """Add one segment's information (ValueError if its radar count differs or it holds NaN)."""
         self._check(segment)
         self._segments.append(segment)
+        self._ends.append(float(segment.t_end))
         self._oldest_end = min(self._oldest_end, segment.t_end)
         self._accumulate(segment, 1.0)
 
@@ -254,6 +256,8 @@ class InformationWindow:
                 self._accumulate(old, -1.0)
                 self._accumulate(new, 1.0)
                 self._segments[i] = new
+                self._ends[i] = float(new.t_end)
+                self._oldest_end = min(self._ends)
                 return
         raise ValueError("replace: the segment is not in the window")
 
@@ -262,9 +266,17 @@ class InformationWindow:
         cutoff = float(now) - self.length
         if not self._oldest_end < cutoff:
             return 0
-        old = [s for s in self._segments if s.t_end < cutoff]
-        self._segments = [s for s in self._segments if s.t_end >= cutoff]
-        self._oldest_end = min((s.t_end for s in self._segments), default=math.inf)
+        ends = np.array(self._ends)
+        gone = ends < cutoff
+        drop = np.flatnonzero(gone).tolist()
+        old = [self._segments[i] for i in drop]
+        if drop and drop[-1] == len(drop) - 1:  # the usual case: the oldest segments, at the front
+            self._segments = self._segments[len(drop):]
+        else:
+            self._segments = [s for s, g in zip(self._segments, gone.tolist()) if not g]
+        ends = ends[~gone]
+        self._ends = ends.tolist()
+        self._oldest_end = float(ends.min()) if ends.size else math.inf
         had = self._informative > 0
         for s in old:
             self._accumulate(s, -1.0)
