@@ -1,7 +1,8 @@
 """The compiled kernels (core/kernels.py) against the numpy reference they replace (gls.py,
 segmenter.py with kernels.ENABLED off): each kernel on random inputs, and the whole online
 estimator on fixed-seed turning traffic, paper model and all four kinds: the same segments
-(aircraft, reason, times, plots per radar, counters) and estimates within 1e-12 relative."""
+(aircraft, reason, times, plots per radar, counters) and estimates within 1e-12 relative
+(5e-12 for all four kinds, see below)."""
 
 import numpy as np
 import pytest
@@ -92,8 +93,12 @@ def test_estimator_kernels_equal_reference(reference, traffic, kinds):
         want_segments, want_stats, want = _run(net, batches, kinds)
     assert len(segments) >= 40 and segments == want_segments
     assert stats == want_stats
-    np.testing.assert_allclose(solution.azimuth_bias, want.azimuth_bias, rtol=1e-12, atol=0.0)
-    np.testing.assert_allclose(solution.covariance, want.covariance, rtol=1e-12, atol=0.0)
+    # The four-kind information is ill-conditioned (scaled eigenvalues to 1e-8): rounding moves λ̂
+    # by 3e-13 when the reference itself sums each plot's HᵀH in another order (einsum instead of
+    # matmul), and by 1.5e-12 with the kernels' rounding (measured); the paper's model by < 1e-12.
+    rtol = 1e-12 if kinds == PAPER else 5e-12
+    np.testing.assert_allclose(solution.azimuth_bias, want.azimuth_bias, rtol=rtol, atol=0.0)
+    np.testing.assert_allclose(solution.covariance, want.covariance, rtol=rtol, atol=0.0)
 
 
 def test_column_fsums_is_math_fsum():

@@ -143,11 +143,11 @@ def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
 
 
 @_jit
-def _solve_chi2(information, vector, weighted_sq, on, ridge):
-    """χ² = zᵀWz − bᵀΛ⁻¹b of k fits, on the Jacobi-scaled Λ (unit diagonal where not on, + ridge),
-    by LU with partial pivoting (as LAPACK's gesv)."""
+def _solve_quadratic(information, vector, on, ridge):
+    """bᵀΛ⁻¹b of k fits, on the Jacobi-scaled Λ (unit diagonal where not on, + ridge), by LU
+    with partial pivoting (as LAPACK's gesv)."""
     k, d = vector.shape
-    chi2 = np.empty(k)
+    quadratic = np.empty(k)
     a = np.empty((d, d))
     x = np.empty(d)
     s = np.empty(d)
@@ -185,14 +185,14 @@ def _solve_chi2(information, vector, weighted_sq, on, ridge):
             x[i] = t / a[i, i]
         for i in range(d):
             rhs_x += b0[i] * x[i]
-        chi2[f] = max(weighted_sq[f] - rhs_x, 0.0)
-    return chi2
+        quadratic[f] = rhs_x
+    return quadratic
 
 
-def solve_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray, on: np.ndarray,
-               ridge: float) -> np.ndarray:
-    """The χ² part of gls.fit_chi2 (k fits; on (k, D): unknowns with information, kept free)."""
-    return _solve_chi2(information, vector, np.asarray(weighted_sq, dtype=float), on, float(ridge))
+def solve_quadratic(information: np.ndarray, vector: np.ndarray, on: np.ndarray, ridge: float) -> np.ndarray:
+    """bᵀŷ of the ridged, scaled solves of gls.fit_chi2 (k fits; on (k, D): unknowns with
+    information, kept free); its χ² and dof are made by gls.fit_residual."""
+    return _solve_quadratic(information, vector, on, float(ridge))
 
 
 @_jit
@@ -302,9 +302,9 @@ def warm_up() -> float:
         _group_sums(np.ones((3, 2)), np.array([0, 1, 0], np.int64), 2)
         _grouped_normal_from_rows(h, y, np.array([0, 0], np.int64), 1)
         info = np.eye(5)[None].repeat(2, axis=0)
-        _solve_chi2(info, np.ones((2, 5)), np.ones(2), np.ones((2, 5), np.bool_), 1e-12)
+        _solve_quadratic(info, np.ones((2, 5)), np.ones((2, 5), np.bool_), 1e-12)
         sums = np.ones((3, 7))
-        _solve_chi2(sums[:, :4].reshape(-1, 2, 2), sums[:, 4:6], sums[:, 6], np.ones((3, 2), np.bool_), 1e-12)
+        _solve_quadratic(sums[:, :4].reshape(-1, 2, 2), sums[:, 4:6], np.ones((3, 2), np.bool_), 1e-12)
         z = np.zeros(1, np.int64)
         _prefix_sums(np.ones((4, 3)), z, z + 1, z + 2, z)
         _run_cumsums(np.ones((4, 3)), np.array([0, 1, 4], np.int64))
