@@ -214,7 +214,7 @@ def _prefix_sums(cum, base, lo, hi, a):
 def prefix_sums(cum: np.ndarray, base: np.ndarray, lo: np.ndarray, hi: np.ndarray, a: np.ndarray) -> np.ndarray:
     """Packed sums of the prefixes [a, lo) .. [a, hi] of each request: rows cum[base + e] −
     cum[base + a] for e in lo..hi, request after request (segmenter._SplitBatch._answer)."""
-    return _prefix_sums(cum, *(np.asarray(v, dtype=np.int64) for v in (base, lo, hi, a)))
+    return _prefix_sums(cum, *(np.ascontiguousarray(v, dtype=np.int64) for v in (base, lo, hi, a)))  # one signature
 
 
 @_jit

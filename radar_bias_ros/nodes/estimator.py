@@ -27,6 +27,7 @@ from rclpy.node import Node
 
 from radar_bias_msgs.msg import BiasEstimate, RadarPlotArray, ReferencePlotArray
 
+from ..core import kernels
 from ..core.estimator import SEGMENT_KEYS, EstimatorSettings, OnlineEstimator
 from ..core.merge import MergedEstimator, MergeSettings
 from ..core.referenced_online import ReferencedEstimator
@@ -99,6 +100,7 @@ class BiasEstimatorNode(Node):
         self.publisher = self.create_publisher(BiasEstimate, "bias_estimate", LATCHED_QOS)
         self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         events = SubscriptionEventCallbacks(message_lost=self._on_message_lost)
+        kernels.warm_up()  # the compiled hot path loaded now: not a ≈ 0.6 s stall amid the first plots
         self.subscriptions_ = [self.create_subscription(RadarPlotArray, t, self._queuer(t), PLOT_INPUT_QOS, raw=True,
                                                         event_callbacks=events) for t in topics]
         self._batch_timer = self.create_timer(batch_period, self._drain)
