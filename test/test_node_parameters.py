@@ -2,32 +2,22 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from _helpers.cli import run_node
 from conftest import ROOT, requires_ros
 
 pytestmark = requires_ros
 
 CONFIG = ROOT / "config" / "novosibirsk.yaml"
-BIN = Path(sys.prefix) / "bin"
 
 
-def start(exe: str, *ros_args: str, seconds: float = 4.0) -> tuple[int | None, str]:
-    """Run a node for a few seconds; (exit code or None if still running, output)."""
-    proc = subprocess.Popen([str(BIN / exe), "--ros-args", *ros_args], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env={**__import__("os").environ,
-                                                                      "RCUTILS_LOGGING_BUFFERED_STREAM": "0"})
-    try:
-        out, _ = proc.communicate(timeout=seconds)
-        return proc.returncode, out
-    except subprocess.TimeoutExpired:
-        proc.send_signal(2)
-        out, _ = proc.communicate(timeout=10)
-        return None, out
+def start(exe: str, *ros_args: str, seconds: float = 30.0, until: str | None = None) -> tuple[int | None, str]:
+    """Run a node until it exits (at most `seconds`) or, with `until`, until it logs that text;
+    (exit code or None if still running, output)."""
+    return run_node(exe, *ros_args, seconds=seconds, until=until)
 
 
 def params(tmp_path: Path, text: str) -> str:
@@ -37,7 +27,8 @@ def params(tmp_path: Path, text: str) -> str:
 
 
 def test_p_after_the_params_file_overrides_the_config(tmp_path):
-    code, out = start("bias_estimator", "--params-file", str(CONFIG), "-p", "window_length:=600.0")
+    code, out = start("bias_estimator", "--params-file", str(CONFIG), "-p", "window_length:=600.0",
+                      until="window 600 s")
     assert code is None and "window 600 s" in out, out
 
 
@@ -50,7 +41,7 @@ radars:
 def test_integers_are_accepted_for_real_parameters(tmp_path):
     # (rcl keeps the first file's value when a later file changes its type: hence a file of its own)
     code, out = start("synthetic_radars", "--params-file", params(tmp_path, NETWORK_ONLY + "\n"
-                      "n_targets: 12.0\ntime_scale: 5\ntrue_azimuth_bias: [0.001, 0.0]"))
+                      "n_targets: 12.0\ntime_scale: 5\ntrue_azimuth_bias: [0.001, 0.0]"), until="×5")
     assert code is None and "simulating 12 aircraft" in out and "×5" in out, out
 
 
