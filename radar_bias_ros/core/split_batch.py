@@ -6,6 +6,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from . import kernels
 from .gls import eliminate_batch, normal_equations_batch
 from .run_splitter import _RunSplitter
 from .segment_rows import _corrected, _local_velocity, build_information
@@ -51,14 +52,16 @@ class _SplitBatch:
         self.parts = np.concatenate([info.reshape(n, -1), vec, wsq[:, None], np.eye(m)[cols["radar"]]], axis=1)
         self.offset = bounds[:-1]  # run r's plots (parts, buffers) start here ...
         self.base = self.offset + np.arange(runs)  # ... and its cumulative sums (with a leading 0 row) here
-        self.cum = np.zeros((n + runs, self.parts.shape[1]))
+        self.cum = kernels.run_cumsums(self.parts, bounds) if kernels.ENABLED else \
+            np.zeros((n + runs, self.parts.shape[1]))
         self.window_start = np.zeros(n, dtype=np.int64)  # per plot, run-local: the window ending there starts here
         self.chi, self.dof, self.ok = np.zeros(n), np.zeros(n, np.int64), np.zeros(n, bool)
         self.splitters = []
         for r, ((_, target, reason, ref_r), a, b) in enumerate(zip(closing, bounds[:-1].tolist(),
                                                                   bounds[1:].tolist())):
-            c = int(self.base[r])
-            np.cumsum(self.parts[a:b], axis=0, out=self.cum[c + 1:c + 1 + b - a])
+            if not kernels.ENABLED:
+                c = int(self.base[r])
+                np.cumsum(self.parts[a:b], axis=0, out=self.cum[c + 1:c + 1 + b - a])
             t = cols["time"][a:b]
             self.window_start[a:b] = np.searchsorted(t, t - seg.config.manoeuvre_window, side="left")
             self.splitters.append(_RunSplitter(self, r, target, reason, ref_r, t))
@@ -96,8 +99,11 @@ class _SplitBatch:
             a_row = a[row]
             end = (lo - start)[row] + np.arange(len(row))  # prefix [a, end) of each row
             cum = self.cum
-            sums[:0] = [cum[c + x:c + y + 1] - cum[c + z] for c, x, y, z in
-                        zip(self.base[run].tolist(), lo.tolist(), hi.tolist(), a.tolist())]
+            if kernels.ENABLED:
+                sums[:0] = [kernels.prefix_sums(cum, self.base[run], lo, hi, a)]
+            else:
+                sums[:0] = [cum[c + x:c + y + 1] - cum[c + z] for c, x, y, z in
+                            zip(self.base[run].tolist(), lo.tolist(), hi.tolist(), a.tolist())]
         chi2, dof, ok = self.seg._fits(sums[0] if len(sums) == 1 else np.concatenate(sums))
         o = 0
         if prefix:
