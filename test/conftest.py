@@ -58,8 +58,9 @@ requires_ros = pytest.mark.skipif(not ros_available() and os.environ.get("CI") !
 
 
 # Tests whose exact counts depend on a node keeping pace with a paced publisher: under
-# `make test` they run after the parallel part, alone (4 workers on 2 cores starve them).
-SERIAL = ("test_bad_input_node.py", "test_replay_record.py")
+# `make test` they run after the parallel part, alone (4 workers on 2 cores starve them; the
+# ASTERIX bridge test feeds a real UDP socket at 1 kHz).
+SERIAL = ("test_bad_input_node.py", "test_replay_record.py", "test_asterix_bridge.py")
 
 
 def pytest_configure(config) -> None:

@@ -115,7 +115,7 @@ def test_udp_feed_reaches_the_estimator(probe):
                     + int(probe.status.get("bias_estimator: input", {}).get("held_plots", 0)))
 
         wait_for(lambda: len(probe.plots) >= len(expect) and accounted() >= len(expect),
-                 20.0, probe.spin, "plots at the probe and the estimator", procs)
+                 60.0, probe.spin, "plots at the probe and the estimator", procs)
         assert len(probe.plots) == len(expect) == 63
         assert accounted() == 63
         got = sorted((p.radar_id, p.target_id, p.header.stamp.sec + p.header.stamp.nanosec * 1e-9, p.range, p.azimuth)
