@@ -82,15 +82,20 @@ class ReferenceLeg:
 
 def _line_fit(t, x, y, w) -> tuple[np.ndarray, np.ndarray]:
     """Weighted straight-line fit per axis about t0 = weighted mean time: state (x0, y0, vx, vy)
-    at t0 and its covariance; t, x, y, w (n,)."""
-    s0 = w.sum()
-    t0 = (w * t).sum() / s0
-    d = t - t0
-    s2 = max((w * d * d).sum(), 1e-300)
-    vx, vy = (w * d * x).sum() / s2, (w * d * y).sum() / s2
-    x0, y0 = (w * x).sum() / s0, (w * y).sum() / s0
-    cov = np.diag([1 / s0, 1 / s0, 1 / s2, 1 / s2])
-    return np.array([t0, x0, y0, vx, vy]), cov
+    at t0 and its covariance; t, x, y, w (n,). The sums of _Sums, taken at once."""
+    ref = t[0]
+    d = t - ref
+    fit = _fit_from_sums(ref, [(w * a).sum() for a in (1.0, d, d * d, x, y, d * x, d * y)])
+    return np.array(fit[:5]), np.diag([fit[5], fit[5], fit[6], fit[6]])
+
+
+def _fit_from_sums(ref: float, s) -> tuple:
+    """The straight-line fit (t0, x0, y0, vx, vy, var of x0, var of v) of the weighted sums
+    s = Σw, Σw d, Σw d², Σw x, Σw y, Σw d x, Σw d y with d = t − ref [s]."""
+    s0, s1, s2, sx, sy, sdx, sdy = s
+    c = s1 / s0
+    s2c = max(s2 - s1 * c, 1e-300)
+    return (ref + c, sx / s0, sy / s0, (sdx - c * sx) / s2c, (sdy - c * sy) / s2c, 1.0 / s0, 1.0 / s2c)
 
 
 def reference_legs(refs: ReferenceBatch, settings: ReferenceLegSettings, counts: Counter,
@@ -199,10 +204,7 @@ class _Sums:
 
     def fit(self) -> tuple:
         """(t0, x0, y0, vx, vy, var of x0, var of v)."""
-        s0, s1, s2, sx, sy, sdx, sdy = self.s
-        c = s1 / s0
-        s2c = max(s2 - s1 * c, 1e-300)
-        return (self.ref + c, sx / s0, sy / s0, (sdx - c * sx) / s2c, (sdy - c * sy) / s2c, 1.0 / s0, 1.0 / s2c)
+        return _fit_from_sums(self.ref, self.s)
 
 
 def _d2_one(fit: tuple, t: float, x: float, y: float, sigma: float) -> float:
