@@ -142,14 +142,29 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
         result.plots += len(m.plots)
         return closed
 
-    loop = OfflineLoop(add, feed.flush if flush else feed.idle)
+    def add_many(group: list) -> list:
+        unknown_before = core.rejected["unknown_radar"]
+        cols = cdr.PlotColumns.concatenate([m.plots for m in group])
+        closed = feed.add_many_columns(cols, [len(m.plots) for m in group], [m.log_time_ns * 1e-9 for m in group],
+                                       [m.topic for m in group], [m.plots.header_stamp_ns * 1e-9 for m in group])
+        if core.rejected["unknown_radar"] != unknown_before:
+            _unknown_ids(network, cols.radar_id, result.unknown_radars)
+        result.messages += len(group)
+        result.plots += len(cols)
+        return [c for per_message in closed for c in per_message]
+
+    # without --out (an estimate after each message that closed segments) the messages go in groups
+    loop = OfflineLoop(add if writer is not None else add_many, feed.flush if flush else feed.idle)
     done = False
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", BagWarning)  # reported once each, as one line, below
             messages = reader.plot_messages(progress=progress)
-            if reference_ids:
-                messages = _with_references(reader, core, messages, emit)
+            refs = reader.reference_messages() if reference_ids else None
+            if writer is not None:
+                messages = _with_references(refs, core, messages, emit) if refs is not None else messages
+            else:
+                messages = _groups(refs, core, messages, emit)
             for _ in loop.run(messages):
                 emit()
         result.estimate_s = loop.seconds
@@ -182,23 +197,43 @@ def failure(result: OfflineResult, bag: Path, config: Path | None = None) -> str
     return None
 
 
-def _with_references(reader, core, messages, emit):
-    """The plot messages, feeding the log's reference messages to `core` in log order among them."""
-    refs = reader.reference_messages()
+def _feed_references(refs, pending, until: float, core, emit):
+    """Feed `core` the reference messages of `refs` (BagReader.reference_messages; `pending` its
+    next one, None at the end) logged at or before `until` [ns]; returns the next pending one."""
+    while pending is not None and pending[1] <= until:
+        cols = pending[2]
+        if core.add_reference_columns(cols.time, cols.source_id, cols.target_id, cols.x, cols.y, cols.sigma):
+            emit()
+        pending = next(refs, None)
+    return pending
+
+
+def _with_references(refs, core, messages, emit):
+    """The plot messages, feeding the reference messages `refs` to `core` in log order among them."""
     pending = next(refs, None)
-
-    def feed(until: float) -> None:
-        nonlocal pending
-        while pending is not None and pending[1] <= until:
-            cols = pending[2]
-            if core.add_reference_columns(cols.time, cols.source_id, cols.target_id, cols.x, cols.y, cols.sigma):
-                emit()
-            pending = next(refs, None)
-
     for m in messages:
-        feed(m.log_time_ns)
+        pending = _feed_references(refs, pending, m.log_time_ns, core, emit)
         yield m
-    feed(float("inf"))
+    _feed_references(refs, pending, math.inf, core, emit)
+
+
+GROUP = 512  # plot messages per MergedEstimator.add_many_columns call
+
+
+def _groups(refs, core, messages, emit, size: int = GROUP):
+    """The plot messages in lists of up to `size`, the references fed as _with_references does
+    (refs None: none): a group ends before a message that a reference report precedes."""
+    pending = next(refs, None) if refs is not None else None
+    group: list = []
+    for m in messages:
+        if group and (len(group) >= size or (pending is not None and pending[1] <= m.log_time_ns)):
+            yield group
+            group = []
+        pending = _feed_references(refs, pending, m.log_time_ns, core, emit)
+        group.append(m)
+    if group:
+        yield group
+    _feed_references(refs, pending, math.inf, core, emit)
 
 
 # --------------------------------------------------------------------------- output

@@ -336,6 +336,28 @@ class MergedEstimator:
         self.push_columns(time, radar_id, target, range_, azimuth, arrival=arrival, source=source, stamp=stamp)
         return self.release()
 
+    def add_many_columns(self, cols, counts, arrival, source, stamp) -> list[list[ClosedSegment]]:
+        """add_columns() per message with the same outcome, the messages validated in one pass:
+        cols: their columns end to end (.time [s], .radar_id, .target_id, .range, .azimuth),
+        counts: plots per message; arrival, source, stamp: per message. The segments closed
+        after each message. With a rejected plot, each message goes through add_columns()."""
+        bounds = np.r_[0, np.cumsum(counts, dtype=np.int64)].tolist()
+        time = cols.time
+        plots, rejected = validate_plots(self.network, time, cols.radar_id, cols.target_id, cols.range,
+                                         cols.azimuth)
+        spans = list(zip(bounds[:-1], bounds[1:]))
+        if rejected:
+            return [self.add_columns(time[a:b], cols.radar_id[a:b], cols.target_id[a:b], cols.range[a:b],
+                                     cols.azimuth[a:b], arrival=arrival[m], source=source[m], stamp=stamp[m])
+                    for m, (a, b) in enumerate(spans)]
+        before = Counter(self.merge.rejected)
+        closed = []
+        for m, (a, b) in enumerate(spans):  # push and release per message: the frontier moves as it would
+            self.merge.push(plots[a:b], arrival[m], source[m], stamp[m])
+            closed.append(self.release())
+        self.core.rejected.update(self.merge.rejected - before)
+        return closed
+
     def idle(self) -> list[ClosedSegment]:
         """End of a log that a node would go on running after (EventTimeMerge.idle)."""
         closed: list[ClosedSegment] = []
