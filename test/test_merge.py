@@ -4,6 +4,7 @@ every plot it does not use (issue 10)."""
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -185,3 +186,45 @@ def test_decode_plot_arrays_equals_decode_plot_array(messages):
         np.testing.assert_array_equal(getattr(cols, f), getattr(ref, f))
     assert counts.tolist() == want_counts and len(errors) == len(bad)
     assert stamps[counts >= 0].tolist() == want_stamps
+
+
+def test_a_resent_plot_is_a_duplicate_before_and_after_its_release_and_a_stale_one_late():
+    """Re-sends are classified by plot time alone, as the node's timing cannot change them: an
+    exact re-send is `duplicate` whether its original is still held (the segmenter counts it) or
+    already released (the merge remembers it); one more than RESEND_HORIZON behind its radar's
+    newest plot is `late`, held original or not; a new plot below the frontier is `late`."""
+    from radar_bias_ros.core.merge import RESEND_HORIZON
+    from radar_bias_ros.io import cdr
+
+    cfg = load_config(CONFIG, node_name="bias_estimator")
+    ids = cfg.network.radar_ids
+    assert 50.0 - 10.2 > RESEND_HORIZON > 50.0 - 48.3
+
+    def message(t, target="T", radars=ids[:3]):  # radar ids[3] silent: everything held until it speaks
+        n = len(radars)
+        return cdr.encode_plot_array([int((1e6 + t) * 1e9)] * n, list(radars), [target] * n, [1e5] * n, [1.0] * n)
+    held = [message(10.2), message(10.2),              # a re-send while its original is held
+            message(48.3), message(50.0),
+            message(10.2),                             # stale (40 s behind), original still held
+            message(50.5, radars=ids[3:])]             # radar 3 speaks: the frontier passes 49
+    after = [message(48.3),                            # re-send of a released plot
+             message(10.2),                            # stale re-send of a released plot
+             message(45.0, target="U")]                # a new plot below the frontier
+
+    def run(batches):
+        est = MergedEstimator(cfg.network, estimator_settings(cfg.parameters),
+                              MergeSettings(max_lateness=1.0, slack=0.5, step=1.0))
+        for raws in batches:
+            cols, counts, stamps, errors = cdr.decode_plot_arrays(raws)
+            est.push_messages(cols, counts, np.zeros(len(raws)), ["s"] * len(raws), stamps * 1e-9)
+            est.release(now=0.0)
+        est.flush()
+        return est, est.core.statistics()["rejected"]
+
+    one_by_one, rejected = run([[m] for m in held + after])
+    assert one_by_one.merge.frontier == 1e6 + 49.0
+    assert (rejected["duplicate"], rejected["late"]) == (6, 9)
+    assert one_by_one.merge.rejected == Counter(duplicate=3, late=9)  # the segmenter: the held re-send
+    # all at once (a loaded node: no release between them) or the late ones in one vectorised pass
+    assert run([held[:1], held[1:] + after[:2]])[1] == rejected - Counter(late=3)
+    assert run([[m] for m in held] + [after])[1] == rejected

@@ -28,6 +28,13 @@ what is in them, unless a dropped radar's plots then come late (counted).
 The upper median (not the maximum) is the reference so one radar with a fast clock cannot make
 all the others late. Plots stamped more than max_time_jump ahead of the newest watermark are
 rejected as `time_jump` unless jump_confirm of them in a row show that the clock moved.
+
+A re-sent plot (the radar, target and time of one the merge already took) is classified by plot
+time alone, so the live node counts it as the in-process reference does whatever the timing:
+`late` when it is more than RESEND_HORIZON behind its radar's newest plot (a stale re-send),
+else `duplicate`, whether its original is still held (the core then counts it) or was already
+released (the merge remembers the keys it released within RESEND_HORIZON of their radar's
+newest plot, at most RESEND_MEMORY of them). Any other plot older than the frontier is `late`.
 """
 
 from __future__ import annotations
@@ -47,6 +54,8 @@ from .validation import validate_plots
 
 REF_QUANTUM = 1e-3  # [s, arrival clock]
 MERGE_KEYS = ("max_lateness", "slack")  # parameters merge.<key>; step is fixed
+RESEND_HORIZON = 30.0     # [s, plot time] a re-send this far behind its radar's newest plot is late
+RESEND_MEMORY = 500_000   # released plots remembered at most (≈ 70 B each: ≤ 35 MB)
 
 
 @dataclass(frozen=True)
@@ -91,7 +100,10 @@ class EventTimeMerge:
         self.latest_arrival = -math.inf           # arrival clock of the newest message of any radar [s]
         self.first_arrival = math.inf
         self.frontier = -math.inf                 # plots older than this have been released [s]
-        self.rejected: Counter = Counter()        # late, time_jump
+        self.rejected: Counter = Counter()        # late, duplicate, time_jump
+        self.newest = np.full(m, -np.inf)         # newest plot time of each radar [s]
+        self._released: list[PlotBatch] = []      # released plots (keys) within RESEND_HORIZON
+        self._n_released = self._n_kept = 0
         self._sources: dict[str, set[int]] = {}   # stream -> radars seen on it
         # (arrival, upper-median watermark) each time the latter rose; arrivals closer than
         # REF_QUANTUM share one entry (lateness then reads up to that much high)
@@ -110,10 +122,14 @@ class EventTimeMerge:
         self.first_arrival = min(self.first_arrival, arrival)
         plots = self._guard_time_jumps(plots)
         if len(plots):
-            late = plots.time < self.frontier
-            if late.any():
-                self.rejected["late"] += int(late.sum())
-                plots = plots[~late]
+            newest = self.newest.copy()
+            np.maximum.at(newest, plots.radar, plots.time)
+            stale = plots.time < newest[plots.radar] - RESEND_HORIZON
+            resent = ~(plots.time < self.frontier) & stale
+            if resent.any():  # a stale re-send of a held plot is late as if its original had gone
+                resent[resent] = _member(plots[resent], self._held_plots())
+            plots = self._reject_old(plots, stale, resent)
+            self.newest = newest
         known = self._sources.setdefault(source, set())
         if len(plots):
             np.maximum.at(self.watermark, plots.radar, plots.time)
@@ -151,14 +167,16 @@ class EventTimeMerge:
         lead = float(self.watermark.max()) if len(self.watermark) else -np.inf
         if lead == -np.inf or (len(plots) and float(plots.time.max()) > lead + self.max_time_jump):
             return False
+        stale = plots.time < self._running_newest(plots, message) - RESEND_HORIZON
+        if (stale & ~(plots.time < self.frontier)).any():  # may re-send a held plot: push() each
+            return False
         arrival = np.maximum.accumulate(np.maximum(np.asarray(arrival, float), self.latest_arrival))
         self.first_arrival = min(self.first_arrival, float(arrival[0]))
         if len(plots):
             self._jump_run = 0
-            late = plots.time < self.frontier
-            if late.any():
-                self.rejected["late"] += int(late.sum())
-                plots, message = plots[~late], message[~late]
+            np.maximum.at(self.newest, plots.radar, plots.time)
+            keep = self._old_mask(plots, stale, np.zeros(len(plots), bool))
+            plots, message = plots[keep], message[keep]
         if len(plots):
             np.maximum.at(self.watermark, plots.radar, plots.time)
             np.maximum.at(self.last_arrival, plots.radar, arrival[message])
@@ -177,6 +195,57 @@ class EventTimeMerge:
         self.latest_arrival = float(arrival[-1])
         self._note_reference(self.latest_arrival)
         return True
+
+    def _running_newest(self, plots: PlotBatch, message: np.ndarray) -> np.ndarray:
+        """(N,) the newest plot time of each plot's radar once its message is in (push() order)."""
+        out = np.empty(len(plots))
+        for k in np.unique(plots.radar).tolist():  # per radar, not per plot
+            idx = np.flatnonzero(plots.radar == k)
+            run = np.maximum(np.maximum.accumulate(plots.time[idx]), self.newest[k])
+            m = message[idx]
+            out[idx] = run[np.searchsorted(m, m, side="right") - 1]  # at the last plot of its message
+        return out
+
+    def _reject_old(self, plots: PlotBatch, stale: np.ndarray, resent: np.ndarray) -> PlotBatch:
+        keep = self._old_mask(plots, stale, resent)
+        return plots if keep.all() else plots[keep]
+
+    def _old_mask(self, plots: PlotBatch, stale: np.ndarray, resent: np.ndarray) -> np.ndarray:
+        """Count the plots below the frontier (`duplicate` when they re-send a released plot and
+        are not stale, else `late`) and the stale re-sends of held plots (`late`); mask of the rest."""
+        below = plots.time < self.frontier
+        dup = below & ~stale
+        if dup.any():
+            dup[dup] = _member(plots[dup], self._released_near(plots.time[dup]))
+        late = (below & ~dup) | resent
+        self.rejected["duplicate"] += int(dup.sum())
+        self.rejected["late"] += int(late.sum())
+        return ~(dup | late)
+
+    def _held_plots(self) -> PlotBatch:
+        return PlotBatch.concatenate(self._pending)
+
+    def _released_near(self, t: np.ndarray) -> PlotBatch:
+        """The remembered released plots with times in [min t, max t] (each chunk time-sorted)."""
+        parts = []
+        for c in self._released:  # per release, not per plot
+            a, b = np.searchsorted(c.time, float(t.min()), "left"), np.searchsorted(c.time, float(t.max()), "right")
+            if b > a:
+                parts.append(c[a:b])
+        return PlotBatch.concatenate(parts)
+
+    def _remember(self, out: PlotBatch) -> None:
+        """Keep the keys of released plots within RESEND_HORIZON of their radar's newest plot
+        (pruned when they doubled; the newest RESEND_MEMORY at most)."""
+        self._released.append(out)
+        self._n_released += len(out)
+        if self._n_released <= max(2 * self._n_kept, 4096) and self._n_released <= RESEND_MEMORY:
+            return
+        mem = PlotBatch.concatenate(self._released)
+        mem = mem[np.argsort(mem.time, kind="stable")]
+        mem = mem[mem.time >= self.newest[mem.radar] - RESEND_HORIZON][-RESEND_MEMORY:]
+        self._released = [mem]
+        self._n_released = self._n_kept = len(mem)
 
     def _plausible(self, stamp: float) -> bool:
         lead = float(self.watermark.max())
@@ -265,6 +334,7 @@ class EventTimeMerge:
             return []
         target = out.target if out.target.dtype.kind == "U" else out.target.astype(str)
         out = out[np.lexsort((out.azimuth, out.range, target, out.radar, out.time))]
+        self._remember(out)  # time-sorted
         cell = np.floor(out.time / self.settings.step)
         cuts = np.flatnonzero(cell[1:] != cell[:-1]) + 1
         return [out[a:b] for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(out)])]
@@ -286,6 +356,20 @@ class EventTimeMerge:
     def held(self) -> int:
         """Plots waiting for the frontier."""
         return self._held
+
+
+def _member(a: PlotBatch, b: PlotBatch) -> np.ndarray:
+    """(len(a),) bool: a's plot has the (time, radar, target) of one of b's."""
+    if not len(a) or not len(b):
+        return np.zeros(len(a), bool)
+    ga, gb = a.target.astype(str), b.target.astype(str)
+    dtype = [("t", "f8"), ("r", "i8"), ("g", f"U{max(ga.dtype.itemsize, gb.dtype.itemsize, 4) // 4}")]
+
+    def keys(p: PlotBatch, g: np.ndarray) -> np.ndarray:
+        k = np.empty(len(p), dtype)
+        k["t"], k["r"], k["g"] = p.time, p.radar, g
+        return k
+    return np.isin(keys(a, ga), keys(b, gb))
 
 
 class MergedEstimator:
