@@ -44,7 +44,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import unit_vectors
+from . import kernels
+from .geometry import plane_range, unit_vectors
 from .model import PAPER, BiasModel
 from .network import Network
 from .plots import PlotBatch
@@ -147,7 +148,7 @@ def fit_residual(weighted_sq, quadratic, plot_count, determined) -> tuple[np.nda
     """χ² = zᵀWz − bᵀΛ⁺b (clipped at 0 against rounding) and dof = 2N − (unknowns determined) of
     fits given by zᵀWz (k,) or scalar, bᵀΛ⁺b = bᵀŷ at their GLS solution, plot counts (k, M) or
     (M,), and the unknowns each determines: its rank, or a count by rule (fit_chi2). Every fit's
-    χ² and dof (segmenter tests, eliminate_batch, NormalEquations) is made here."""
+    χ² and dof (segmenter tests, eliminate_batch, NormalEquations, referenced segments) is made here."""
     n2 = 2 * np.rint(np.sum(plot_count, axis=-1)).astype(np.int64)
     return np.maximum(weighted_sq - quadratic, 0.0), n2 - np.minimum(n2, determined)
 
@@ -176,15 +177,19 @@ def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarra
     if model is not None and not model.is_paper:
         active, free = model.active(plot_count, min_plots)
         on[:, MOTION:] &= active
-    s = on / np.sqrt(np.where(on, diag, 1.0))
-    scaled = information * (s[:, :, None] * s[:, None, :])
-    scaled.reshape(k, d * d)[:, ::d + 1] += ~on + RIDGE
-    rhs = vector * s
-    x = np.linalg.solve(scaled, rhs[..., None])[..., 0]
+    if kernels.ENABLED:
+        quadratic = kernels.solve_quadratic(information, vector, on, RIDGE)
+    else:
+        s = on / np.sqrt(np.where(on, diag, 1.0))
+        scaled = information * (s[:, :, None] * s[:, None, :])
+        scaled.reshape(k, d * d)[:, ::d + 1] += ~on + RIDGE
+        rhs = vector * s
+        x = np.linalg.solve(scaled, rhs[..., None])[..., 0]
+        quadratic = (rhs * x).sum(axis=1)
     if model is None or model.is_paper:
         seen = (plot_count > 0.5).sum(axis=1)
         free = np.where(seen >= 2, seen, 0)
-    return fit_residual(weighted_sq, (rhs * x).sum(axis=1), plot_count, MOTION + free)
+    return fit_residual(weighted_sq, quadratic, plot_count, MOTION + free)
 
 
 # --------------------------------------------------------------------------------------------
@@ -240,6 +245,9 @@ def _model(network: Network, model: BiasModel | None) -> BiasModel:
 
 def normal_from_rows(h: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """HᵀH, Hᵀy, yᵀy of whitened rows h (..., R, D), y (..., R): any rows, with or without bias columns."""
+    if kernels.ENABLED and h.ndim >= 3 and h.shape[-2] == 2:  # per plot: its range and azimuth rows
+        info, vec, wsq = kernels.normal_from_rows(h, y)
+        return info, vec, wsq if wsq.ndim else wsq[()]
     ht = np.swapaxes(h, -1, -2)
     return ht @ h, (ht @ y[..., None])[..., 0], np.sum(y * y, axis=-1)
 
@@ -282,7 +290,8 @@ def _bias_rows(model: BiasModel, radar, rng, e1, e2, wr, wa, sf, velocity, track
 
 def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray, range: np.ndarray,
                            azimuth: np.ndarray, t0=0.0, reference_bias=None, model: BiasModel | None = None,
-                           velocity=None, track_range=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                           velocity=None, track_range=None, sums_by=None
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Σ C_iᵀ W_i C_i, Σ C_iᵀ W_i z_i and Σ z_iᵀ W_i z_i (eq. 5) for batches of plot sets.
 
     time [s], radar (int index), range [m], azimuth [rad]: (..., N), one plot set per leading
@@ -291,7 +300,9 @@ def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray
     set (..., M), so the λ unknowns are δλ = λ − λ_ref. model: the bias unknowns θ (None: λ
     only, the paper's); velocity (..., N, 2) [m/s]: v̄ the τ column is linearised about (needed
     when time_bias is estimated); track_range (..., N) [m]: r̄ of the g column (None: the
-    measured range). Returns information (..., 4+P, 4+P), vector (..., 4+P), weighted_sq (...).
+    measured range). Returns information (..., 4+P, 4+P), vector (..., 4+P), weighted_sq (...);
+    with sums_by = (key (L,), count) for L plot sets (...) = (L,), their sums by key instead:
+    (count, 4+P, 4+P), (count, 4+P), (count,) (the per-set matrices are never stored).
     """
     m = len(network)
     model = _model(network, model)
@@ -319,7 +330,18 @@ def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray
     lead = time.shape[:-1]
     h = h.reshape(lead + (-1, MOTION + model.size))
     y = y.reshape(lead + (-1,))
+    if sums_by is not None:
+        return grouped_normal_from_rows(h, y, *sums_by)
     return normal_from_rows(h, y)
+
+
+def grouped_normal_from_rows(h: np.ndarray, y: np.ndarray, key: np.ndarray, count: int
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """normal_from_rows of L plot sets' rows h (L, R, D), y (L, R) summed by key (L,) in [0, count)."""
+    if kernels.ENABLED and h.ndim == 3 and h.shape[-2] == 2:
+        return kernels.grouped_normal_from_rows(h, y, key, count)
+    info, vec, wsq = normal_from_rows(h, y)
+    return group_sums(info, key, count), group_sums(vec, key, count), group_sums(wsq, key, count)
 
 
 def normal_equations(network: Network, plots: PlotBatch, t0: float,
@@ -646,6 +668,8 @@ LOO_MIN_PLOTS = 4  # plots the other radars need for a leave-one-radar-out track
 def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
     """Sums of rows of a (N, ...) by integer key (N,) in [0, count): (count, ...) (sorted
     reduceat: np.add.at is an order of magnitude slower)."""
+    if kernels.ENABLED:
+        return kernels.group_sums(a, key, count)
     out = np.zeros((count,) + a.shape[1:])
     if not len(key):
         return out
@@ -686,17 +710,16 @@ def loo_tracks(network: Network, time: np.ndarray, radar: np.ndarray, t0: np.nda
     vec = np.where(few, vtotal, vtotal - vper)
     sol = fit_solution(info.reshape(-1, d, d), vec.reshape(-1, d)).reshape(seg_count, m, d)[segment, radar]
     v = sol[:, 2:4]
-    x = sol[:, 0:2] + v * (time - t0)[:, None]
-    dx = x - network.sites[radar]
-    return v, np.hypot(dx[:, 0], dx[:, 1])
+    return v, plane_range(network.sites[radar], sol[:, 0:2] + v * (time - t0)[:, None])
 
 
 def linearised_normal_equations(network: Network, model: BiasModel, time, radar, range_, azimuth, t0,
-                                reference_bias, segment: np.ndarray
+                                reference_bias, segment: np.ndarray, summed: int | None = None
                                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-plot normal equations (N, D, D), (N, D), (N,) of plots of several segments (segment
     (N,) index; t0 (N,) [s] and reference_bias (N, M) or (M,) [rad] per plot), with the g and τ
-    columns taken about leave-one-radar-out tracks (loo_tracks)."""
+    columns taken about leave-one-radar-out tracks (loo_tracks); summed = S: per segment instead,
+    (S, D, D), (S, D), (S,)."""
     time, range_, azimuth, t0 = (np.asarray(a, dtype=float) for a in (time, range_, azimuth, t0))
     radar = np.asarray(radar, dtype=np.int64)
     ref = None if reference_bias is None else np.asarray(reference_bias, dtype=float)
@@ -707,7 +730,8 @@ def linearised_normal_equations(network: Network, model: BiasModel, time, radar,
         velocity, track = loo_tracks(network, time, radar, t0, segment, info[:, :MOTION, :MOTION], vec[:, :MOTION])
         velocity, track = velocity[:, None, :], track[:, None]
     return normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None], azimuth[:, None],
-                                  t0[:, None], ref, model, velocity, track)
+                                  t0[:, None], ref, model, velocity, track,
+                                  None if summed is None else (segment, summed))
 
 
 def segment_information(network: Network, plots: PlotBatch, reference_bias=None,

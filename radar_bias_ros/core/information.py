@@ -24,8 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .gls import SegmentInformation, estimable_solve
-from .model import DEFAULT_TIME_BIAS_PRIOR, PAPER, BiasModel
+from .model import DEFAULT_TIME_BIAS_PRIOR, KINDS, PAPER, BiasModel
 
 STATE_FORMAT = "radar_bias_ros.InformationWindow"
 STATE_VERSION = 1
@@ -112,6 +113,28 @@ class BiasSolution(BeyondPaperFields):
         rel[ok] = c @ tau[ok]
         sd[ok] = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", c, cov, c), 0.0))
         return rel, sd
+
+    def observability(self, time_bias_prior: float = DEFAULT_TIME_BIAS_PRIOR) -> dict[str, str]:
+        """What the data determine, per estimated kind (for /diagnostics): `<kind>` = the radars
+        whose parameter is estimable, comma-separated, or "none"; with time_bias also
+        `time_bias.mean`: "prior" when the radars' mean τ is held by the prior of σ =
+        time_bias_prior (radars alone observe only τ_k − τ_l), "observed" when data (an unbiased
+        reference) pin it to under half that σ."""
+        index = {p: i for i, p in enumerate(self.parameters)}
+        diag = np.diag(np.asarray(self.full_covariance, float))
+        out = {}
+        for kind in KINDS:
+            names = [(rid, f"{rid}/{kind}") for rid in self.radar_ids]
+            if not any(n in index for _, n in names):
+                continue
+            ok = [rid for rid, n in names if n in index and np.isfinite(diag[index[n]])]
+            out[kind] = ",".join(ok) or "none"
+        if "time_bias" in out and out["time_bias"] != "none":
+            idx = [index[f"{rid}/time_bias"] for rid in out["time_bias"].split(",")]
+            cov = np.asarray(self.full_covariance, float)[np.ix_(idx, idx)]
+            sd_mean = math.sqrt(max(float(cov.mean()), 0.0))  # σ of the mean τ̂ over those radars
+            out["time_bias.mean"] = "observed" if sd_mean < 0.5 * time_bias_prior else "prior"
+        return out
 
     def to_json_dict(self) -> dict:
         """The `estimate --json` object of interfaces.md, null where not observable."""
@@ -211,6 +234,7 @@ class InformationWindow:
         self.length = self._checked_length(length)
         self.resum_every = int(resum_every)
         self._segments: list[SegmentInformation] = []
+        self._ends: list[float] = []  # t_end of each held segment (expire() scans these at C speed)
         self._oldest_end = math.inf  # min t_end of the held segments: expire() has nothing to do before it
         self._reset_totals()
 
@@ -255,6 +279,7 @@ class InformationWindow:
         """Add one segment's information (ValueError if its radar count differs or it holds NaN)."""
         self._check(segment)
         self._segments.append(segment)
+        self._ends.append(float(segment.t_end))
         self._oldest_end = min(self._oldest_end, segment.t_end)
         self._accumulate(segment, 1.0)
 
@@ -266,6 +291,8 @@ class InformationWindow:
                 self._accumulate(old, -1.0)
                 self._accumulate(new, 1.0)
                 self._segments[i] = new
+                self._ends[i] = float(new.t_end)
+                self._oldest_end = min(self._ends)
                 return
         raise ValueError("replace: the segment is not in the window")
 
@@ -274,9 +301,17 @@ class InformationWindow:
         cutoff = float(now) - self.length
         if not self._oldest_end < cutoff:
             return 0
-        old = [s for s in self._segments if s.t_end < cutoff]
-        self._segments = [s for s in self._segments if s.t_end >= cutoff]
-        self._oldest_end = min((s.t_end for s in self._segments), default=math.inf)
+        ends = np.array(self._ends)
+        gone = ends < cutoff
+        drop = np.flatnonzero(gone).tolist()
+        old = [self._segments[i] for i in drop]
+        if drop and drop[-1] == len(drop) - 1:  # the usual case: the oldest segments, at the front
+            self._segments = self._segments[len(drop):]
+        else:
+            self._segments = [s for s, g in zip(self._segments, gone.tolist()) if not g]
+        ends = ends[~gone]
+        self._ends = ends.tolist()
+        self._oldest_end = float(ends.min()) if ends.size else math.inf
         had = self._informative > 0
         for s in old:
             self._accumulate(s, -1.0)
@@ -298,8 +333,11 @@ class InformationWindow:
         infos = np.stack([s.information for s in segs]).reshape(len(segs), -1)
         vecs = np.stack([s.vector for s in segs])
         p = self.model.size
-        self._info[...] = np.array([math.fsum(c) for c in infos.T]).reshape(p, p)
-        self._vec[...] = np.array([math.fsum(c) for c in vecs.T])
+        if kernels.ENABLED:  # the same correctly rounded sums, compiled
+            self._info[...], self._vec[...] = kernels.column_fsums(infos).reshape(p, p), kernels.column_fsums(vecs)
+        else:
+            self._info[...] = np.array([math.fsum(c) for c in infos.T]).reshape(p, p)
+            self._vec[...] = np.array([math.fsum(c) for c in vecs.T])
         self._plots[...] = np.sum([s.plot_count for s in segs], axis=0)
         self._informative[...] = np.sum([self._informs(s) for s in segs], axis=0)
 
