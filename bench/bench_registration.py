@@ -45,14 +45,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from radar_bias_ros.core.estimator import EstimatorSettings, OnlineEstimator  # noqa: E402
-from radar_bias_ros.core.geometry import plane_to_polar  # noqa: E402
-from radar_bias_ros.core.gls import (eliminate_batch, linearised_normal_equations,  # noqa: E402
-                                     normal_equations_batch, segment_information)
+from radar_bias_ros.core.gls import segment_information  # noqa: E402
 from radar_bias_ros.core.information import solve_information, time_prior  # noqa: E402
 from radar_bias_ros.core.model import KINDS, BiasModel  # noqa: E402
 from radar_bias_ros.core.plots import PlotBatch  # noqa: E402
-from radar_bias_ros.core.simulator import (STRAIGHT, Scenario, reference_information,  # noqa: E402
-                                           scan_batches, simulate)
+from radar_bias_ros.core.simulator import Scenario, reference_information, scan_batches, simulate  # noqa: E402
+from radar_bias_ros.core.true_legs import redrawn_information, true_legs  # noqa: E402
 from radar_bias_ros.io.config import load_config  # noqa: E402
 
 NET = load_config(ROOT / "config" / "novosibirsk.yaml").network
@@ -204,15 +202,7 @@ def part2(runs: int, targets: int, duration: float, workers: int, save: str | No
 
 def straight_legs(plots: PlotBatch, truth) -> list[tuple[np.ndarray, np.ndarray]]:
     """(plot indices, true velocity (2,) [m/s]) of every true straight leg seen by two radars or more."""
-    sel = np.flatnonzero((truth.kind == STRAIGHT) & ~truth.gross)
-    key = np.char.add(np.char.add(plots.target[sel].astype(str), ":"), truth.leg[sel].astype(str))
-    legs = []
-    for k in np.unique(key):
-        one = sel[key == k]
-        if len(np.unique(plots.radar[one])) >= 2:
-            t = plots.time[one] - TAU[plots.radar[one]]  # measurement instants
-            legs.append((one, np.polyfit(t - t.mean(), truth.position[one], 1)[0]))
-    return legs
+    return true_legs(plots, truth, TAU)
 
 
 def true_leg_mc(plots: PlotBatch, truth, runs: int, loo: bool, seed: int = 7, chunk: int = 250
@@ -232,25 +222,7 @@ def true_leg_mc(plots: PlotBatch, truth, runs: int, loo: bool, seed: int = 7, ch
     errors, covs = [], []
     for start in range(0, runs, chunk):
         r_ = min(chunk, runs - start)
-        info_sum, vec_sum = np.zeros((r_, model.size, model.size)), np.zeros((r_, model.size))
-        for one, v in legs:
-            k, n = plots.radar[one], len(one)
-            r, a = plane_to_polar(NET.sites[k], truth.position[one])
-            w = g.standard_normal((r_, n, 2))
-            rng = (1.0 + G[k]) * r + B[k] + NET.sigma_range[k] * w[..., 0]
-            az = np.mod(a + LAM[k] + NET.sigma_azimuth[k] * w[..., 1], 2 * np.pi)
-            t, kk, t0 = np.broadcast_to(plots.time[one], (r_, n)), np.broadcast_to(k, (r_, n)), plots.time[one].mean()
-            if loo:
-                info, vec, wsq = linearised_normal_equations(NET, model, t.ravel(), kk.ravel(), rng.ravel(), az.ravel(),
-                                                             np.full(r_ * n, t0), LAM, np.repeat(np.arange(r_), n))
-                info, vec, wsq = (x.reshape((r_, n) + x.shape[1:]).sum(axis=1) for x in (info, vec, wsq))
-            else:
-                info, vec, wsq = normal_equations_batch(NET, t, kk, rng, az, t0, LAM, model,
-                                                        np.broadcast_to(v, (r_, n, 2)), np.broadcast_to(r, (r_, n)))
-            segs = eliminate_batch(info, vec, wsq, np.broadcast_to(np.bincount(k, minlength=m), (r_, m)),
-                                   np.full(r_, t.min()), np.full(r_, t.max()), np.broadcast_to(LAM, (r_, m)), model)
-            info_sum += np.stack([s.information for s in segs])
-            vec_sum += np.stack([s.vector for s in segs])
+        info_sum, vec_sum = redrawn_information(NET, model, plots, truth, legs, LAM, B, G, r_, g, loo)
         p = np.linalg.inv(info_sum + time_prior(info_sum[0], model, 1.0))
         errors.append(((p @ vec_sum[..., None])[..., 0]) @ tr.T - TRUE_E)
         covs.append(tr @ p @ tr.T)

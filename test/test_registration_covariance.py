@@ -15,12 +15,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from radar_bias_ros.core.geometry import plane_to_polar
-from radar_bias_ros.core.gls import eliminate_batch, linearised_normal_equations, normal_equations_batch
 from radar_bias_ros.core.information import time_prior
 from radar_bias_ros.core.model import KINDS, BiasModel
 from radar_bias_ros.core.network import Network, Radar
-from radar_bias_ros.core.simulator import STRAIGHT, Scenario, simulate
+from radar_bias_ros.core.simulator import Scenario, simulate
+from radar_bias_ros.core.true_legs import redrawn_information, true_legs
 
 SITES_KM = [(0.0, 0.0, 5.0), (1.0, -2.0, 5.0), (225.0, 33.0, 10.0), (25.0, 380.0, 10.0)]
 LAM = np.radians([0.3, -0.2, 0.25, -0.35])
@@ -47,33 +46,8 @@ def _estimable() -> np.ndarray:
 
 def _monte_carlo(net, plots, truth, runs: int, loo: bool, seed: int):
     """Errors (runs, 15) and reported covariances (runs, 15, 15) of θ_e over the true legs."""
-    g = np.random.default_rng(seed)
-    sel = np.flatnonzero((truth.kind == STRAIGHT) & ~truth.gross)
-    key = np.char.add(np.char.add(plots.target[sel].astype(str), ":"), truth.leg[sel].astype(str))
-    info_sum, vec_sum = np.zeros((runs, MODEL.size, MODEL.size)), np.zeros((runs, MODEL.size))
-    for leg in np.unique(key):
-        one = sel[key == leg]
-        k, n = plots.radar[one], len(one)
-        if len(np.unique(k)) < 2:
-            continue
-        measured_at = plots.time[one] - TAU[k]
-        v = np.polyfit(measured_at - measured_at.mean(), truth.position[one], 1)[0]
-        r, a = plane_to_polar(net.sites[k], truth.position[one])
-        w = g.standard_normal((runs, n, 2))
-        rng = (1.0 + G[k]) * r + B[k] + net.sigma_range[k] * w[..., 0]
-        az = np.mod(a + LAM[k] + net.sigma_azimuth[k] * w[..., 1], 2 * np.pi)
-        t, kk, t0 = np.broadcast_to(plots.time[one], (runs, n)), np.broadcast_to(k, (runs, n)), plots.time[one].mean()
-        if loo:  # the g, τ columns about each run's leave-one-radar-out tracks, as the estimator takes them
-            info, vec, wsq = linearised_normal_equations(net, MODEL, t.ravel(), kk.ravel(), rng.ravel(), az.ravel(),
-                                                         np.full(runs * n, t0), LAM, np.repeat(np.arange(runs), n))
-            info, vec, wsq = (x.reshape((runs, n) + x.shape[1:]).sum(axis=1) for x in (info, vec, wsq))
-        else:  # about the true track
-            info, vec, wsq = normal_equations_batch(net, t, kk, rng, az, t0, LAM, MODEL,
-                                                    np.broadcast_to(v, (runs, n, 2)), np.broadcast_to(r, (runs, n)))
-        segs = eliminate_batch(info, vec, wsq, np.broadcast_to(np.bincount(k, minlength=M), (runs, M)),
-                               np.full(runs, t.min()), np.full(runs, t.max()), np.broadcast_to(LAM, (runs, M)), MODEL)
-        info_sum += np.stack([s.information for s in segs])
-        vec_sum += np.stack([s.vector for s in segs])
+    info_sum, vec_sum = redrawn_information(net, MODEL, plots, truth, true_legs(plots, truth, TAU), LAM, B, G, runs,
+                                            np.random.default_rng(seed), loo)
     p = np.linalg.inv(info_sum + time_prior(info_sum[0], MODEL, 1.0))
     tr = _estimable()
     theta = (p @ vec_sum[..., None])[..., 0]
