@@ -253,3 +253,51 @@ def test_a_resent_plot_is_a_duplicate_before_and_after_its_release_and_a_stale_o
     # all at once (a loaded node: no release between them) or the late ones in one vectorised pass
     assert run([held[:1], held[1:] + after[:2]])[1] == rejected - Counter(late=3)
     assert run([[m] for m in held] + [after])[1] == rejected
+
+
+def test_messages_in_groups_equal_one_by_one(messages):
+    """`radar-bias estimate`'s path (add_many_columns per group of messages) against add_columns per
+    message, on a stream with late, re-sent, empty and malformed messages: the same segments
+    closed after each message, the same estimate, counters, frontier and held plots."""
+    from radar_bias_ros.io import cdr
+
+    rng = np.random.default_rng(11)
+    msgs = []
+    for i, m in enumerate(messages):
+        c, u = m.plots, rng.random()
+        if u < 0.05:  # out of order: some of these come after their cell was released
+            c = cdr.PlotColumns(c.stamp_ns - int(rng.uniform(1, 8) * 1e9), *(getattr(c, f) for f in c.FIELDS[1:]),
+                                header_stamp_ns=c.header_stamp_ns)
+        elif u < 0.07:  # an empty message: its header stamp is watermark evidence
+            c = cdr.PlotColumns.empty()
+            c.header_stamp_ns = m.plots.header_stamp_ns
+        elif u < 0.075 and i > 600:  # a NaN range: that group goes one by one
+            c = cdr.PlotColumns(*(getattr(c, f).copy() for f in c.FIELDS), header_stamp_ns=c.header_stamp_ns)
+            c.range[0] = np.nan
+        msgs.append(type(m)(m.topic, m.log_time_ns, c))
+        if u > 0.97:  # re-sent
+            msgs.append(type(m)(m.topic, m.log_time_ns + 1, c))
+    arrival = [m.log_time_ns * 1e-9 for m in msgs]
+    one = _run(msgs, arrival)
+    cfg = load_config(CONFIG, node_name="bias_estimator")
+    grouped = MergedEstimator(cfg.network, estimator_settings(cfg.parameters))
+    ref = MergedEstimator(cfg.network, estimator_settings(cfg.parameters))
+    sizes = rng.integers(1, 200, len(msgs))
+    i = 0
+    while i < len(msgs):
+        group = msgs[i:i + int(sizes[i])]
+        closed = grouped.add_many_columns(cdr.PlotColumns.concatenate([m.plots for m in group]),
+                                          [len(m.plots) for m in group], arrival[i:i + len(group)],
+                                          [m.topic for m in group], [m.plots.header_stamp_ns * 1e-9 for m in group])
+        for m, t, got in zip(group, arrival[i:], closed):
+            c = m.plots
+            want = ref.add_columns(c.time, c.radar_id, c.target_id, c.range, c.azimuth, arrival=t, source=m.topic,
+                                   stamp=c.header_stamp_ns * 1e-9)
+            assert [(s.target_id, s.reason) for s in got] == [(s.target_id, s.reason) for s in want]
+        i += len(group)
+    rejected = one.core.statistics()["rejected"]
+    assert rejected["late"] > 0 and rejected["duplicate"] > 0 and rejected["non_finite"] > 0
+    _same(grouped, one)
+    assert grouped.merge.frontier == one.merge.frontier and grouped.merge.held == one.merge.held
+    grouped.flush(), one.flush()
+    _same(grouped, one)
