@@ -7,8 +7,8 @@ event-time merge of the radars' streams in front of core.estimator.OnlineEstimat
 from the config's `bias_estimator` section): one message at a time (validated in groups of
 GROUP), in log order, the log time standing for the node's wall clock of arrival, then flush()
 at the end of the log (--no-flush keeps the held and open plots as a node still running, idle
-after the log, has them). So the
-result equals the live node's for the same plots, whatever order the node received topics in.
+after the log, has them). So the result equals the live node's for the same plots, whatever
+order the node received topics in.
 
 --out writes the sequence of estimates into a bag: a BiasEstimate on /bias_estimate after
 every message that closed segments (and after the final flush), stamped and logged at the
