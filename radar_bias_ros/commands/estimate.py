@@ -132,17 +132,6 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
             result.estimates_written += 1
             loop.seconds += time.perf_counter() - t0
 
-    def add(m) -> list:
-        unknown_before = core.rejected["unknown_radar"]
-        closed = feed.add_columns(m.plots.time, m.plots.radar_id, m.plots.target_id, m.plots.range,
-                                  m.plots.azimuth, arrival=m.log_time_ns * 1e-9, source=m.topic,
-                                  stamp=m.plots.header_stamp_ns * 1e-9)
-        if core.rejected["unknown_radar"] != unknown_before:
-            _unknown_ids(network, m.plots.radar_id, result.unknown_radars)
-        result.messages += 1
-        result.plots += len(m.plots)
-        return closed
-
     def add_many(group: list) -> list:
         unknown_before = core.rejected["unknown_radar"]
         cols = cdr.PlotColumns.concatenate([m.plots for m in group])
@@ -154,18 +143,15 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
         result.plots += len(cols)
         return [c for per_message in closed for c in per_message]
 
-    # without --out (an estimate after each message that closed segments) the messages go in groups
-    loop = OfflineLoop(add if writer is not None else add_many, feed.flush if flush else feed.idle)
+    loop = OfflineLoop(add_many, feed.flush if flush else feed.idle)
     done = False
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", BagWarning)  # reported once each, as one line, below
             messages = reader.plot_messages(progress=progress)
             refs = reader.reference_messages() if reference_ids else None
-            if writer is not None:
-                messages = _with_references(refs, core, messages, emit) if refs is not None else messages
-            else:
-                messages = _groups(refs, core, messages, emit)
+            # --out writes an estimate after each message that closed segments: groups of one
+            messages = _groups(refs, core, messages, emit, GROUP if writer is None else 1)
             for _ in loop.run(messages):
                 emit()
         result.estimate_s = loop.seconds
@@ -209,21 +195,13 @@ def _feed_references(refs, pending, until: float, core, emit):
     return pending
 
 
-def _with_references(refs, core, messages, emit):
-    """The plot messages, feeding the reference messages `refs` to `core` in log order among them."""
-    pending = next(refs, None)
-    for m in messages:
-        pending = _feed_references(refs, pending, m.log_time_ns, core, emit)
-        yield m
-    _feed_references(refs, pending, math.inf, core, emit)
-
-
 GROUP = 512  # plot messages per MergedEstimator.add_many_columns call
 
 
 def _groups(refs, core, messages, emit, size: int = GROUP):
-    """The plot messages in lists of up to `size`, the references fed as _with_references does
-    (refs None: none): a group ends before a message that a reference report precedes."""
+    """The plot messages in lists of up to `size`, feeding the reference messages `refs` (None:
+    none) to `core` in log order among them: a group ends before a message that a reference
+    report precedes."""
     pending = next(refs, None) if refs is not None else None
     group: list = []
     for m in messages:
