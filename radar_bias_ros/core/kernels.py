@@ -309,7 +309,153 @@ def warm_up() -> float:
         _prefix_sums(np.ones((4, 3)), z, z + 1, z + 2, z)
         _run_cumsums(np.ones((4, 3)), np.array([0, 1, 4], np.int64))
         _column_fsums(np.ones((3, 2)))
+        _warm_up_merge()
     return time.perf_counter() - t0
+
+
+@_jit
+def _merge_messages(time, radar, bounds, arrival, stamp, source, known, m0, clock, watermark, last_arrival,
+                    newest, ref, n_ref, settings, keep, check, event_msg, event_bound, event_newest, decided, out):
+    max_lateness, slack, step, max_jump, horizon, quantum = settings[0], settings[1], settings[2], \
+        settings[3], settings[4], settings[5]
+    radars = len(watermark)
+    latest, first, frontier = clock[0], clock[1], clock[2]
+    n = n_ref[0]
+    events = late = reset = keyed = 0
+    fresh = np.empty(radars)
+    w = np.empty(radars)
+    waited = np.empty(radars, np.bool_)
+    stop = len(arrival)
+    for m in range(m0, len(arrival)):
+        # push(): the checks first, so a message the fast path cannot take leaves no trace
+        a = max(arrival[m], latest)
+        if not np.isfinite(a):
+            stop = m
+            break
+        lead = -np.inf
+        for k in range(radars):
+            lead = max(lead, watermark[k])
+        s, e = bounds[m], bounds[m + 1]
+        for k in range(radars):
+            fresh[k] = newest[k]
+        ok = True
+        for i in range(s, e):
+            if lead > -np.inf and time[i] > lead + max_jump:  # a time jump: TimeJumpGuard decides
+                ok = False
+            if time[i] > fresh[radar[i]]:
+                fresh[radar[i]] = time[i]
+        for i in range(s, e):  # stale, not below: may re-send a held plot
+            if time[i] < fresh[radar[i]] - horizon and not time[i] < frontier:
+                ok = False
+        if not ok:
+            stop = m
+            break
+        first = min(first, a)
+        if e > s:
+            keyed = 1
+            if lead > -np.inf:
+                reset = 1
+        for k in range(radars):
+            newest[k] = fresh[k]
+        kept = 0
+        src = source[m]
+        for i in range(s, e):
+            r = radar[i]
+            if time[i] < frontier:  # below: late when stale, else the caller looks for a released original
+                keep[i] = False
+                if time[i] < fresh[r] - horizon:
+                    late += 1
+                else:
+                    check[i] = True
+                continue
+            keep[i] = True
+            kept += 1
+            if time[i] > watermark[r]:
+                watermark[r] = time[i]
+            known[src, r] = True
+            last_arrival[r] = a
+        if kept == 0 and np.isfinite(stamp[m]) and lead > -np.inf and stamp[m] <= lead + max_jump:
+            for k in range(radars):  # an empty message: its header stamp is evidence
+                if known[src, k]:
+                    watermark[k] = max(watermark[k], stamp[m])
+                    last_arrival[k] = a
+        latest = a
+        c = 0  # _note_reference: the upper median of the finite watermarks
+        for k in range(radars):
+            if np.isfinite(watermark[k]):
+                w[c] = watermark[k]
+                c += 1
+        if c > 0:
+            median = np.sort(w[:c])[c // 2]
+            if not (n > 0 and median <= ref[n - 1, 1]):
+                if n > 0 and a - ref[n - 1, 0] < quantum:
+                    ref[n - 1, 1] = median
+                else:
+                    ref[n, 0] = a
+                    ref[n, 1] = median
+                    n += 1
+        # release(): waited(), _prune(), the new frontier
+        for k in range(radars):
+            silent = latest - max(last_arrival[k], first)
+            idx = np.searchsorted(ref[:n, 1], watermark[k], side="right")
+            behind = latest - ref[min(idx, max(n - 1, 0)), 0] if idx < n else 0.0
+            lag = max(ref[n - 1, 1] - watermark[k], 0.0) if n > 0 else 0.0
+            waited[k] = not (max(silent, behind) > max_lateness and lag > max_lateness)
+        if n >= 256:
+            reporting = False
+            low = np.inf
+            for k in range(radars):
+                if latest - max(last_arrival[k], first) <= max_lateness:
+                    reporting = True
+                    low = min(low, watermark[k])
+            if reporting:
+                cut = np.searchsorted(ref[:n, 1], low, side="right")
+                if cut > n // 2:
+                    ref[:n - cut] = ref[cut:n].copy()
+                    n -= cut
+        lowest = np.inf
+        for k in range(radars):
+            decided[k] = waited[k]
+            if waited[k]:
+                lowest = min(lowest, watermark[k])
+        if lowest != np.inf and lowest != -np.inf:
+            bound = np.floor((lowest - slack) / step) * step
+            if bound > frontier:
+                frontier = bound
+                event_msg[events] = m
+                event_bound[events] = bound
+                event_newest[events, :] = newest
+                events += 1
+    clock[0], clock[1], clock[2] = latest, first, frontier
+    n_ref[0] = n
+    out[0], out[1], out[2], out[3], out[4] = stop, events, late, reset, keyed
+
+
+def merge_messages(time, radar, bounds, arrival, stamp, source, known, m0, clock, watermark, last_arrival,
+                   newest, ref, n_ref, settings, keep, check, event_msg, event_bound, event_newest, decided,
+                   out) -> None:
+    """merge.EventTimeMerge.push() then release() for messages m0, m0+1, .. (plots time/radar,
+    bounds (K+1,) their offsets, arrival/stamp/source per message; known (sources, M) the radars
+    seen on each source) up to the first one it cannot decide alone (stop, out[0]): a time jump,
+    a stale plot that may re-send a held one, a non-finite arrival. Updates the state arrays
+    (clock: latest, first arrival, frontier; watermark, last_arrival, newest, ref, n_ref) in
+    place; keep: the plots taken; check: those below the frontier, not stale (duplicate if they
+    re-send a released plot, else late); the releases (out[1] of them): message, bound, newest
+    then; out[2] plots counted late, out[3] a time-jump check passed, out[4] a message with plots."""
+    _merge_messages(time, radar, bounds, arrival, stamp, source, known, np.int64(m0), clock, watermark,
+                    last_arrival, newest, ref, n_ref, settings, keep, check, event_msg, event_bound,
+                    event_newest, decided, out)
+
+
+def _warm_up_merge() -> None:
+    one, two = np.ones(1), np.ones(2)
+    out = np.zeros(5, np.int64)
+    merge_messages(one, np.zeros(1, np.int64), np.array([0, 1], np.int64), two[:1], one * np.nan,
+                   np.zeros(1, np.int64), np.zeros((1, 1), np.bool_), 0, np.array([-np.inf, np.inf, -np.inf]),
+                   -np.inf * one, -np.inf * one, -np.inf * one, np.empty((4, 2)), np.zeros(1, np.int64),
+                   np.array([5.0, 2.0, 1.0, np.inf, 30.0, 1e-3]), np.zeros(1, np.bool_), np.zeros(1, np.bool_),
+                   np.zeros(1, np.int64),
+                   np.zeros(1), np.zeros((1, 1)), np.zeros(1, np.bool_), out)
 
 
 if __name__ == "__main__":  # tools/bootstrap.sh: compile once per install

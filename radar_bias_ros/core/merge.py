@@ -197,6 +197,41 @@ class EventTimeMerge:
         self._note_reference(self.latest_arrival)
         return True
 
+    def push_release_many(self, plots: PlotBatch, bounds: np.ndarray, arrival, source: list[str],
+                          stamp) -> list[list[PlotBatch]]:
+        """push() then release() per message, with the same outcome (counts, cells, state): plots
+        of all the messages end to end, bounds (K+1,) their offsets, arrival/source/stamp per
+        message; the cells released after each. Runs of messages go through one compiled pass
+        (kernels.merge_messages) and their releases through one sort; a message that pass cannot
+        decide (a time jump, a plot that may re-send another) goes through push() itself."""
+        from . import kernels
+
+        k_count = len(bounds) - 1
+        cells: list[list[PlotBatch]] = [[] for _ in range(k_count)]
+        if not kernels.ENABLED or not len(self.watermark):
+            for m in range(k_count):
+                self.push(plots[bounds[m]:bounds[m + 1]], arrival[m], source[m], stamp[m])
+                cells[m] = self.release()
+            return cells
+        names: dict[str, int] = {}
+        src = np.array([names.setdefault(s, len(names)) for s in source], np.int64)
+        known = np.zeros((len(names), len(self.watermark)), bool)
+        for name, j in names.items():
+            known[j, list(self._sources.get(name, ()))] = True
+        run = _Run(self, plots, np.asarray(bounds, np.int64), np.asarray(arrival, float),
+                   np.asarray(stamp, float), src, known)
+        m = 0
+        while m < k_count:
+            m = run.step(m, cells)
+            for name in dict.fromkeys(source[run.start:m]):  # in push() order of first sight
+                self._sources.setdefault(name, set()).update(np.flatnonzero(known[names[name]]).tolist())
+            if m < k_count:  # one message the slow way
+                self.push(plots[bounds[m]:bounds[m + 1]], arrival[m], source[m], stamp[m])
+                cells[m] = self.release()
+                known[src[m], list(self._sources[source[m]])] = True
+                m += 1
+        return cells
+
     def _running_newest(self, plots: PlotBatch, message: np.ndarray) -> np.ndarray:
         """(N,) the newest plot time of each plot's radar once its message is in (push() order)."""
         out = np.empty(len(plots))
@@ -235,16 +270,18 @@ class EventTimeMerge:
                 parts.append(c[a:b])
         return PlotBatch.concatenate(parts)
 
-    def _remember(self, out: PlotBatch) -> None:
+    def _remember(self, out: PlotBatch, newest: np.ndarray | None = None) -> None:
         """Keep the keys of released plots within RESEND_HORIZON of their radar's newest plot
-        (pruned when they doubled; the newest RESEND_MEMORY at most)."""
+        (newest: at their release, default now; pruned when they doubled; the newest RESEND_MEMORY
+        at most)."""
         self._released.append(out)
         self._n_released += len(out)
         if self._n_released <= max(2 * self._n_kept, 4096) and self._n_released <= RESEND_MEMORY:
             return
+        newest = self.newest if newest is None else newest
         mem = PlotBatch.concatenate(self._released)
         mem = mem[np.argsort(mem.time, kind="stable")]
-        mem = mem[mem.time >= self.newest[mem.radar] - RESEND_HORIZON][-RESEND_MEMORY:]
+        mem = mem[mem.time >= newest[mem.radar] - RESEND_HORIZON][-RESEND_MEMORY:]
         self._released = [mem]
         self._n_released = self._n_kept = len(mem)
 
@@ -318,12 +355,9 @@ class EventTimeMerge:
         out = held[now]
         if not len(out):
             return []
-        target = out.target if out.target.dtype.kind == "U" else out.target.astype(str)
-        out = out[np.lexsort((out.azimuth, out.range, target, out.radar, out.time))]
+        out = out[_cell_order(out)]
         self._remember(out)  # time-sorted
-        cell = np.floor(out.time / self.settings.step)
-        cuts = np.flatnonzero(cell[1:] != cell[:-1]) + 1
-        return [out[a:b] for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(out)])]
+        return [out[a:b] for a, b in zip(*_cell_bounds(out, self.settings.step))]
 
     def _prune(self) -> None:
         """Forget the reference history below every reporting radar's watermark (a radar silent
@@ -342,6 +376,116 @@ class EventTimeMerge:
     def held(self) -> int:
         """Plots waiting for the frontier."""
         return self._held
+
+
+class _Run:
+    """EventTimeMerge.push_release_many's compiled runs: the arrays of one group of messages."""
+
+    def __init__(self, merge: EventTimeMerge, plots: PlotBatch, bounds: np.ndarray, arrival: np.ndarray,
+                 stamp: np.ndarray, source: np.ndarray, known: np.ndarray) -> None:
+        self.merge, self.plots, self.bounds = merge, plots, bounds
+        self.arrival, self.stamp, self.source, self.known = arrival, stamp, source, known
+        self.time = np.ascontiguousarray(plots.time, float)
+        self.radar = np.ascontiguousarray(plots.radar, np.int64)
+        s = merge.settings
+        self.settings = np.array([s.max_lateness, s.slack, s.step, merge.max_time_jump, RESEND_HORIZON,
+                                  REF_QUANTUM])
+        self.keep, self.check = np.zeros(len(plots), bool), np.zeros(len(plots), bool)
+        self.start = 0
+
+    def step(self, m0: int, cells: list[list[PlotBatch]]) -> int:
+        """Messages m0.. through the compiled pass, up to the first it cannot decide (returned)."""
+        from .kernels import merge_messages
+
+        g, k_count, radars = self.merge, len(self.arrival), len(self.merge.watermark)
+        self.start = m0
+        need = g._n_ref + k_count - m0 + 1
+        while len(g._ref) < need:
+            g._ref = np.concatenate([g._ref, np.empty_like(g._ref)])
+        clock = np.array([g.latest_arrival, g.first_arrival, g.frontier])
+        n_ref = np.array([g._n_ref], np.int64)
+        event_msg, event_bound = np.empty(k_count - m0, np.int64), np.empty(k_count - m0)
+        event_newest, decided = np.empty((k_count - m0, radars)), np.empty(radars, bool)
+        out = np.zeros(5, np.int64)
+        merge_messages(self.time, self.radar, self.bounds, self.arrival, self.stamp, self.source, self.known, m0,
+                       clock, g.watermark, g.last_arrival, g.newest, g._ref, n_ref, self.settings, self.keep,
+                       self.check, event_msg, event_bound, event_newest, decided, out)
+        stop, events, late, reset, keyed = out.tolist()
+        if stop == m0:
+            return stop
+        g.latest_arrival, g.first_arrival, g.frontier = clock.tolist()
+        g._n_ref = int(n_ref[0])
+        g.decided = decided
+        if reset:
+            g._jump_guard.run = 0
+        if keyed:  # as _old_mask counts
+            g.rejected["duplicate"] += 0
+            g.rejected["late"] += late
+        a, b = int(self.bounds[m0]), int(self.bounds[stop])
+        taken = self.plots[a:b][self.keep[a:b]] if not self.keep[a:b].all() else self.plots[a:b]
+        if len(taken):
+            g._pending.append(taken)
+            g._held += len(taken)
+        checks = np.flatnonzero(self.check[a:b]) + a
+        self._release(event_msg[:events], event_bound[:events], event_newest[:events], checks, cells)
+        return stop
+
+    def _release(self, event_msg: np.ndarray, event_bound: np.ndarray, event_newest: np.ndarray,
+                 checks: np.ndarray, cells: list[list[PlotBatch]]) -> None:
+        """The held plots below each release's bound, as EventTimeMerge._take gives them; the
+        plots `checks` (below the frontier, not stale) counted against the released plots each
+        saw at its push (those of the releases after earlier messages)."""
+        g, done = self.merge, 0
+        seen = np.searchsorted(event_msg, np.searchsorted(self.bounds, checks, side="right") - 1, side="left")
+        if not len(event_msg) or not g._pending:
+            self._classify(checks)
+            return
+        held = PlotBatch.concatenate(g._pending) if len(g._pending) > 1 else g._pending[0]
+        event = np.searchsorted(event_bound, held.time, side="right")  # the first bound above
+        now = event < len(event_bound)
+        rest = held[~now]
+        g._pending = [rest] if len(rest) else []
+        g._held = len(rest)
+        out, event = held[now], event[now]
+        order = _cell_order(out, event)
+        out, event = out[order], event[order]
+        ends = np.searchsorted(event, np.arange(len(event_bound) + 1), side="left").tolist()
+        for e in np.unique(event).tolist():
+            upto = int(np.searchsorted(seen, e, side="right"))  # the checks pushed before release e
+            self._classify(checks[done:upto])
+            done = upto
+            g._remember(out[ends[e]:ends[e + 1]], event_newest[e])
+        self._classify(checks[done:])
+        if len(out):
+            starts, stops = _cell_bounds(out, g.settings.step, event)
+            for a, b, m in zip(starts.tolist(), stops.tolist(), event_msg[event[starts]].tolist()):
+                cells[m].append(out[a:b])
+
+    def _classify(self, checks: np.ndarray) -> None:
+        """Count plots below the frontier, not stale: `duplicate` if they re-send a remembered
+        released plot, else `late` (as EventTimeMerge._old_mask)."""
+        if not len(checks):
+            return
+        p = self.plots[checks]
+        dup = int(_member(p, self.merge._released_near(p.time)).sum())
+        self.merge.rejected["duplicate"] += dup
+        self.merge.rejected["late"] += len(p) - dup
+
+
+def _cell_order(p: PlotBatch, *first: np.ndarray) -> np.ndarray:
+    """The order (first keys.., time, radar, target, range, azimuth) of p's plots (stable)."""
+    target = p.target if p.target.dtype.kind == "U" else p.target.astype(str)
+    return np.lexsort((p.azimuth, p.range, target, p.radar, p.time, *first))
+
+
+def _cell_bounds(out: PlotBatch, step: float, cut: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Starts and ends of the cells of `step` [s] of out (time-sorted; cut also where `cut` changes)."""
+    cell = np.floor(out.time / step)
+    change = cell[1:] != cell[:-1]
+    if cut is not None:
+        change |= cut[1:] != cut[:-1]
+    cuts = np.flatnonzero(change) + 1
+    return np.r_[0, cuts], np.r_[cuts, len(out)]
 
 
 def _member(a: PlotBatch, b: PlotBatch) -> np.ndarray:
@@ -435,10 +579,8 @@ class MergedEstimator:
                                      cols.azimuth[a:b], arrival=arrival[m], source=source[m], stamp=stamp[m])
                     for m, (a, b) in enumerate(spans)]
         before = Counter(self.merge.rejected)
-        closed = []
-        for m, (a, b) in enumerate(spans):  # push and release per message: the frontier moves as it would
-            self.merge.push(plots[a:b], arrival[m], source[m], stamp[m])
-            closed.append(self.release())
+        cells = self.merge.push_release_many(plots, bounds, arrival, source, stamp)
+        closed = [[c for cell in per_message for c in self.core.add(cell)] for per_message in cells]
         self.core.rejected.update(self.merge.rejected - before)
         return closed
 
