@@ -114,3 +114,20 @@ def test_batched_merge_equals_push_and_release_per_message(seed, speed):
     assert one._n_kept > 0  # the re-send memory was pruned
     assert 0 < len(slow) < 0.1 * len(stream)  # mostly compiled; re-sends and jumps the slow way
     assert _cells(one.flush()) == _cells(many.flush()) and _state(many) == _state(one)
+
+
+def test_cell_order_sorts_ties_as_the_full_lexsort():
+    """_cell_order sorts by the numeric keys and only the tied plots by the strings: the same
+    order as one lexsort of every key (stable), with many equal times, radars and targets."""
+    from radar_bias_ros.core.merge import _cell_order
+
+    rng = np.random.default_rng(0)
+    for trial in range(200):
+        n = int(rng.integers(0, 60))
+        t = rng.choice(rng.uniform(0, 5, 8), n) if trial % 2 else rng.uniform(0, 5, n)
+        target = np.array([f"T{g}" for g in rng.integers(0, 3, n)], dtype=object if trial % 3 else str)
+        p = PlotBatch(t, rng.integers(0, 3, n), target, rng.choice([1.0, 2.0], n), rng.choice([0.5, 0.7], n))
+        event = rng.integers(0, 3, n)
+        for first in ((), (event,)):
+            want = np.lexsort((p.azimuth, p.range, p.target.astype(str), p.radar, p.time, *first))
+            np.testing.assert_array_equal(_cell_order(p, *first), want)

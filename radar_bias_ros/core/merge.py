@@ -473,9 +473,23 @@ class _Run:
 
 
 def _cell_order(p: PlotBatch, *first: np.ndarray) -> np.ndarray:
-    """The order (first keys.., time, radar, target, range, azimuth) of p's plots (stable)."""
-    target = p.target if p.target.dtype.kind == "U" else p.target.astype(str)
-    return np.lexsort((p.azimuth, p.range, target, p.radar, p.time, *first))
+    """The order (first keys.., time, radar, target, range, azimuth) of p's plots (stable):
+    by the numeric keys (first.., time), then the plots that tie on them by the rest (the
+    string sort only where needed: equal times are few)."""
+    keys = (p.time, *first)
+    order = np.lexsort(keys)
+    same = np.ones(max(len(order) - 1, 0), bool)
+    for k in keys:
+        same &= k[order[1:]] == k[order[:-1]]
+    if not same.any():
+        return order
+    tied = np.r_[same, False] | np.r_[False, same]
+    pos = np.flatnonzero(tied)
+    run = np.r_[0, np.cumsum(~same)][pos]
+    idx = order[pos]
+    target = p.target[idx] if p.target.dtype.kind == "U" else p.target[idx].astype(str)
+    order[pos] = idx[np.lexsort((p.azimuth[idx], p.range[idx], target, p.radar[idx], run))]
+    return order
 
 
 def _cell_bounds(out: PlotBatch, step: float, cut: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -568,7 +582,8 @@ class MergedEstimator:
         """add_columns() per message with the same outcome, the messages validated in one pass:
         cols: their columns end to end (.time [s], .radar_id, .target_id, .range, .azimuth),
         counts: plots per message; arrival, source, stamp: per message. The segments closed
-        after each message. With a rejected plot, each message goes through add_columns()."""
+        after each message. The merge takes the group in compiled runs (push_release_many), then
+        the core its cells in order. With a rejected plot, each message goes through add_columns()."""
         bounds = np.r_[0, np.cumsum(counts, dtype=np.int64)].tolist()
         time = cols.time
         plots, rejected = validate_plots(self.network, time, cols.radar_id, cols.target_id, cols.range,
