@@ -11,8 +11,9 @@ after the log, has them). So the result equals the live node's for the same plot
 order the node received topics in.
 
 --out writes the sequence of estimates into a bag: a BiasEstimate on /bias_estimate after
-every message that closed segments (and after the final flush), stamped and logged at the
-newest plot time. --jobs N partitions the aircraft over N processes (commands/estimate_jobs.py:
+every message that let segments into the window (closed by plots, or reference legs made
+final), and after the final flush if it did, stamped and logged at the newest plot time.
+--jobs N partitions the aircraft over N processes (commands/estimate_jobs.py:
 same result for any N, segments linearised about a fixed λ_ref). A damaged or truncated file gives a one-line warning on stderr; everything
 before the damage is used and the result is still printed.
 """
@@ -186,7 +187,8 @@ def failure(result: OfflineResult, bag: Path, config: Path | None = None) -> str
 
 def _feed_references(refs, pending, until: float, core, emit):
     """Feed `core` the reference messages of `refs` (BagReader.reference_messages; `pending` its
-    next one, None at the end) logged at or before `until` [ns]; returns the next pending one."""
+    next one, None at the end) logged at or before `until` [ns], emit() after each that let
+    referenced segments into the window; returns the next pending one."""
     while pending is not None and pending[1] <= until:
         cols = pending[2]
         if core.add_reference_columns(cols.time, cols.source_id, cols.target_id, cols.x, cols.y, cols.sigma):

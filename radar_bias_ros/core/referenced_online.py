@@ -26,10 +26,16 @@ from .plots import PlotBatch
 from .reference import ReferenceBatch, SourceHealth, validate_references
 from .referenced import LegFinder, ReferenceLegSettings, inconsistent_targets, referenced_segment
 from .estimator import EstimatorSettings, OnlineEstimator, trusted_vector
+from .segmenter_config import ClosedSegment
 
 
 class ReferencedEstimator(OnlineEstimator):
-    """OnlineEstimator that also takes reference reports: add_references(_columns)()."""
+    """OnlineEstimator that also takes reference reports: add_references(_columns)().
+
+    add(), flush() and add_references() return every segment that entered the window in the
+    call, in the order it entered: the plot segmenter's, then the referenced ones (ClosedSegment
+    with reason "referenced"), so a caller publishes or writes an estimate after each call that
+    returned any."""
 
     def __init__(self, network: Network, settings: EstimatorSettings | None = None, reference_ids=("ADSB",),
                  legs: ReferenceLegSettings | None = None, hold: float = 15.0) -> None:
@@ -49,13 +55,13 @@ class ReferencedEstimator(OnlineEstimator):
         self.newest_reference: float | None = None
 
     # -- input ------------------------------------------------------------------------------
-    def add_reference_columns(self, time, source_id, target, x, y, sigma) -> list[SegmentInformation]:
+    def add_reference_columns(self, time, source_id, target, x, y, sigma) -> list[ClosedSegment]:
         """Reports as columns (interfaces.md ReferencePlot fields); bad ones counted by reason."""
         batch, rejected = validate_references(self.reference_ids, time, source_id, target, x, y, sigma)
         self.reference_counts.update(rejected)
         return self.add_references(batch)
 
-    def add_references(self, batch: ReferenceBatch) -> list[SegmentInformation]:
+    def add_references(self, batch: ReferenceBatch) -> list[ClosedSegment]:
         """Validated reports; returns the referenced segments that entered the window."""
         if len(batch):
             self.reference_counts["received"] += len(batch)
@@ -73,8 +79,9 @@ class ReferencedEstimator(OnlineEstimator):
                 self._last_report[tid] = max(self._last_report.get(tid, -np.inf), float(part.time.max()))
         return self._release()
 
-    def add(self, plots: PlotBatch):
-        """Plots: those of aircraft with recent reports are held for their legs, the rest go on."""
+    def add(self, plots: PlotBatch) -> list[ClosedSegment]:
+        """Plots: those of aircraft with recent reports are held for their legs, the rest go on.
+        Returns the segments closed by the plots, then the referenced ones they made final."""
         if len(plots) and self._last_report:
             recent = np.array([tid for tid, t in self._last_report.items()
                                if self.newest_reference is None or t >= self.newest_reference - self.legs.max_gap])
@@ -83,8 +90,7 @@ class ReferencedEstimator(OnlineEstimator):
                 self._hold_plots(plots[mine])
                 plots = plots[~mine]
         closed = super().add(plots)
-        self._release()
-        return closed
+        return closed + self._release()
 
     def _hold_plots(self, plots: PlotBatch) -> None:
         self.accepted += len(plots)
@@ -98,15 +104,15 @@ class ReferencedEstimator(OnlineEstimator):
             held = self._plots.get(tid)
             self._plots[tid] = part if held is None else PlotBatch.concatenate([held, part])
 
-    def flush(self):
-        """End of a log: every leg is final."""
+    def flush(self) -> list[ClosedSegment]:
+        """End of a log: every leg is final. Returns the closed segments, then the referenced ones."""
         closed = super().flush()
-        self._release(final=True)
-        return closed
+        return closed + self._release(final=True)
 
     # -- legs -------------------------------------------------------------------------------
-    def _release(self, final: bool = False) -> list[SegmentInformation]:
-        out: list[SegmentInformation] = []
+    def _release(self, final: bool = False) -> list[ClosedSegment]:
+        """Let the final legs into the window; the segments they gave, in the order they entered."""
+        out: list[ClosedSegment] = []
         plot_time = -np.inf if self.newest_time is None else self.newest_time
         ref_time = -np.inf if self.newest_reference is None else self.newest_reference
         for tid in list(self._refs):
@@ -124,7 +130,7 @@ class ReferencedEstimator(OnlineEstimator):
                     self._consume(tid, refs, finder.leg[0], [], finder.rejected)
                 continue
             for leg in done:
-                out.append(self._segment(tid, leg, refs))
+                out.append(ClosedSegment(tid, self._segment(tid, leg, refs), "referenced"))
             # the next pass starts where the next leg starts, so it finds the same legs again
             if len(done) < len(legs):
                 end = int(legs[len(done)].index[0])
@@ -218,6 +224,7 @@ class ReferencedEstimator(OnlineEstimator):
 
     def statistics(self) -> dict:
         stats = super().statistics()
+        stats["segments"]["referenced"] = self.closed["referenced"]  # led by reference reports
         counts = Counter(self.reference_counts)
         if self.set_aside:
             counts["reference_inconsistent"] = sum(1 for _ in self.set_aside)

@@ -6,8 +6,8 @@ The callback only queues the raw CDR with its wall time of arrival; every `batch
 at once when `batch_messages` are queued, the queue is decoded and fed to core.merge's
 MergedEstimator (event-time merge of the radars' streams -> OnlineEstimator: straight segments
 -> GLS information -> sliding window), the same path `radar-bias estimate` runs with log time
-as the arrival clock. Publishes `bias_estimate` (latched) on a period and as soon as a segment
-closes. Health on /diagnostics.
+as the arrival clock. Publishes `bias_estimate` (latched) on a period and as soon as segments
+enter the window (closed, or referenced legs made final). Health on /diagnostics.
 With `reference_ids` set, it also subscribes ReferencePlotArray on each of `reference_topics`
 (ADS-B) and runs core.referenced_online.ReferencedEstimator behind the merge: aircraft with
 reference reports get segments led by them (a lone radar's biases become observable).
