@@ -241,8 +241,7 @@ class OnlineEstimator:
         15 parameters without this, 14.5 with the truth as reference from the start. A segment's
         plots are kept until every bias has a trusted estimate and its reference is within the
         tolerance (at most MAX_STALE segments, the newest)."""
-        held = {id(s) for s in self.window.segments}
-        self._stale = [c for c in self._stale if id(c.information) in held][-MAX_STALE:]
+        self._stale = [c for c in self._stale if self.window.holds(c.information)][-MAX_STALE:]
         for _ in range(RELINEARISE_ROUNDS):
             far = [displacement(self.reference - c.reference, self.model) > RELINEARISE_TOLERANCE for c in self._stale]
             if not any(far):

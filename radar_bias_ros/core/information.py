@@ -27,6 +27,7 @@ import numpy as np
 from . import kernels
 from .gls import SegmentInformation, estimable_solve
 from .model import DEFAULT_TIME_BIAS_PRIOR, KINDS, PAPER, BiasModel
+from .segment_store import SegmentStore
 
 STATE_FORMAT = "radar_bias_ros.InformationWindow"
 STATE_VERSION = 1
@@ -233,8 +234,7 @@ class InformationWindow:
         self.time_bias_prior = float(time_bias_prior)
         self.length = self._checked_length(length)
         self.resum_every = int(resum_every)
-        self._segments: list[SegmentInformation] = []
-        self._ends: list[float] = []  # t_end of each held segment (expire() scans these at C speed)
+        self._store = SegmentStore(self.model.size, len(self.radar_ids), self._informs)
         self._oldest_end = math.inf  # min t_end of the held segments: expire() has nothing to do before it
         self._reset_totals()
 
@@ -263,12 +263,14 @@ class InformationWindow:
                              f"biases, the window for {m} radars and {p} biases ({', '.join(self.model.kinds)})")
         if not (np.all(np.isfinite(segment.information)) and np.all(np.isfinite(segment.vector))):
             raise ValueError("segment information holds NaN/inf")
+        if not math.isfinite(segment.t_end):
+            raise ValueError("segment t_end is not finite")
 
-    def _accumulate(self, segment: SegmentInformation, sign: float) -> None:
+    def _accumulate(self, segment: SegmentInformation, sign: float, informs: np.ndarray) -> None:
         _two_sum(self._info, self._info_c, sign * segment.information)
         _two_sum(self._vec, self._vec_c, sign * segment.vector)
         self._plots += int(sign) * segment.plot_count
-        self._informative += int(sign) * self._informs(segment)
+        self._informative += int(sign) * informs
 
     def _informs(self, segment: SegmentInformation) -> np.ndarray:
         """(M,) the segment informs the radar's biases."""
@@ -278,45 +280,39 @@ class InformationWindow:
     def add(self, segment: SegmentInformation) -> None:
         """Add one segment's information (ValueError if its radar count differs or it holds NaN)."""
         self._check(segment)
-        self._segments.append(segment)
-        self._ends.append(float(segment.t_end))
+        informs = self._store.add(segment)
         self._oldest_end = min(self._oldest_end, segment.t_end)
-        self._accumulate(segment, 1.0)
+        self._accumulate(segment, 1.0, informs)
+
+    def holds(self, segment: SegmentInformation) -> bool:
+        """This very segment object is in the window."""
+        return self._store.slot(segment) is not None
 
     def replace(self, old: SegmentInformation, new: SegmentInformation) -> None:
         """Swap a held segment (the same object) for another of the same span (a rebuilt one)."""
         self._check(new)
-        for i, s in enumerate(self._segments):
-            if s is old:
-                self._accumulate(old, -1.0)
-                self._accumulate(new, 1.0)
-                self._segments[i] = new
-                self._ends[i] = float(new.t_end)
-                self._oldest_end = min(self._ends)
-                return
-        raise ValueError("replace: the segment is not in the window")
+        i = self._store.slot(old)
+        if i is None:
+            raise ValueError("replace: the segment is not in the window")
+        self._accumulate(old, -1.0, self._store.informs[i].copy())
+        self._store.replace(i, new)
+        self._accumulate(new, 1.0, self._store.informs[i])
+        self._oldest_end = self._store.oldest_end()
 
     def expire(self, now: float) -> int:
         """Drop the segments with t_end < now − length; returns how many were dropped."""
         cutoff = float(now) - self.length
         if not self._oldest_end < cutoff:
             return 0
-        ends = np.array(self._ends)
-        gone = ends < cutoff
-        drop = np.flatnonzero(gone).tolist()
-        old = [self._segments[i] for i in drop]
-        if drop and drop[-1] == len(drop) - 1:  # the usual case: the oldest segments, at the front
-            self._segments = self._segments[len(drop):]
-        else:
-            self._segments = [s for s, g in zip(self._segments, gone.tolist()) if not g]
-        ends = ends[~gone]
-        self._ends = ends.tolist()
-        self._oldest_end = float(ends.min()) if ends.size else math.inf
+        drop = self._store.older_than(cutoff)
+        informs = self._store.informs[drop]
+        old = self._store.drop(drop)
+        self._oldest_end = self._store.oldest_end()
         had = self._informative > 0
-        for s in old:
-            self._accumulate(s, -1.0)
+        for s, inf in zip(old, informs):
+            self._accumulate(s, -1.0, inf)
         self._removals += len(old)
-        if self._removals >= self.resum_every or np.any(had & (self._informative == 0)) or not self._segments:
+        if self._removals >= self.resum_every or np.any(had & (self._informative == 0)) or not self._store.live:
             self.resum()
         return len(old)
 
@@ -326,20 +322,18 @@ class InformationWindow:
 
     def resum(self) -> None:
         """Recompute the totals exactly (correctly rounded sums over the held segments)."""
-        segs = self._segments
         self._reset_totals()
-        if not segs:
+        if not self._store.live:
             return
-        infos = np.stack([s.information for s in segs]).reshape(len(segs), -1)
-        vecs = np.stack([s.vector for s in segs])
+        infos, vecs, plots, informs = self._store.rows()
         p = self.model.size
         if kernels.ENABLED:  # the same correctly rounded sums, compiled
             self._info[...], self._vec[...] = kernels.column_fsums(infos).reshape(p, p), kernels.column_fsums(vecs)
         else:
             self._info[...] = np.array([math.fsum(c) for c in infos.T]).reshape(p, p)
             self._vec[...] = np.array([math.fsum(c) for c in vecs.T])
-        self._plots[...] = np.sum([s.plot_count for s in segs], axis=0)
-        self._informative[...] = np.sum([self._informs(s) for s in segs], axis=0)
+        self._plots[...] = plots.sum(axis=0)
+        self._informative[...] = informs.sum(axis=0)
 
     @property
     def information(self) -> np.ndarray:
@@ -353,11 +347,11 @@ class InformationWindow:
 
     @property
     def segments(self) -> list[SegmentInformation]:
-        return list(self._segments)
+        return self._store.segments()
 
     @property
     def segment_count(self) -> int:
-        return len(self._segments)
+        return self._store.live
 
     @property
     def plot_count(self) -> int:
@@ -376,7 +370,7 @@ class InformationWindow:
     def to_state(self) -> dict:
         """JSON-safe state (plain lists; floats round-trip exactly)."""
         state = {"format": STATE_FORMAT, "version": STATE_VERSION, "radar_ids": list(self.radar_ids),
-                 "length": self.length, "segments": [s.to_dict() for s in self._segments]}
+                 "length": self.length, "segments": [s.to_dict() for s in self._store.segments()]}
         if not self.model.is_paper:
             state["estimate"] = list(self.model.kinds)
         return state
