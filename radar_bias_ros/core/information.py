@@ -223,8 +223,9 @@ class InformationWindow:
     """Segments whose t_end lies within `length` seconds of now, and their summed information.
 
     Totals are kept incrementally (add/subtract with exact error terms, TwoSum); an exact re-sum (math.fsum) runs
-    every `resum_every` removals and whenever a radar loses its last informative segment, so
-    its rows return to exact zeros.
+    once the removals since the last one reach `resum_every` and the number of held segments
+    (so its cost per removal stays O(P²) however long the window), and whenever a radar loses
+    its last informative segment, so its rows return to exact zeros.
     """
 
     def __init__(self, radar_ids, length: float, resum_every: int = 256, kinds=PAPER,
@@ -312,7 +313,8 @@ class InformationWindow:
         for s, inf in zip(old, informs):
             self._accumulate(s, -1.0, inf)
         self._removals += len(old)
-        if self._removals >= self.resum_every or np.any(had & (self._informative == 0)) or not self._store.live:
+        due = self._removals >= max(self.resum_every, self._store.live)  # amortised: O(P²) per removal
+        if due or np.any(had & (self._informative == 0)) or not self._store.live:
             self.resum()
         return len(old)
 
