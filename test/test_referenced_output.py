@@ -200,7 +200,7 @@ def test_node_publishes_when_referenced_segments_enter():
     try:
         spin = lambda t: rclpy.spin_once(node, timeout_sec=t)  # noqa: E731
         t0 = time.monotonic()
-        wait_for(lambda: len({m.segment_count for m in estimates}) >= 20, 90.0, spin,
+        wait_for(lambda: len({m.segment_count for m in estimates} - {0}) >= 20, 90.0, spin,
                  "estimates as referenced segments enter", procs)
         elapsed = time.monotonic() - t0
         counts = [m.segment_count for m in estimates]
