@@ -146,12 +146,16 @@ RELINEARISE_ROUNDS = 3
 MAX_STALE = 5000  # closed segments whose plots are kept for rebuilding (the newest)
 
 
-def displacement(delta: np.ndarray, model: BiasModel) -> float:
-    """Largest plot displacement [m] a change of θ (P,) makes, at REFERENCE_RANGE and REFERENCE_SPEED."""
+def displacement(delta: np.ndarray, model: BiasModel) -> np.ndarray:
+    """Largest plot displacement [m] a change of θ makes, at REFERENCE_RANGE and REFERENCE_SPEED:
+    delta (..., P) gives (...)."""
     scale = {"azimuth_bias": REFERENCE_RANGE, "range_bias": 1.0, "range_gain": REFERENCE_RANGE,
              "time_bias": REFERENCE_SPEED}
-    m = model.radar_count
-    return float(max((np.max(np.abs(delta[model.block(k)])) * scale[k] for k in model.kinds if m), default=0.0))
+    delta = np.asarray(delta, float)
+    if not model.radar_count:
+        return np.zeros(delta.shape[:-1])
+    per = np.repeat([scale[k] for k in model.kinds], model.radar_count)  # kind-major, as θ
+    return np.max(np.abs(delta) * per, axis=-1)
 
 
 REFERENCE_RANGE = 400e3  # [m] a far plot: ĝ must be good to σr there before plots are corrected by it
@@ -243,7 +247,7 @@ class OnlineEstimator:
         tolerance (at most MAX_STALE segments, the newest)."""
         self._stale = [c for c in self._stale if self.window.holds(c.information)][-MAX_STALE:]
         for _ in range(RELINEARISE_ROUNDS):
-            far = [displacement(self.reference - c.reference, self.model) > RELINEARISE_TOLERANCE for c in self._stale]
+            far = self._far(self._stale).tolist()
             if not any(far):
                 break
             old = [c for c, f in zip(self._stale, far) if f]
@@ -256,8 +260,14 @@ class OnlineEstimator:
             self._settled = bool(np.all(np.isfinite(theta)))
             self.reference = np.where(np.isfinite(theta), theta, self.reference)
         if self._settled:
-            self._stale = [c for c in self._stale
-                           if displacement(self.reference - c.reference, self.model) > RELINEARISE_TOLERANCE]
+            self._stale = [c for c, f in zip(self._stale, self._far(self._stale).tolist()) if f]
+
+    def _far(self, segments: list[ClosedSegment]) -> np.ndarray:
+        """(S,) bool: the current reference moves the segment's plots by more than RELINEARISE_TOLERANCE."""
+        if not segments:
+            return np.zeros(0, bool)
+        built = np.array([c.reference for c in segments])
+        return displacement(self.reference - built, self.model) > RELINEARISE_TOLERANCE
 
     def count_rejected(self, reason: str, n: int = 1) -> None:
         """Count plots or messages rejected before they reached the estimator (e.g. undecodable)."""
