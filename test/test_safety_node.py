@@ -21,10 +21,11 @@ CONFIG = ROOT / "config" / "novosibirsk.yaml"
 BIN = Path(sys.prefix) / "bin"
 
 
-def start(*ros_args: str, seconds: float = 30.0) -> tuple[int | None, str]:
+def start(*ros_args: str, seconds: float = 30.0, until: str | None = None) -> tuple[int | None, str]:
     """Run bias_estimator until it exits, at most `seconds` (a refusal exits at once; a loaded
-    machine may take a while to start it); (exit code, or None if still running; output)."""
-    return run_node("bias_estimator", "--params-file", str(CONFIG), *ros_args, seconds=seconds)
+    machine may take a while to start it), or until its output shows `until`; (exit code, or
+    None if still running; output)."""
+    return run_node("bias_estimator", "--params-file", str(CONFIG), *ros_args, seconds=seconds, until=until)
 
 
 # --------------------------------------------------------------------------- item 1
@@ -93,7 +94,7 @@ def test_a_checksummed_state_file_with_bad_content_is_set_aside_not_a_crash(tmp_
                          + '", "payload": {"x": ' + nested + "}}")
     else:
         _checksummed(state, json.dumps(BAD_CONTENT[name](_good_payload())))
-    code, out = start("-p", f"state_file:={state}", seconds=6.0)
+    code, out = start("-p", f"state_file:={state}", seconds=90.0, until="estimating ")  # up: its start-up line
     assert code is None, f"the node must stay up, exited {code}:\n{out[-2000:]}"
     assert "Traceback" not in out and "not trusted" in out, out
     assert list(tmp_path.glob("state.json.corrupt-*")), "the bad state file is kept aside for inspection"
