@@ -115,3 +115,20 @@ def test_column_fsums_is_math_fsum():
             a = np.round(a * 4) / 4 + (rng.random(a.shape) < 0.5) * 2.0 ** -53
         want = np.array([math.fsum(c) for c in a.T])
         assert np.array_equal(kernels.column_fsums(a).view(np.int64), want.view(np.int64)), trial
+
+
+def test_two_sum_rows_is_the_windows_two_sum():
+    """The window's incremental totals (InformationWindow._accumulate): the compiled TwoSum of
+    rows in order equals information._two_sum row after row, bit for bit, total and error term."""
+    from radar_bias_ros.core.information import _two_sum
+    rng = np.random.default_rng(4)
+    for trial in range(50):
+        rows = rng.normal(size=(int(rng.integers(1, 40)), 9)) * 10.0 ** rng.integers(-12, 12, size=(1, 9))
+        sign = -1.0 if trial % 2 else 1.0
+        total, comp = rng.normal(size=9) * 1e6, rng.normal(size=9) * 1e-11
+        want_t, want_c = total.copy(), comp.copy()
+        for r in rows:
+            _two_sum(want_t, want_c, sign * r)
+        kernels.two_sum_rows(total, comp, rows, sign)
+        assert np.array_equal(total.view(np.int64), want_t.view(np.int64)), trial
+        assert np.array_equal(comp.view(np.int64), want_c.view(np.int64)), trial

@@ -267,11 +267,19 @@ class InformationWindow:
         if not math.isfinite(segment.t_end):
             raise ValueError("segment t_end is not finite")
 
-    def _accumulate(self, segment: SegmentInformation, sign: float, informs: np.ndarray) -> None:
-        _two_sum(self._info, self._info_c, sign * segment.information)
-        _two_sum(self._vec, self._vec_c, sign * segment.vector)
-        self._plots += int(sign) * segment.plot_count
-        self._informative += int(sign) * informs
+    def _accumulate(self, slots: np.ndarray, sign: float) -> None:
+        """Add (sign +1) or subtract (−1) the held slots' segments, one after another in their order."""
+        st = self._store
+        info, vec = st.info[slots], st.vec[slots]
+        if kernels.ENABLED:
+            kernels.two_sum_rows(self._info.reshape(-1), self._info_c.reshape(-1), info, sign)
+            kernels.two_sum_rows(self._vec, self._vec_c, vec, sign)
+        else:
+            for a, b in zip(info, vec):
+                _two_sum(self._info, self._info_c, sign * a.reshape(self._info.shape))
+                _two_sum(self._vec, self._vec_c, sign * b)
+        self._plots += int(sign) * st.plots[slots].sum(axis=0)
+        self._informative += int(sign) * st.informs[slots].sum(axis=0)
 
     def _informs(self, segment: SegmentInformation) -> np.ndarray:
         """(M,) the segment informs the radar's biases."""
@@ -281,9 +289,9 @@ class InformationWindow:
     def add(self, segment: SegmentInformation) -> None:
         """Add one segment's information (ValueError if its radar count differs or it holds NaN)."""
         self._check(segment)
-        informs = self._store.add(segment)
+        i = self._store.add(segment)
         self._oldest_end = min(self._oldest_end, segment.t_end)
-        self._accumulate(segment, 1.0, informs)
+        self._accumulate(np.array([i]), 1.0)
 
     def holds(self, segment: SegmentInformation) -> bool:
         """This very segment object is in the window."""
@@ -295,9 +303,9 @@ class InformationWindow:
         i = self._store.slot(old)
         if i is None:
             raise ValueError("replace: the segment is not in the window")
-        self._accumulate(old, -1.0, self._store.informs[i].copy())
+        self._accumulate(np.array([i]), -1.0)
         self._store.replace(i, new)
-        self._accumulate(new, 1.0, self._store.informs[i])
+        self._accumulate(np.array([i]), 1.0)
         self._oldest_end = self._store.oldest_end()
 
     def expire(self, now: float) -> int:
@@ -306,17 +314,15 @@ class InformationWindow:
         if not self._oldest_end < cutoff:
             return 0
         drop = self._store.older_than(cutoff)
-        informs = self._store.informs[drop]
-        old = self._store.drop(drop)
-        self._oldest_end = self._store.oldest_end()
         had = self._informative > 0
-        for s, inf in zip(old, informs):
-            self._accumulate(s, -1.0, inf)
-        self._removals += len(old)
+        self._accumulate(drop, -1.0)
+        self._store.drop(drop)
+        self._oldest_end = self._store.oldest_end()
+        self._removals += len(drop)
         due = self._removals >= max(self.resum_every, self._store.live)  # amortised: O(P²) per removal
         if due or np.any(had & (self._informative == 0)) or not self._store.live:
             self.resum()
-        return len(old)
+        return len(drop)
 
     def set_length(self, length: float) -> None:
         """Change the window length [s]; takes effect at the next expire()."""

@@ -293,6 +293,23 @@ def column_fsums(a: np.ndarray) -> np.ndarray:
     return out
 
 
+@_jit
+def _two_sum_rows(total, comp, rows, sign):
+    for r in range(rows.shape[0]):  # information._two_sum, row after row
+        for j in range(rows.shape[1]):
+            x = sign * rows[r, j]
+            t = total[j]
+            s = t + x
+            bb = s - t
+            comp[j] += (t - (s - bb)) + (x - bb)
+            total[j] = s
+
+
+def two_sum_rows(total: np.ndarray, comp: np.ndarray, rows: np.ndarray, sign: float) -> None:
+    """information._two_sum of sign·rows[r] into total + comp (K,), in place, for r in order."""
+    _two_sum_rows(total, comp, np.ascontiguousarray(rows, dtype=float), float(sign))
+
+
 def warm_up() -> float:
     """Compile (or load from the cache) every kernel on tiny inputs; seconds it took."""
     t0 = time.perf_counter()
@@ -309,6 +326,7 @@ def warm_up() -> float:
         _prefix_sums(np.ones((4, 3)), z, z + 1, z + 2, z)
         _run_cumsums(np.ones((4, 3)), np.array([0, 1, 4], np.int64))
         _column_fsums(np.ones((3, 2)))
+        _two_sum_rows(np.zeros(2), np.zeros(2), np.ones((3, 2)), -1.0)
     return time.perf_counter() - t0
 
 

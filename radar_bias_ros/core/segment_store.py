@@ -37,8 +37,8 @@ class SegmentStore:
     def used(self) -> int:
         return len(self._objs)
 
-    def add(self, segment: SegmentInformation) -> np.ndarray:
-        """Append a segment; returns the (M,) radars it informs."""
+    def add(self, segment: SegmentInformation) -> int:
+        """Append a segment; returns its slot."""
         n = self.used
         if n == len(self.ends):
             self._make_room()
@@ -47,7 +47,7 @@ class SegmentStore:
         self._objs.append(segment)
         self._slot[id(segment)] = n
         self.live += 1
-        return self.informs[n]
+        return n
 
     def _write(self, i: int, segment: SegmentInformation) -> None:
         self.info[i] = segment.information.reshape(-1)
