@@ -115,3 +115,32 @@ def test_column_fsums_is_math_fsum():
             a = np.round(a * 4) / 4 + (rng.random(a.shape) < 0.5) * 2.0 ** -53
         want = np.array([math.fsum(c) for c in a.T])
         assert np.array_equal(kernels.column_fsums(a).view(np.int64), want.view(np.int64)), trial
+
+
+def test_run_store_take_kernel(reference):
+    """_RunStore.take by kernels.take_runs: the same columns, bounds and store left as the numpy route."""
+    from radar_bias_ros.core.plots import PlotBatch
+    from radar_bias_ros.core.run_store import _RunStore
+
+    def fill(rng):
+        store = _RunStore(capacity=64)
+        for step in range(5):  # batches of interleaved runs, grown past the capacity
+            n = int(rng.integers(50, 300))
+            store.append(PlotBatch(rng.random(n), rng.integers(0, 4, n), np.array(["a"] * n), rng.random(n),
+                                   rng.random(n)), rng.integers(3 * step, 3 * step + 40, n))
+        return store
+
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        ids = rng.choice(60, int(rng.integers(1, 30)), replace=False).tolist()  # some without plots
+        got_store = fill(np.random.default_rng(seed + 100))
+        got = got_store.take(ids)
+        with reference():
+            want_store = fill(np.random.default_rng(seed + 100))
+            want = want_store.take(ids)
+        assert np.array_equal(got[1], want[1])
+        for k in ("time", "radar", "range", "azimuth"):
+            assert got[0][k].dtype == want[0][k].dtype and np.array_equal(got[0][k], want[0][k])
+        assert got_store.size == want_store.size
+        assert np.array_equal(got_store.floats[:, :got_store.size], want_store.floats[:, :want_store.size])
+        assert np.array_equal(got_store.ints[:, :got_store.size], want_store.ints[:, :want_store.size])

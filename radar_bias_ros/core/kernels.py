@@ -236,6 +236,53 @@ def run_cumsums(parts: np.ndarray, bounds: np.ndarray) -> np.ndarray:
 
 
 @_jit
+def _take_runs(floats, ints, size, where, lo, counts):
+    run = ints[0]
+    bounds = np.zeros(len(counts) + 1, np.int64)
+    for i in range(size):
+        r = run[i] - lo
+        if 0 <= r < len(where) and where[r] >= 0:
+            bounds[where[r] + 1] += 1
+    for r in range(len(counts)):
+        bounds[r + 1] += bounds[r]
+    n = bounds[len(counts)]
+    out_f = np.empty((floats.shape[0], n))
+    out_i = np.empty((ints.shape[0], n), np.int64)
+    fill = bounds[:-1].copy()
+    kept = 0
+    for i in range(size):  # a taken plot to its run's place (store order within a run), the rest moved up
+        r = run[i] - lo
+        w = where[r] if 0 <= r < len(where) else -1
+        if w >= 0:
+            o = fill[w]
+            fill[w] += 1
+            for c in range(floats.shape[0]):
+                out_f[c, o] = floats[c, i]
+            for c in range(ints.shape[0]):
+                out_i[c, o] = ints[c, i]
+        else:
+            for c in range(floats.shape[0]):
+                floats[c, kept] = floats[c, i]
+            for c in range(ints.shape[0]):
+                ints[c, kept] = ints[c, i]
+            kept += 1
+    return out_f, out_i, bounds, kept
+
+
+def take_runs(floats: np.ndarray, ints: np.ndarray, size: int, ids: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """run_store._RunStore.take in one pass: the columns floats (C, capacity) and ints (J, capacity,
+    ints[0] the run id) of the first `size` plots whose run is in ids, run after run in the order
+    of ids (each in store order): (C, taken), (J, taken); the run bounds (len(ids) + 1,); the
+    plots left moved to the front of floats and ints in place, and their count."""
+    ids = np.asarray(ids, dtype=np.int64)
+    lo = int(ids.min())
+    where = np.full(int(ids.max()) - lo + 1, -1, dtype=np.int64)
+    where[ids - lo] = np.arange(ids.size)
+    return _take_runs(floats, ints, int(size), where, lo, np.zeros(ids.size, np.int64))
+
+
+@_jit
 def _column_fsums(at):
     c, n = at.shape  # one column of the caller's array per row here
     out = np.empty(c)
@@ -309,6 +356,7 @@ def warm_up() -> float:
         _prefix_sums(np.ones((4, 3)), z, z + 1, z + 2, z)
         _run_cumsums(np.ones((4, 3)), np.array([0, 1, 4], np.int64))
         _column_fsums(np.ones((3, 2)))
+        _take_runs(np.ones((3, 4)), np.zeros((2, 4), np.int64), 3, np.zeros(1, np.int64), 0, np.zeros(1, np.int64))
     return time.perf_counter() - t0
 
 
