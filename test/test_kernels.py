@@ -144,3 +144,33 @@ def test_run_store_take_kernel(reference):
         assert got_store.size == want_store.size
         assert np.array_equal(got_store.floats[:, :got_store.size], want_store.floats[:, :want_store.size])
         assert np.array_equal(got_store.ints[:, :got_store.size], want_store.ints[:, :want_store.size])
+
+
+@pytest.mark.parametrize("kinds", [PAPER, ("azimuth_bias", "range_gain"), DEFAULT_ESTIMATE],
+                         ids=["paper", "gain", "all_kinds"])
+def test_plot_rows_kernel(reference, kinds):
+    """gls.plot_rows by kernels.plot_rows: every entry of h and y bit for bit (signed zeros too:
+    a radar at the origin of Π, velocities of exactly 0), in any leading shape."""
+    from radar_bias_ros.core.geometry import unit_vectors
+    from radar_bias_ros.core.model import BiasModel
+    net = Network(tuple(Radar(f"R{i + 1}", x * 1e3, y * 1e3, 70.0, 0.0014, p) for i, (x, y, p) in enumerate(SITES_KM)))
+    model = BiasModel(4, kinds)
+    rng = np.random.default_rng(len(kinds))
+    for shape in [(300,), (300, 1), (4, 25)]:
+        radar = rng.integers(0, 4, size=shape)
+        az = rng.uniform(0.0, 2 * np.pi, size=shape)
+        az.flat[:8] = [0.0, np.pi / 2, np.pi, 3 * np.pi / 2, -0.0, 1e-300, np.pi / 4, 5 * np.pi / 4]
+        e1, e2 = unit_vectors(az)
+        t = rng.normal(size=shape) * 100.0
+        t.flat[:3] = [0.0, -0.0, 1e-310]
+        r = rng.uniform(1e3, 4e5, size=shape)
+        v = rng.normal(size=shape + (2,)) * 200.0
+        v.reshape(-1, 2)[::3] = 0.0
+        v.reshape(-1, 2)[1::7] = -0.0
+        track = r + rng.normal(size=shape)
+        got = gls.plot_rows(net, model, t, radar, r, e1, e2, v, track)
+        with reference():
+            want = gls.plot_rows(net, model, t, radar, r, e1, e2, v, track)
+        for g, w in zip(got, want):
+            assert g.shape == w.shape and g.dtype == w.dtype
+            assert np.array_equal(g.view(np.int64), w.view(np.int64))

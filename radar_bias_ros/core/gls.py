@@ -311,13 +311,28 @@ def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray
     _check_plots(m, time, radar, rng, az)
     ref = _reference(network, reference_bias, time.shape[:-1])
     e1, e2 = unit_vectors(az - (ref[radar] if ref.ndim == 1 else np.take_along_axis(ref, radar, axis=-1)))
+    h, y = plot_rows(network, model, time - t0, radar, rng, e1, e2, velocity, track_range)
+    return _normal_of_rows(h, y, time.shape[:-1], model.size, sums_by)
+
+
+def plot_rows(network: Network, model: BiasModel, t: np.ndarray, radar: np.ndarray, rng: np.ndarray,
+              e1: np.ndarray, e2: np.ndarray, velocity=None, track_range=None) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened range and azimuth rows h (..., 2, 4+P), y (..., 2) of plots (...) (module docstring):
+    t = time − t0 [s], radar index, range [m], e1, e2 (..., 2) at the de-rotated azimuth;
+    velocity, track_range as in normal_equations_batch."""
+    m = len(network)
     sites, inv_sigma_range, sigma_azimuth = _network_constants(network)
+    if kernels.ENABLED:
+        if model.has("time_bias") and velocity is None:
+            raise ValueError("estimating time_bias needs a velocity per plot (the τ column is −e·v̄/σ)")
+        return kernels.plot_rows(e1, e2, t, radar, rng, sites, inv_sigma_range, sigma_azimuth, model.kinds, m,
+                                 velocity if model.has("time_bias") else None,
+                                 track_range if model.has("range_gain") else None)
     site = sites[radar]
     wr = inv_sigma_range[radar]
     sf = sigma_azimuth[radar]
     wa = 1.0 / (sf * rng)
-    t = time - t0
-    h = np.zeros(time.shape + (2, MOTION + model.size))
+    h = np.zeros(t.shape + (2, MOTION + model.size))
     h[..., 0, 0:2] = e1 * wr[..., None]
     h[..., 0, 2:4] = e1 * (t * wr)[..., None]
     h[..., 1, 0:2] = e2 * wa[..., None]
@@ -327,8 +342,13 @@ def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray
     else:
         h[..., :, MOTION:] = _bias_rows(model, radar, rng, e1, e2, wr, wa, sf, velocity, track_range)
     y = np.stack(((np.sum(e1 * site, axis=-1) + rng) * wr, np.sum(e2 * site, axis=-1) * wa), axis=-1)
-    lead = time.shape[:-1]
-    h = h.reshape(lead + (-1, MOTION + model.size))
+    return h, y
+
+
+def _normal_of_rows(h: np.ndarray, y: np.ndarray, lead: tuple, size: int, sums_by
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """normal_from_rows of the rows h (..., N, 2, D), y (..., N, 2) of plot sets lead, or their sums by key."""
+    h = h.reshape(lead + (-1, MOTION + size))
     y = y.reshape(lead + (-1,))
     if sums_by is not None:
         return grouped_normal_from_rows(h, y, *sums_by)
@@ -597,7 +617,10 @@ def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np
     chi2, dof = np.zeros(count), np.zeros(count, dtype=np.int64)
     seen = plot_count > 0
     free = seen & (np.sum(seen, axis=1) >= 2)[:, None]
-    patterns, group = np.unique(free, axis=0, return_inverse=True)
+    if count and (free == free[:1]).all():  # the usual case: every segment sees the same radars
+        patterns, group = free[:1], np.zeros(count, np.int64)
+    else:
+        patterns, group = np.unique(free, axis=0, return_inverse=True)
     mo = np.arange(MOTION)
     for p, pattern in enumerate(patterns):
         rows = np.flatnonzero(group.reshape(-1) == p)

@@ -99,6 +99,59 @@ def normal_from_rows(h: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 @_jit
+def _plot_rows(e1, e2, t, radar, rng, site, wr, sf, codes, m, velocity, track):
+    n = len(t)
+    h = np.zeros((n, 2, 4 + m * len(codes)))
+    y = np.empty((n, 2))
+    for p in range(n):  # each entry as gls.normal_equations_batch / _bias_rows compute it
+        w_r = wr[p]
+        w_a = 1.0 / (sf[p] * rng[p])
+        tr, ta = t[p] * w_r, t[p] * w_a
+        for a in range(2):
+            h[p, 0, a] = e1[p, a] * w_r
+            h[p, 0, 2 + a] = e1[p, a] * tr
+            h[p, 1, a] = e2[p, a] * w_a
+            h[p, 1, 2 + a] = e2[p, a] * ta
+        for c in range(len(codes)):
+            code = codes[c]
+            if code == 0:  # azimuth_bias
+                r_row, a_row = 0.0, 1.0 / sf[p]
+            elif code == 1:  # range_bias
+                r_row, a_row = w_r, 0.0
+            elif code == 2:  # range_gain
+                r_row, a_row = w_r * (track[p] if len(track) else rng[p]), 0.0
+            else:  # time_bias; + 0.0: numpy's sum of two -0.0 is +0.0
+                r_row = -(e1[p, 0] * velocity[p, 0] + e1[p, 1] * velocity[p, 1] + 0.0) * w_r
+                a_row = -(e2[p, 0] * velocity[p, 0] + e2[p, 1] * velocity[p, 1] + 0.0) * w_a
+            for k in range(m):
+                one = 1.0 if k == radar[p] else 0.0  # x·0 keeps the sign of x, as numpy's x·False
+                h[p, 0, 4 + c * m + k] = r_row * one
+                h[p, 1, 4 + c * m + k] = a_row * one
+        y[p, 0] = (e1[p, 0] * site[p, 0] + e1[p, 1] * site[p, 1] + 0.0 + rng[p]) * w_r
+        y[p, 1] = (e2[p, 0] * site[p, 0] + e2[p, 1] * site[p, 1] + 0.0) * w_a
+    return h, y
+
+
+KIND_CODES = {"azimuth_bias": 0, "range_bias": 1, "range_gain": 2, "time_bias": 3}
+
+
+def plot_rows(e1, e2, t, radar, rng, sites, inv_sigma_range, sigma_azimuth, kinds, m, velocity, track):
+    """The whitened rows h (..., 2, 4 + P), y (..., 2) of gls.normal_equations_batch, one pass per
+    plot instead of a dozen whole-array ones: plots (...) with e1, e2 (..., 2) from the de-rotated
+    azimuth, t = time − t0 [s], kinds the model's (codes KIND_CODES), velocity (..., 2) or None,
+    track range (...) or None."""
+    shape = np.shape(t)
+    flat = lambda a, k=(): np.ascontiguousarray(np.broadcast_to(a, shape + k), dtype=float).reshape((-1,) + k)  # noqa: E731
+    radar = np.ascontiguousarray(np.broadcast_to(radar, shape), dtype=np.int64).reshape(-1)
+    codes = np.array([KIND_CODES[k] for k in kinds], dtype=np.int64)
+    h, y = _plot_rows(flat(e1, (2,)), flat(e2, (2,)), flat(t), radar, flat(rng), sites[radar],
+                      inv_sigma_range[radar], sigma_azimuth[radar], codes, int(m),
+                      np.zeros((0, 2)) if velocity is None else flat(velocity, (2,)),
+                      np.zeros(0) if track is None else flat(track))
+    return h.reshape(shape + h.shape[1:]), y.reshape(shape + (2,))
+
+
+@_jit
 def _grouped_normal_from_rows(h, y, key, count):
     _, _, d = h.shape
     info = np.zeros((count, d, d))
@@ -348,6 +401,9 @@ def warm_up() -> float:
         _normal_from_rows(h, y)
         _group_sums(np.ones((3, 2)), np.array([0, 1, 0], np.int64), 2)
         _grouped_normal_from_rows(h, y, np.array([0, 0], np.int64), 1)
+        one, two, k = np.ones(1), np.ones((1, 2)), np.zeros(1, np.int64)
+        _plot_rows(two, two, one, k, one, two, one, one, np.arange(4), 1, two, one)
+        _plot_rows(two, two, one, k, one, two, one, one, k, 1, np.zeros((0, 2)), np.zeros(0))
         info = np.eye(5)[None].repeat(2, axis=0)
         _solve_quadratic(info, np.ones((2, 5)), np.ones((2, 5), np.bool_), 1e-12)
         sums = np.ones((3, 7))

@@ -238,18 +238,22 @@ class Segmenter:
             self._pending = [held[~now]] if not now.all() else []
             plots = held[now]
             if len(plots):
-                plots = self._limit_aircraft(plots)
-                slot = self._slots_of(plots.target)
+                uniq, inverse = np.unique(plots.target, return_inverse=True)
+                kept = self._limit_aircraft(plots, uniq)
+                if kept is not plots:  # aircraft refused: their plots gone
+                    plots = kept
+                    uniq, inverse = np.unique(plots.target, return_inverse=True)
+                slot = self._slots_of(uniq, inverse)
                 order = np.lexsort((plots.radar, plots.time, slot))
                 self._process(plots[order], slot[order])
         if idle:
             self._close_idle(boundary)
 
-    def _limit_aircraft(self, plots: PlotBatch) -> PlotBatch:
+    def _limit_aircraft(self, plots: PlotBatch, uniq: np.ndarray) -> PlotBatch:
         """Keep at most max_aircraft aircraft: evict those heard longest ago (plot time) to make
-        room for the new ones of this step; reject the plots of new ones beyond that."""
+        room for the new ones of this step; reject the plots of new ones beyond that.
+        uniq: the sorted distinct targets of plots. Returns plots itself when none is rejected."""
         cap = self.config.max_aircraft
-        uniq = np.unique(plots.target)
         if len(self._slots) + len(uniq) <= cap:  # the usual case: nothing to count
             return plots
         new = [t for t in uniq.tolist() if t not in self._slots]
@@ -272,8 +276,8 @@ class Segmenter:
         self.stats["aircraft_limit"] += int(refused.sum())
         return plots[~refused]
 
-    def _slots_of(self, targets: np.ndarray) -> np.ndarray:
-        uniq, inverse = np.unique(targets, return_inverse=True)
+    def _slots_of(self, uniq: np.ndarray, inverse: np.ndarray) -> np.ndarray:
+        """Slot of each plot, from its targets' np.unique (uniq, inverse); new aircraft get one."""
         return np.array([self._slot(t) for t in uniq.tolist()], dtype=np.int64)[inverse.reshape(-1)]
 
     def _process(self, p: PlotBatch, slot: np.ndarray) -> None:
