@@ -107,7 +107,7 @@ class _RunSplitter:
         stop = min(self.n, failed + self.seg.config.outlier_lookahead)
         if increment <= self.seg._gate or stop == failed:
             return None
-        return np.stack([self.cum[stop], self.cum[failed]]) - self.cum[a] - self.parts[j]
+        return self.cum[[stop, failed]] - self.cum[a] - self.parts[j]
 
     def _outlier(self, a: int, j: int, window, answer) -> bool:
         """Plot j is a gross error (dropped, counted) if the fits without it pass: the longer one

@@ -71,7 +71,8 @@ def _corrected(model: BiasModel, cols: dict, ref: np.ndarray | None) -> dict:
     if ref is None or model.is_paper or not any(model.has(k) for k in ("range_bias", "range_gain", "time_bias")):
         return cols
     out, radar = dict(cols), cols["radar"]
-    pick = lambda kind: np.take_along_axis(ref[:, model.block(kind)], radar[:, None], axis=1)[:, 0]  # noqa: E731
+    rows = np.arange(len(radar))
+    pick = lambda kind: ref[rows, model.block(kind).start + radar]  # noqa: E731 (θ_ref of each plot's radar)
     if model.has("range_bias"):
         out["range"] = out["range"] - pick("range_bias")
     if model.has("range_gain"):
