@@ -174,3 +174,14 @@ def test_plot_rows_kernel(reference, kinds):
         for g, w in zip(got, want):
             assert g.shape == w.shape and g.dtype == w.dtype
             assert np.array_equal(g.view(np.int64), w.view(np.int64))
+
+
+def test_window_starts_kernel():
+    """kernels.window_starts: np.searchsorted(t, t − window, "left") of each run, ties and runs of one plot included."""
+    rng = np.random.default_rng(7)
+    lengths = rng.integers(1, 60, size=40)
+    bounds = np.concatenate(([0], np.cumsum(lengths)))
+    time = np.concatenate([np.sort(np.round(rng.uniform(0, 100, n) * 2) / 2) + 1e9 for n in lengths])
+    for window in (0.5, 12.0, 1e3):
+        want = np.concatenate([np.searchsorted(t, t - window, side="left") for t in np.split(time, bounds[1:-1])])
+        assert np.array_equal(kernels.window_starts(time, bounds, window), want)

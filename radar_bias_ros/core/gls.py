@@ -704,7 +704,7 @@ def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
 
 
 def loo_tracks(network: Network, time: np.ndarray, radar: np.ndarray, t0: np.ndarray,
-               segment: np.ndarray, information: np.ndarray, vector: np.ndarray
+               segment: np.ndarray, information: np.ndarray, vector: np.ndarray, by_key: bool = False
                ) -> tuple[np.ndarray, np.ndarray]:
     """Velocity (N, 2) [m/s] and range (N,) [m] the g and τ columns of each plot are taken about.
 
@@ -719,12 +719,16 @@ def loo_tracks(network: Network, time: np.ndarray, radar: np.ndarray, t0: np.nda
     The track is then off by the other radars' uncorrected biases (< 1 km in r̄, v λ ≈ 1.5 m/s
     in v̄): g·δr̄ < 0.2 m and τ·δv̄ < 2 m, which measured noise-free moves no estimate by
     more than 0.02 σ. The motion block does not depend on the g and τ columns: one pass does.
+    by_key: information (S·M, 4, 4), vector (S·M, 4) are already summed by segment·M + radar.
     """
     m, d = len(network), MOTION
     seg_count = int(segment.max()) + 1 if segment.size else 0
     key = segment * m + radar
-    per = group_sums(information, key, seg_count * m).reshape(seg_count, m, d, d)
-    vper = group_sums(vector, key, seg_count * m).reshape(seg_count, m, d)
+    if by_key:
+        per, vper = information.reshape(seg_count, m, d, d), vector.reshape(seg_count, m, d)
+    else:
+        per = group_sums(information, key, seg_count * m).reshape(seg_count, m, d, d)
+        vper = group_sums(vector, key, seg_count * m).reshape(seg_count, m, d)
     counts = group_sums(np.ones(len(radar)), key, seg_count * m).reshape(seg_count, m)
     total, vtotal = per.sum(axis=1, keepdims=True), vper.sum(axis=1, keepdims=True)
     # without radar k; where the others have too few plots to fix a motion, all plots (its own too)
@@ -748,9 +752,14 @@ def linearised_normal_equations(network: Network, model: BiasModel, time, radar,
     ref = None if reference_bias is None else np.asarray(reference_bias, dtype=float)
     velocity, track = None, None
     if any(model.has(k) for k in LINEARISED):
+        # motion block (λ only); compiled: summed by segment and radar in the same pass, the same
+        # per-plot terms added in the same order as loo_tracks' group_sums would
+        sums_by = (segment * len(network) + radar, (int(segment.max()) + 1 if segment.size else 0) * len(network)) \
+            if kernels.ENABLED else None
         info, vec, _ = normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None],
-                                              azimuth[:, None], t0[:, None], ref)  # motion block: λ only
-        velocity, track = loo_tracks(network, time, radar, t0, segment, info[:, :MOTION, :MOTION], vec[:, :MOTION])
+                                              azimuth[:, None], t0[:, None], ref, sums_by=sums_by)
+        velocity, track = loo_tracks(network, time, radar, t0, segment, info[:, :MOTION, :MOTION], vec[:, :MOTION],
+                                     by_key=sums_by is not None)
         velocity, track = velocity[:, None, :], track[:, None]
     return normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None], azimuth[:, None],
                                   t0[:, None], ref, model, velocity, track,

@@ -336,6 +336,27 @@ def take_runs(floats: np.ndarray, ints: np.ndarray, size: int, ids: np.ndarray
 
 
 @_jit
+def _window_starts(time, bounds, window):
+    out = np.empty(len(time), np.int64)
+    for r in range(len(bounds) - 1):
+        a, b = bounds[r], bounds[r + 1]
+        j = a
+        for i in range(a, b):  # times ascend within a run: the start only moves forward
+            x = time[i] - window
+            while j < b and time[j] < x:
+                j += 1
+            out[i] = j - a
+    return out
+
+
+def window_starts(time: np.ndarray, bounds: np.ndarray, window: float) -> np.ndarray:
+    """Per plot of runs [bounds[r], bounds[r+1]) (times ascending in each), the run-local index of
+    the first plot of its run at or after time − window: np.searchsorted(t, t − window, "left")
+    of every run at once (split_batch._SplitBatch.window_start)."""
+    return _window_starts(np.ascontiguousarray(time, dtype=float), np.asarray(bounds, dtype=np.int64), float(window))
+
+
+@_jit
 def _column_fsums(at):
     c, n = at.shape  # one column of the caller's array per row here
     out = np.empty(c)
@@ -412,6 +433,7 @@ def warm_up() -> float:
         _prefix_sums(np.ones((4, 3)), z, z + 1, z + 2, z)
         _run_cumsums(np.ones((4, 3)), np.array([0, 1, 4], np.int64))
         _column_fsums(np.ones((3, 2)))
+        _window_starts(np.ones(3), np.array([0, 1, 3], np.int64), 1.0)
         _take_runs(np.ones((3, 4)), np.zeros((2, 4), np.int64), 3, np.zeros(1, np.int64), 0, np.zeros(1, np.int64))
     return time.perf_counter() - t0
 

@@ -54,16 +54,18 @@ class _SplitBatch:
         self.base = self.offset + np.arange(runs)  # ... and its cumulative sums (with a leading 0 row) here
         self.cum = kernels.run_cumsums(self.parts, bounds) if kernels.ENABLED else \
             np.zeros((n + runs, self.parts.shape[1]))
-        self.window_start = np.zeros(n, dtype=np.int64)  # per plot, run-local: the window ending there starts here
+        window = seg.config.manoeuvre_window  # per plot, run-local: the window ending there starts here
+        self.window_start = kernels.window_starts(cols["time"], bounds, window) if kernels.ENABLED else \
+            np.zeros(n, dtype=np.int64)
         self.chi, self.dof, self.ok = np.zeros(n), np.zeros(n, np.int64), np.zeros(n, bool)
         self.splitters = []
         for r, ((_, target, reason, ref_r), a, b) in enumerate(zip(closing, bounds[:-1].tolist(),
                                                                   bounds[1:].tolist())):
+            t = cols["time"][a:b]
             if not kernels.ENABLED:
                 c = int(self.base[r])
                 np.cumsum(self.parts[a:b], axis=0, out=self.cum[c + 1:c + 1 + b - a])
-            t = cols["time"][a:b]
-            self.window_start[a:b] = np.searchsorted(t, t - seg.config.manoeuvre_window, side="left")
+                self.window_start[a:b] = np.searchsorted(t, t - window, side="left")
             self.splitters.append(_RunSplitter(self, r, target, reason, ref_r, t))
 
     def segments(self) -> list[ClosedSegment]:
