@@ -185,3 +185,44 @@ def test_window_starts_kernel():
     for window in (0.5, 12.0, 1e3):
         want = np.concatenate([np.searchsorted(t, t - window, side="left") for t in np.split(time, bounds[1:-1])])
         assert np.array_equal(kernels.window_starts(time, bounds, window), want)
+
+
+def test_window_failures_kernel(reference):
+    """_SplitBatch._window_failures by kernels.window_failures: the same buffers and first failures
+    as the numpy route, on prefix requests of several runs over two rounds."""
+    from types import SimpleNamespace
+
+    from radar_bias_ros.core.chi2_threshold import _Chi2Threshold
+    from radar_bias_ros.core.split_batch import _SplitBatch
+
+    def run_rounds():
+        rng = np.random.default_rng(11)
+        lengths = np.array([40, 1, 25, 60])
+        offset = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+        time = np.concatenate([np.cumsum(rng.uniform(0.5, 3.0, n)) for n in lengths])
+        bounds = np.concatenate(([0], np.cumsum(lengths)))
+        threshold = _Chi2Threshold(1e-3)
+        seg = SimpleNamespace(_window_threshold=threshold,
+                              _window_ok=lambda inc, dof: (dof <= 0) | (inc <= threshold(dof)))
+        n = int(lengths.sum())
+        batch = SimpleNamespace(seg=seg, offset=offset, chi=np.zeros(n), dof=np.zeros(n, np.int64),
+                                ok=np.zeros(n, bool), window_start=kernels.window_starts(time, bounds, 12.0))
+        out = []
+        for hi_of in (lambda m: min(m, 16), lambda m: m):  # a first block, then the rest of each run
+            run = np.array([0, 1, 2, 3])
+            a = np.array([0, 0, 3, 5])
+            lo = np.array([1, 1, 4, 6]) if not out else np.array([17, 1, 20, 22])
+            hi = np.array([hi_of(int(m)) for m in lengths])
+            keep = hi >= lo
+            run, a, lo, hi = run[keep], a[keep], lo[keep], hi[keep]
+            k = int((hi - lo + 1).sum())
+            dof = rng.integers(-1, 40, size=k)
+            chi2 = np.abs(rng.normal(size=k)) * dof.clip(1) * rng.choice([1.0, 3.0], size=k)
+            out.append(_SplitBatch._window_failures(batch, run, a, lo, hi, chi2, dof, chi2 < 30))
+        return out, batch
+
+    got, gb = run_rounds()
+    with reference():
+        want, wb = run_rounds()
+    assert all(np.array_equal(g, w) for g, w in zip(got, want)) and any((g >= 0).any() for g in got)
+    assert np.array_equal(gb.chi, wb.chi) and np.array_equal(gb.dof, wb.dof) and np.array_equal(gb.ok, wb.ok)

@@ -357,6 +357,33 @@ def window_starts(time: np.ndarray, bounds: np.ndarray, window: float) -> np.nda
 
 
 @_jit
+def _window_failures(chi2, dof, ok, off, a, lo, hi, chi_buf, dof_buf, ok_buf, window_start, table):
+    bad = np.full(len(off), -1, np.int64)
+    g = 0
+    for q in range(len(off)):
+        for e in range(lo[q], hi[q] + 1):  # prefix [a, e), stored before any later one reads it
+            at = off[q] + e - a[q] - 1
+            chi_buf[at], dof_buf[at], ok_buf[at] = chi2[g], dof[g], ok[g]
+            w = window_start[off[q] + e - 1]
+            base = off[q] + max(w - a[q] - 1, 0)  # the fit of [a, w)
+            if bad[q] < 0 and w > a[q] and dof_buf[base] > 0:
+                inc, dinc = chi2[g] - chi_buf[base], dof[g] - dof_buf[base]
+                if not (dinc <= 0 or inc <= table[max(dinc, 0)]):
+                    bad[q] = e - a[q] - 1
+            g += 1
+    return bad
+
+
+def window_failures(chi2, dof, ok, off, a, lo, hi, chi_buf, dof_buf, ok_buf, window_start, table) -> np.ndarray:
+    """split_batch._SplitBatch._window_failures in one pass: the fits (chi2, dof, ok) of the prefixes
+    [a, lo) .. [a, hi] of each request (run offset off) stored in the buffers, and per request the
+    run-local buffer index of its first failing window test (χ² quantiles `table` by dof), or -1."""
+    i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
+    return _window_failures(np.ascontiguousarray(chi2, dtype=float), i64(dof), np.ascontiguousarray(ok, dtype=np.bool_),
+                            i64(off), i64(a), i64(lo), i64(hi), chi_buf, dof_buf, ok_buf, window_start, table)
+
+
+@_jit
 def _column_fsums(at):
     c, n = at.shape  # one column of the caller's array per row here
     out = np.empty(c)
@@ -434,6 +461,9 @@ def warm_up() -> float:
         _run_cumsums(np.ones((4, 3)), np.array([0, 1, 4], np.int64))
         _column_fsums(np.ones((3, 2)))
         _window_starts(np.ones(3), np.array([0, 1, 3], np.int64), 1.0)
+        buf, ibuf = np.zeros(4), np.zeros(4, np.int64)
+        _window_failures(buf[:2], ibuf[:2], np.zeros(2, np.bool_), z, z, z + 1, z + 2, buf, ibuf,
+                         np.zeros(4, np.bool_), ibuf, np.ones(3))
         _take_runs(np.ones((3, 4)), np.zeros((2, 4), np.int64), 3, np.zeros(1, np.int64), 0, np.zeros(1, np.int64))
     return time.perf_counter() - t0
 

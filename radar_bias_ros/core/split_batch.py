@@ -95,11 +95,6 @@ class _SplitBatch:
         sums = [req for _, req in active if req.__class__ is not tuple]
         if prefix:
             run, a, lo, hi = np.array(prefix, dtype=np.int64).T
-            count = hi - lo + 1
-            start = count.cumsum() - count
-            row = np.repeat(np.arange(len(prefix)), count)
-            a_row = a[row]
-            end = (lo - start)[row] + np.arange(len(row))  # prefix [a, end) of each row
             cum = self.cum
             if kernels.ENABLED:
                 sums[:0] = [kernels.prefix_sums(cum, self.base[run], lo, hi, a)]
@@ -109,11 +104,8 @@ class _SplitBatch:
         chi2, dof, ok = self.seg._fits(sums[0] if len(sums) == 1 else np.concatenate(sums))
         o = 0
         if prefix:
-            n = len(row)
-            first = np.minimum.reduceat(self._window_failures(run[row], a_row, end, chi2[:n], dof[:n], ok[:n]),
-                                        start)
-            bad = np.where(first < n, first - start + lo - a - 1, -1).tolist()
-            o = n
+            o = int((hi - lo + 1).sum())
+            bad = self._window_failures(run, a, lo, hi, chi2[:o], dof[:o], ok[:o]).tolist()
         answers, i = [], 0
         for _, req in active:
             if req.__class__ is tuple:
@@ -125,19 +117,31 @@ class _SplitBatch:
                 o += k
         return answers
 
-    def _window_failures(self, run, a, end, chi2, dof, ok) -> np.ndarray:
-        """Store the prefix fits in the buffers; per row its index where its window test fails,
-        len(rows) where it passes. The window ending at e holds plots [w, e); its χ² increment is
-        tested against the fit of [a, w) when that one is determined (dof > 0)."""
-        off = self.offset[run]
-        at = off + end - a - 1
+    def _window_failures(self, run, a, lo, hi, chi2, dof, ok) -> np.ndarray:
+        """Store the fits of the prefixes [a, lo) .. [a, hi] of each request (rows of chi2, dof, ok,
+        request after request) in the buffers; per request the buffer index (run-local, from a) of
+        its first prefix whose window test fails, -1 where all pass. The window ending at e holds
+        plots [w, e); its χ² increment is tested against the fit of [a, w) when that one is
+        determined (dof > 0)."""
+        if kernels.ENABLED:
+            self.seg._window_ok(np.zeros(1), np.array([int(dof.max())]))  # the quantile table covers every dof
+            return kernels.window_failures(chi2, dof, ok, self.offset[run], a, lo, hi, self.chi, self.dof,
+                                           self.ok, self.window_start, self.seg._window_threshold.table)
+        count = hi - lo + 1
+        start = count.cumsum() - count
+        row = np.repeat(np.arange(len(run)), count)
+        a_row = a[row]
+        end = (lo - start)[row] + np.arange(len(row))  # prefix [a, end) of each row
+        off = self.offset[run[row]]
+        at = off + end - a_row - 1
         self.chi[at], self.dof[at], self.ok[at] = chi2, dof, ok
         w = self.window_start[off + end - 1]
-        base = off + np.maximum(w - a - 1, 0)  # buffer index of the fit of [a, w)
-        valid = (w > a) & (self.dof[base] > 0)
+        base = off + np.maximum(w - a_row - 1, 0)  # buffer index of the fit of [a, w)
+        valid = (w > a_row) & (self.dof[base] > 0)
         fail = valid & ~self.seg._window_ok(chi2 - self.chi[base], dof - self.dof[base])
         n = len(end)
-        return np.where(fail, np.arange(n), n)
+        first = np.minimum.reduceat(np.where(fail, np.arange(n), n), start)
+        return np.where(first < n, first - start + lo - a - 1, -1)
 
     def _eliminate(self) -> list[ClosedSegment]:
         """ClosedSegments of the accepted pieces, motion eliminated in one batch (gls.eliminate_batch)."""
