@@ -226,3 +226,20 @@ def test_window_failures_kernel(reference):
         want, wb = run_rounds()
     assert all(np.array_equal(g, w) for g, w in zip(got, want)) and any((g >= 0).any() for g in got)
     assert np.array_equal(gb.chi, wb.chi) and np.array_equal(gb.dof, wb.dof) and np.array_equal(gb.ok, wb.ok)
+
+
+def test_paper_residual_kernel():
+    """kernels.paper_residual: fit_chi2's χ² and dof of the paper's model as gls.fit_residual gives
+    them, bit for bit (χ² clipped at 0; -0.0 and NaN as np.maximum gives them)."""
+    rng = np.random.default_rng(2)
+    counts = rng.integers(0, 6, size=(500, 4)) * (rng.random((500, 4)) < 0.6)
+    wsq = rng.uniform(0, 100, 500)
+    quadratic = wsq - rng.normal(size=500) * 5.0
+    quadratic[:5] = wsq[:5]  # χ² exactly 0 ...
+    wsq[5], quadratic[5] = -0.0, 0.0  # ... and -0.0
+    quadratic[6] = np.nan
+    seen = (counts > 0.5).sum(axis=1)
+    want = gls.fit_residual(wsq, quadratic, counts.astype(float), gls.MOTION + np.where(seen >= 2, seen, 0))
+    got = kernels.paper_residual(wsq, quadratic, counts.astype(float), gls.MOTION)
+    assert np.array_equal(got[0].view(np.int64), want[0].view(np.int64))
+    assert got[1].dtype == want[1].dtype and np.array_equal(got[1], want[1])

@@ -187,6 +187,8 @@ def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarra
         x = np.linalg.solve(scaled, rhs[..., None])[..., 0]
         quadratic = (rhs * x).sum(axis=1)
     if model is None or model.is_paper:
+        if kernels.ENABLED:
+            return kernels.paper_residual(weighted_sq, quadratic, plot_count, MOTION)
         seen = (plot_count > 0.5).sum(axis=1)
         free = np.where(seen >= 2, seen, 0)
     return fit_residual(weighted_sq, quadratic, plot_count, MOTION + free)

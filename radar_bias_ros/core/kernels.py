@@ -249,6 +249,31 @@ def solve_quadratic(information: np.ndarray, vector: np.ndarray, on: np.ndarray,
 
 
 @_jit
+def _paper_residual(weighted_sq, quadratic, plot_count, motion):
+    k, m = plot_count.shape
+    chi2 = np.empty(k)
+    dof = np.empty(k, np.int64)
+    for f in range(k):
+        total, seen = 0.0, 0
+        for j in range(m):
+            total += plot_count[f, j]  # whole numbers: exact in any order
+            seen += plot_count[f, j] > 0.5
+        n2 = 2 * np.int64(np.rint(total))
+        x = weighted_sq[f] - quadratic[f]
+        chi2[f] = x if (x > 0.0 or x != x) else 0.0  # np.maximum(x, 0.0): NaN kept, -0.0 -> 0.0
+        dof[f] = n2 - min(n2, motion + (seen if seen >= 2 else 0))
+    return chi2, dof
+
+
+def paper_residual(weighted_sq: np.ndarray, quadratic: np.ndarray, plot_count: np.ndarray, motion: int
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """gls.fit_chi2's χ² and dof for the paper's model in one pass: fit_residual with the unknowns
+    determined counted by rule (motion + radars seen, if >= 2)."""
+    return _paper_residual(np.ascontiguousarray(weighted_sq, dtype=float), np.ascontiguousarray(quadratic, dtype=float),
+                           np.ascontiguousarray(plot_count, dtype=float), int(motion))
+
+
+@_jit
 def _prefix_sums(cum, base, lo, hi, a):
     n = 0
     for r in range(len(base)):
@@ -457,6 +482,7 @@ def warm_up() -> float:
         sums = np.ones((3, 7))
         _solve_quadratic(sums[:, :4].reshape(-1, 2, 2), sums[:, 4:6], np.ones((3, 2), np.bool_), 1e-12)
         z = np.zeros(1, np.int64)
+        _paper_residual(np.ones(3), np.ones(3), np.ones((3, 2)), 4)
         _prefix_sums(np.ones((4, 3)), z, z + 1, z + 2, z)
         _run_cumsums(np.ones((4, 3)), np.array([0, 1, 4], np.int64))
         _column_fsums(np.ones((3, 2)))
