@@ -117,6 +117,134 @@ def test_column_fsums_is_math_fsum():
         assert np.array_equal(kernels.column_fsums(a).view(np.int64), want.view(np.int64)), trial
 
 
+def test_run_store_take_kernel(reference):
+    """_RunStore.take by kernels.take_runs: the same columns, bounds and store left as the numpy route."""
+    from radar_bias_ros.core.plots import PlotBatch
+    from radar_bias_ros.core.run_store import _RunStore
+
+    def fill(rng):
+        store = _RunStore(capacity=64)
+        for step in range(5):  # batches of interleaved runs, grown past the capacity
+            n = int(rng.integers(50, 300))
+            store.append(PlotBatch(rng.random(n), rng.integers(0, 4, n), np.array(["a"] * n), rng.random(n),
+                                   rng.random(n)), rng.integers(3 * step, 3 * step + 40, n))
+        return store
+
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        ids = rng.choice(60, int(rng.integers(1, 30)), replace=False).tolist()  # some without plots
+        got_store = fill(np.random.default_rng(seed + 100))
+        got = got_store.take(ids)
+        with reference():
+            want_store = fill(np.random.default_rng(seed + 100))
+            want = want_store.take(ids)
+        assert np.array_equal(got[1], want[1])
+        for k in ("time", "radar", "range", "azimuth"):
+            assert got[0][k].dtype == want[0][k].dtype and np.array_equal(got[0][k], want[0][k])
+        assert got_store.size == want_store.size
+        assert np.array_equal(got_store.floats[:, :got_store.size], want_store.floats[:, :want_store.size])
+        assert np.array_equal(got_store.ints[:, :got_store.size], want_store.ints[:, :want_store.size])
+
+
+@pytest.mark.parametrize("kinds", [PAPER, ("azimuth_bias", "range_gain"), DEFAULT_ESTIMATE],
+                         ids=["paper", "gain", "all_kinds"])
+def test_plot_rows_kernel(reference, kinds):
+    """gls.plot_rows by kernels.plot_rows: every entry of h and y bit for bit (signed zeros too:
+    a radar at the origin of Π, velocities of exactly 0), in any leading shape."""
+    from radar_bias_ros.core.geometry import unit_vectors
+    from radar_bias_ros.core.model import BiasModel
+    net = Network(tuple(Radar(f"R{i + 1}", x * 1e3, y * 1e3, 70.0, 0.0014, p) for i, (x, y, p) in enumerate(SITES_KM)))
+    model = BiasModel(4, kinds)
+    rng = np.random.default_rng(len(kinds))
+    for shape in [(300,), (300, 1), (4, 25)]:
+        radar = rng.integers(0, 4, size=shape)
+        az = rng.uniform(0.0, 2 * np.pi, size=shape)
+        az.flat[:8] = [0.0, np.pi / 2, np.pi, 3 * np.pi / 2, -0.0, 1e-300, np.pi / 4, 5 * np.pi / 4]
+        e1, e2 = unit_vectors(az)
+        t = rng.normal(size=shape) * 100.0
+        t.flat[:3] = [0.0, -0.0, 1e-310]
+        r = rng.uniform(1e3, 4e5, size=shape)
+        v = rng.normal(size=shape + (2,)) * 200.0
+        v.reshape(-1, 2)[::3] = 0.0
+        v.reshape(-1, 2)[1::7] = -0.0
+        track = r + rng.normal(size=shape)
+        got = gls.plot_rows(net, model, t, radar, r, e1, e2, v, track)
+        with reference():
+            want = gls.plot_rows(net, model, t, radar, r, e1, e2, v, track)
+        for g, w in zip(got, want):
+            assert g.shape == w.shape and g.dtype == w.dtype
+            assert np.array_equal(g.view(np.int64), w.view(np.int64))
+
+
+def test_window_starts_kernel():
+    """kernels.window_starts: np.searchsorted(t, t − window, "left") of each run, ties and runs of one plot included."""
+    rng = np.random.default_rng(7)
+    lengths = rng.integers(1, 60, size=40)
+    bounds = np.concatenate(([0], np.cumsum(lengths)))
+    time = np.concatenate([np.sort(np.round(rng.uniform(0, 100, n) * 2) / 2) + 1e9 for n in lengths])
+    for window in (0.5, 12.0, 1e3):
+        want = np.concatenate([np.searchsorted(t, t - window, side="left") for t in np.split(time, bounds[1:-1])])
+        assert np.array_equal(kernels.window_starts(time, bounds, window), want)
+
+
+def test_window_failures_kernel(reference):
+    """_SplitBatch._window_failures by kernels.window_failures: the same buffers and first failures
+    as the numpy route, on prefix requests of several runs over two rounds."""
+    from types import SimpleNamespace
+
+    from radar_bias_ros.core.chi2_threshold import _Chi2Threshold
+    from radar_bias_ros.core.split_batch import _SplitBatch
+
+    def run_rounds():
+        rng = np.random.default_rng(11)
+        lengths = np.array([40, 1, 25, 60])
+        offset = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+        time = np.concatenate([np.cumsum(rng.uniform(0.5, 3.0, n)) for n in lengths])
+        bounds = np.concatenate(([0], np.cumsum(lengths)))
+        threshold = _Chi2Threshold(1e-3)
+        seg = SimpleNamespace(_window_threshold=threshold,
+                              _window_ok=lambda inc, dof: (dof <= 0) | (inc <= threshold(dof)))
+        n = int(lengths.sum())
+        batch = SimpleNamespace(seg=seg, offset=offset, chi=np.zeros(n), dof=np.zeros(n, np.int64),
+                                ok=np.zeros(n, bool), window_start=kernels.window_starts(time, bounds, 12.0))
+        out = []
+        for hi_of in (lambda m: min(m, 16), lambda m: m):  # a first block, then the rest of each run
+            run = np.array([0, 1, 2, 3])
+            a = np.array([0, 0, 3, 5])
+            lo = np.array([1, 1, 4, 6]) if not out else np.array([17, 1, 20, 22])
+            hi = np.array([hi_of(int(m)) for m in lengths])
+            keep = hi >= lo
+            run, a, lo, hi = run[keep], a[keep], lo[keep], hi[keep]
+            k = int((hi - lo + 1).sum())
+            dof = rng.integers(-1, 40, size=k)
+            chi2 = np.abs(rng.normal(size=k)) * dof.clip(1) * rng.choice([1.0, 3.0], size=k)
+            out.append(_SplitBatch._window_failures(batch, run, a, lo, hi, chi2, dof, chi2 < 30))
+        return out, batch
+
+    got, gb = run_rounds()
+    with reference():
+        want, wb = run_rounds()
+    assert all(np.array_equal(g, w) for g, w in zip(got, want)) and any((g >= 0).any() for g in got)
+    assert np.array_equal(gb.chi, wb.chi) and np.array_equal(gb.dof, wb.dof) and np.array_equal(gb.ok, wb.ok)
+
+
+def test_paper_residual_kernel():
+    """kernels.paper_residual: fit_chi2's χ² and dof of the paper's model as gls.fit_residual gives
+    them, bit for bit (χ² clipped at 0; -0.0 and NaN as np.maximum gives them)."""
+    rng = np.random.default_rng(2)
+    counts = rng.integers(0, 6, size=(500, 4)) * (rng.random((500, 4)) < 0.6)
+    wsq = rng.uniform(0, 100, 500)
+    quadratic = wsq - rng.normal(size=500) * 5.0
+    quadratic[:5] = wsq[:5]  # χ² exactly 0 ...
+    wsq[5], quadratic[5] = -0.0, 0.0  # ... and -0.0
+    quadratic[6] = np.nan
+    seen = (counts > 0.5).sum(axis=1)
+    want = gls.fit_residual(wsq, quadratic, counts.astype(float), gls.MOTION + np.where(seen >= 2, seen, 0))
+    got = kernels.paper_residual(wsq, quadratic, counts.astype(float), gls.MOTION)
+    assert np.array_equal(got[0].view(np.int64), want[0].view(np.int64))
+    assert got[1].dtype == want[1].dtype and np.array_equal(got[1], want[1])
+
+
 def test_two_sum_rows_is_the_windows_two_sum():
     """The window's incremental totals (InformationWindow._accumulate): the compiled TwoSum of
     rows in order equals information._two_sum row after row, bit for bit, total and error term."""
