@@ -132,11 +132,11 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
             result.estimates_written += 1
             loop.seconds += time.perf_counter() - t0
 
-    def add_many(group: list) -> list:
+    def add_many(group) -> list:  # a PlotGroup (io.plot_groups)
         unknown_before = core.rejected["unknown_radar"]
-        cols = cdr.PlotColumns.concatenate([m.plots for m in group])
-        closed = feed.add_many_columns(cols, [len(m.plots) for m in group], [m.log_time_ns * 1e-9 for m in group],
-                                       [m.topic for m in group], [m.plots.header_stamp_ns * 1e-9 for m in group])
+        cols = group.columns
+        closed = feed.add_many_columns(cols, group.counts.tolist(), (group.log_time_ns * 1e-9).tolist(),
+                                       group.topic.tolist(), (group.header_stamp_ns * 1e-9).tolist())
         if core.rejected["unknown_radar"] != unknown_before:
             _unknown_ids(network, cols.radar_id, result.unknown_radars)
         result.messages += len(group)
@@ -148,7 +148,7 @@ def estimate_bag(bag: Path, network, settings, *, out: Path | None = None, overw
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", BagWarning)  # reported once each, as one line, below
-            messages = reader.plot_messages(progress=progress)
+            messages = reader.plot_groups(progress=progress)
             refs = reader.reference_messages() if reference_ids else None
             # --out writes an estimate after each message that closed segments: groups of one
             messages = _groups(refs, core, messages, emit, GROUP if writer is None else 1)
@@ -198,20 +198,39 @@ def _feed_references(refs, pending, until: float, core, emit):
 GROUP = 512  # plot messages per MergedEstimator.add_many_columns call
 
 
-def _groups(refs, core, messages, emit, size: int = GROUP):
-    """The plot messages in lists of up to `size`, feeding the reference messages `refs` (None:
-    none) to `core` in log order among them: a group ends before a message that a reference
-    report precedes."""
+def _groups(refs, core, blocks, emit, size: int = GROUP):
+    """The plot messages of `blocks` (BagReader.plot_groups) in PlotGroups of up to `size`,
+    feeding the reference messages `refs` (None: none) to `core` in log order among them: a
+    group ends before a message that a reference report precedes. As one message at a time
+    would: a group is handed on when the message after it is seen, the references logged at or
+    before a message fed before it joins a group."""
+    from ..io.plot_groups import PlotGroup
+
     pending = next(refs, None) if refs is not None else None
-    group: list = []
-    for m in messages:
-        if group and (len(group) >= size or (pending is not None and pending[1] <= m.log_time_ns)):
-            yield group
-            group = []
-        pending = _feed_references(refs, pending, m.log_time_ns, core, emit)
-        group.append(m)
-    if group:
-        yield group
+    parts: list = []
+    n = 0  # messages in parts
+    for block in blocks:
+        bounds, t = block.bounds(), block.log_time_ns
+        i, k = 0, len(block)
+        while i < k:
+            if n == size:
+                yield PlotGroup.concatenate(parts)
+                parts, n = [], 0
+            j = min(k, i + size - n)
+            if pending is not None:
+                hit = np.flatnonzero(t[i:j] >= pending[1])  # a reference report precedes message i + hit
+                j = i + int(hit[0]) if hit.size else j
+            if j == i:
+                if n:
+                    yield PlotGroup.concatenate(parts)
+                    parts, n = [], 0
+                pending = _feed_references(refs, pending, int(t[i]), core, emit)
+                j = i + 1
+            parts.append(block.slice(i, j, bounds))
+            n += j - i
+            i = j
+    if parts:
+        yield PlotGroup.concatenate(parts)
     _feed_references(refs, pending, math.inf, core, emit)
 
 

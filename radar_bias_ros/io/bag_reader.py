@@ -6,6 +6,10 @@ radar_bias_msgs/msg/RadarPlotArray or RadarPlot, in log-time order, decoded by i
 columns; records come from io.mcap_scan (damage ends a file with a BagWarning saying how many
 messages were read and where it broke). Reference reports (ReferencePlotArray / ReferencePlot
 channels: ADS-B) are read the same way (BagReader.reference_messages): they are few beside the plots.
+
+Two routes give the same plots: plot_messages (one PlotMessage per message) and plot_groups
+(PlotGroup: runs of messages as arrays, each chunk decoded in one pass over its bytes, no
+Python object per message; the offline estimator's path). test_bag_groups holds them equal.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from radar_bias_ros.io.bag_errors import BagError, BagWarning
 from radar_bias_ros.io.bag_metadata import read_metadata
 from radar_bias_ros.io.cdr_batch import decode_plot_arrays
 from radar_bias_ros.io.mcap_scan import Channel, _FileScan, _summary_channels, is_mcap, merged
+from radar_bias_ros.io.plot_groups import PlotGroup, released, arrived
 from radar_bias_ros.io.progress import Progress
 
 PLOT_TYPES = (cdr.PLOT_ARRAY, cdr.PLOT)
@@ -181,15 +186,7 @@ class BagReader:
         plot channel's definition differs from ours. Messages that fail to decode are counted
         in stats.rejected_messages; damage to a file ends that file with a BagWarning.
         """
-        summaries = [_summary_channels(f) for f in self.files]
-        if all(s is not None for s in summaries):
-            chans = [c for s in summaries for c in s]
-            if not any(c.type_name in PLOT_TYPES for c in chans):
-                raise self._no_plots(self.channels())
-            for f, s in zip(self.files, summaries):
-                for c in s:
-                    if c.type_name in PLOT_TYPES:
-                        _check_definition(c, str(f))
+        self._check_summaries()
         meter = Progress("plots") if progress else None
         seen_plot_channel = False
         all_channels: list[Channel] = []
@@ -207,6 +204,63 @@ class BagReader:
             pending = []
             all_channels += list(scan.channels.values())
             self._warn_damage(scan, f"read {self.stats.messages - read_before} plot messages of this file before it")
+        self._finish(meter, seen_plot_channel, all_channels)
+
+    def plot_groups(self, progress: bool = False) -> Iterator[PlotGroup]:
+        """The plot messages of plot_messages (same order, values, counts, warnings and errors)
+        as PlotGroups of consecutive messages: each chunk's messages decoded in one pass when
+        it is read, released in log-time order as mcap_scan.merged releases them."""
+        self._check_summaries()
+        meter = Progress("plots") if progress else None
+        seen_plot_channel = False
+        all_channels: list[Channel] = []
+        for f in self.files:
+            scan = _FileScan(f)
+            read_before = self.stats.messages
+            kinds: dict[int, str | None] = {}  # as _typed_messages: decided at a channel's first message
+            held, seq = None, 0
+            for start, table in scan.tables():
+                if held is not None:
+                    now, held = held.split(held.log_time <= start)
+                    seen_plot_channel |= yield from self._groups_of(now, scan, kinds, meter)
+                run = arrived(table, scan.channels, seq, PLOT_TYPES)
+                seq += len(table)
+                held = run if held is None else held.concatenate(run)
+            if held is not None:
+                seen_plot_channel |= yield from self._groups_of(held, scan, kinds, meter)
+            all_channels += list(scan.channels.values())
+            self._warn_damage(scan, f"read {self.stats.messages - read_before} plot messages of this file before it")
+        self._finish(meter, seen_plot_channel, all_channels)
+
+    def _groups_of(self, run, scan: _FileScan, kinds: dict, meter):
+        """Yield the PlotGroup of a released run (log-time order); whether it held plot messages."""
+        group, rejected, first_error, any_plot = released(run, scan, kinds, PLOT_TYPES, _check_definition)
+        if rejected:
+            self.stats.rejected_messages += rejected
+            self._first_error = self._first_error or first_error
+        if group is not None and len(group):
+            self.stats.messages += len(group)
+            self.stats.plots += len(group.columns)
+            if meter:
+                meter.update(len(group.columns))
+            yield group
+        return any_plot
+
+    def _check_summaries(self) -> None:
+        """BagError when the summaries (all files have one) show no plot channel or a plot
+        channel's definition differs from ours; without summaries the scan decides."""
+        summaries = [_summary_channels(f) for f in self.files]
+        if all(s is not None for s in summaries):
+            chans = [c for s in summaries for c in s]
+            if not any(c.type_name in PLOT_TYPES for c in chans):
+                raise self._no_plots(self.channels())
+            for f, s in zip(self.files, summaries):
+                for c in s:
+                    if c.type_name in PLOT_TYPES:
+                        _check_definition(c, str(f))
+
+    def _finish(self, meter, seen_plot_channel: bool, all_channels: list[Channel]) -> None:
+        """End of a plot read: the undecodable messages' warning; BagError if no plot channel."""
         if meter:
             meter.close()
         if self.stats.rejected_messages:

@@ -33,14 +33,16 @@ class DecodedBatch:
 
     columns: the decoded messages' plots concatenated (header fields: the last message's);
     counts (K,): plots of each message, -1 where the message was rejected;
-    header_stamp_ns (K,), header_frame_id (K,): each message's own header ("" / 0 if rejected);
+    header_stamp_ns (K,), header_frame_id (K,): each message's own header ("" / 0 if rejected;
+    frame ids a numpy unicode array from the walk, an object array of str where a message was
+    decoded alone: its id may end in NUL, which numpy's unicode drops);
     errors: (message index, CdrError text) of the rejected messages.
     """
 
     columns: PlotColumns
     counts: np.ndarray
     header_stamp_ns: np.ndarray
-    header_frame_id: list
+    header_frame_id: np.ndarray
     errors: list = field(default_factory=list)
     _ends: list | None = field(default=None, repr=False)  # cumulative plot counts, built on first use
 
@@ -55,19 +57,18 @@ class DecodedBatch:
         c = self.columns
         return PlotColumns(c.stamp_ns[a:e], c.radar_id[a:e], c.target_id[a:e], c.range[a:e], c.azimuth[a:e],
                            c.frame_id[a:e], header_stamp_ns=int(self.header_stamp_ns[i]),
-                           header_frame_id=self.header_frame_id[i])
+                           header_frame_id=str(self.header_frame_id[i]))
 
 
 class _Walk:
-    """Joined buffers and per-message cursors (payload-relative, as CDR alignment counts).
+    """Messages in one byte array (raw[start[i]:start[i] + sizes[i]], then _PAD zero bytes at
+    the end) and per-message cursors (payload-relative, as CDR alignment counts).
 
     bad (K,) marks messages the bulk route refuses (left to the per-message decoder)."""
 
-    def __init__(self, buffers: Sequence[bytes]) -> None:
-        sizes = np.fromiter((len(b) for b in buffers), np.int64, len(buffers))
-        self.raw = np.frombuffer(b"".join(buffers) + bytes(_PAD), np.uint8)
+    def __init__(self, raw: np.ndarray, start: np.ndarray, sizes: np.ndarray) -> None:
+        self.raw = raw
         self.limit = len(self.raw) - _PAD
-        start = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64)
         self.base = start + 4  # absolute offset of each payload
         self.end = sizes - 4  # payload length [bytes]
         self.bad = sizes < 4
@@ -112,6 +113,13 @@ class _Walk:
         """(P, size) bytes at absolute offsets at (rows of a sliding window: one index per row)."""
         return np.lib.stride_tricks.sliding_window_view(self.raw, size)[at]
 
+    @staticmethod
+    def of(buffers: Sequence[bytes]) -> "_Walk":
+        """The walk of separate buffers (joined)."""
+        sizes = np.fromiter((len(b) for b in buffers), np.int64, len(buffers))
+        raw = np.frombuffer(b"".join(buffers) + bytes(_PAD), np.uint8)
+        return _Walk(raw, np.r_[0, np.cumsum(sizes)[:-1]].astype(np.int64), sizes)
+
 
 def _stamps(raw8: np.ndarray) -> np.ndarray:
     """(P, 8) bytes of builtin_interfaces/Time → int64 ns (INVALID_STAMP for a bad nanosec)."""
@@ -130,8 +138,27 @@ def decode_plot_arrays(buffers: Sequence[bytes]) -> DecodedBatch:
     in batches of 1024, 49 in batches of 64, 345 in batches of 8; read one by one, ≈ 70."""
     if len(buffers) < SMALL_BATCH:
         return _one_by_one(buffers)
-    k = len(buffers)
-    w = _Walk(buffers)
+    return _with_fallback(buffers.__getitem__, _walked(_Walk.of(buffers)))
+
+
+def decode_plot_table(raw: bytes, start: np.ndarray, size: np.ndarray) -> DecodedBatch:
+    """decode_plot_arrays of the RadarPlotArrays at raw[start[i]:start[i] + size[i]] (one MCAP
+    chunk's messages, io.mcap_scan.MessageTable) without a bytes object per message."""
+    start, size = np.asarray(start, np.int64), np.asarray(size, np.int64)
+
+    def one(i: int) -> bytes:
+        a = int(start[i])
+        return raw[a:a + int(size[i])]
+
+    if len(start) < SMALL_BATCH:
+        return _one_by_one([one(i) for i in range(len(start))])
+    padded = np.frombuffer(raw + bytes(_PAD), np.uint8) if len(raw) else np.zeros(_PAD, np.uint8)
+    return _with_fallback(one, _walked(_Walk(padded, start, size)))
+
+
+def _walked(w: _Walk) -> DecodedBatch:
+    """The bulk walk (see the module doc); messages it refuses have count -1 (_with_fallback)."""
+    k = len(w.bad)
     rows = np.flatnonzero(~w.bad)
     frame_n, rel = w.string(rows, np.full(len(rows), 8, np.int64))  # after the header stamp
     rel = rel + (-rel % 4)
@@ -172,14 +199,13 @@ def decode_plot_arrays(buffers: Sequence[bytes]) -> DecodedBatch:
     cols = PlotColumns(stamp, radar, target, values[:, 0].copy(), values[:, 1].copy(), frame)
     counts = np.where(good, count, -1)
     header_stamp = np.zeros(k, np.int64)
-    frames = [""] * k
+    frames = np.zeros(k, frames_of.dtype)
     g = np.flatnonzero(good)
     if g.size:
         header_stamp[g] = _stamps(w.gather(w.base[g], 8))
-        for i, f in zip(g.tolist(), frames_of[good[hdr]].tolist()):
-            frames[i] = f
-        cols.header_stamp_ns, cols.header_frame_id = int(header_stamp[g[-1]]), frames[g[-1]]
-    return _with_fallback(buffers, DecodedBatch(cols, counts, header_stamp, frames))
+        frames[g] = frames_of[good[hdr]]
+        cols.header_stamp_ns, cols.header_frame_id = int(header_stamp[g[-1]]), str(frames[g[-1]])
+    return DecodedBatch(cols, counts, header_stamp, frames)
 
 
 def _one_by_one(buffers: Sequence[bytes], small: int = 16) -> DecodedBatch:
@@ -220,7 +246,13 @@ def _one_by_one(buffers: Sequence[bytes], small: int = 16) -> DecodedBatch:
     good = np.flatnonzero(counts >= 0)
     if good.size:
         cols.header_stamp_ns, cols.header_frame_id = int(stamps[good[-1]]), frames[good[-1]]
-    return DecodedBatch(cols, counts, stamps, frames, errors)
+    return DecodedBatch(cols, counts, stamps, _objects(frames), errors)
+
+
+def _objects(values: list) -> np.ndarray:
+    out = np.empty(len(values), object)
+    out[:] = values
+    return out
 
 
 def _next_field(length_field: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -230,19 +262,19 @@ def _next_field(length_field: np.ndarray, n: np.ndarray) -> np.ndarray:
     return e + (-e % 4)
 
 
-def _with_fallback(buffers: Sequence[bytes], batch: DecodedBatch) -> DecodedBatch:
-    """Decode the messages the bulk walk refused one by one (cdr.decode_plot_array decides)."""
+def _with_fallback(buffer, batch: DecodedBatch) -> DecodedBatch:
+    """Decode the messages the bulk walk refused one by one (cdr.decode_plot_array decides);
+    buffer(i): the CDR of message i."""
     refused = np.flatnonzero(batch.counts < 0).tolist()
     if not refused:
         return batch
     parts, counts = [], batch.counts.copy()
     ends = np.cumsum(np.maximum(batch.counts, 0))
     prev = 0
-    for i in range(len(buffers)):
-        if counts[i] >= 0:
-            continue
+    frames = batch.header_frame_id.tolist()
+    for i in refused:
         try:
-            single = cdr.decode_plot_array(buffers[i])
+            single = cdr.decode_plot_array(buffer(i))
         except cdr.CdrError as exc:
             batch.errors.append((i, str(exc)))
             continue
@@ -251,10 +283,11 @@ def _with_fallback(buffers: Sequence[bytes], batch: DecodedBatch) -> DecodedBatc
             continue
         counts[i] = len(single)
         batch.header_stamp_ns[i] = single.header_stamp_ns
-        batch.header_frame_id[i] = single.header_frame_id
+        frames[i] = single.header_frame_id
         parts.append((i, single))
     if not parts:
         return batch
+    batch.header_frame_id = _objects(frames)
     # splice the singly decoded messages in at their places
     pieces, c = [], batch.columns
     for i, single in parts:
@@ -265,7 +298,7 @@ def _with_fallback(buffers: Sequence[bytes], batch: DecodedBatch) -> DecodedBatc
     pieces.append(_slice(c, prev, len(c)))
     cols = PlotColumns.concatenate(pieces)
     last = int(np.flatnonzero(counts >= 0)[-1])
-    cols.header_stamp_ns, cols.header_frame_id = int(batch.header_stamp_ns[last]), batch.header_frame_id[last]
+    cols.header_stamp_ns, cols.header_frame_id = int(batch.header_stamp_ns[last]), frames[last]
     batch.columns, batch.counts = cols, counts
     return batch
 

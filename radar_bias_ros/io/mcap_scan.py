@@ -8,8 +8,9 @@ is kept in _FileScan.damage. What stays hand-written, and why the library cannot
   frame claims; here a chunk unpacks to at most MAX_CHUNK_BYTES and to no more than it
   declares (decompression bombs), and a chunk cut off by the end of the file gives what
   decompresses of it (_FileScan._truncated_chunk);
-- the split of a chunk holding only Message records (_message_records): one struct call per
-  message instead of the library's per-field reads (measured: the bag-reading fast path);
+- the split of a chunk holding only Message records (_message_table): one struct call per
+  message instead of the library's per-field reads, the messages kept as offsets into the
+  chunk (MessageTable: no bytes object per message; measured: the bag-reading fast path);
   anything else in a chunk goes through the library.
 The summary section (channels without a scan) is read with the library's records too.
 """
@@ -23,6 +24,8 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Iterator
+
+import numpy as np
 
 from radar_bias_ros.io.bag_errors import BagError
 
@@ -146,25 +149,70 @@ _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publis
 OP_MESSAGE = 5
 
 
-def _message_records(records: bytes) -> list | None:
-    """[(log_time, channel_id, data)] of a decompressed chunk that holds only Message records,
-    each length within the chunk and the last ending at its end; None for anything else (other
-    record kinds, a bad length), which the mcap library's reader then decides. One struct call
-    per message instead of the library's per-field reads: the chunk's messages in one pass."""
-    out, pos, end = [], 0, len(records)
-    head, msg = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+@dataclass
+class MessageTable:
+    """Messages of one chunk (or of a run of loose messages) as arrays over one buffer: the CDR
+    of message i is raw[start[i]:start[i] + size[i]]; log_time (K,) uint64 [ns], channel (K,)."""
+
+    raw: bytes
+    start: np.ndarray
+    size: np.ndarray
+    log_time: np.ndarray
+    channel: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.start)
+
+    @staticmethod
+    def of(messages: list) -> "MessageTable":
+        """A table of [(log_time, channel_id, data)] (the library's records, loose messages)."""
+        size = np.fromiter((len(m[2]) for m in messages), np.int64, len(messages))
+        return MessageTable(b"".join(m[2] for m in messages), np.r_[0, np.cumsum(size)[:-1]].astype(np.int64),
+                            size, np.fromiter((m[0] for m in messages), np.uint64, len(messages)),
+                            np.fromiter((m[1] for m in messages), np.int64, len(messages)))
+
+    def messages(self) -> list:
+        """[(log_time, channel_id, data)] of the table (one bytes object per message)."""
+        raw = self.raw
+        return [(t, c, raw[a:a + n]) for t, c, a, n in
+                zip(self.log_time.tolist(), self.channel.tolist(), self.start.tolist(), self.size.tolist())]
+
+
+def _message_table(records: bytes) -> MessageTable | None:
+    """The MessageTable of a decompressed chunk that holds only Message records, each length
+    within the chunk and the last ending at its end; None for anything else (other record kinds,
+    a bad length), which the mcap library's reader then decides. One struct call per message
+    (the walk over the lengths); the fields are then read for all messages at once."""
+    at, pos, end = [], 0, len(records)
+    head = _RECORD_HEAD.unpack_from
     try:
         while pos < end:
             op, length = head(records, pos)
-            body = pos + 9
-            if op != OP_MESSAGE or length < 22 or body + length > end:
+            if op != OP_MESSAGE or length < 22 or pos + 9 + length > end:
                 return None
-            channel, _, log_time, _ = msg(records, body)
-            out.append((log_time, channel, records[body + 22:body + length]))
-            pos = body + length
+            at.append(pos)
+            pos += 9 + length
     except struct.error:
         return None
-    return out
+    pos = np.array(at, np.int64)
+    if not at:
+        return MessageTable(records, pos, pos.copy(), np.empty(0, np.uint64), pos.copy())
+    buf = np.frombuffer(records, np.uint8)
+    length = _gather(buf, pos + 1, 8).view("<u8").reshape(-1).astype(np.int64)
+    return MessageTable(records, pos + 9 + 22, length - 22, _gather(buf, pos + 9 + 6, 8).view("<u8").reshape(-1),
+                        _gather(buf, pos + 9, 2).view("<u2").reshape(-1).astype(np.int64))
+
+
+def _gather(buf: np.ndarray, at: np.ndarray, size: int) -> np.ndarray:
+    """(K, size) bytes of buf at offsets at (contiguous, for a .view)."""
+    return np.ascontiguousarray(np.lib.stride_tricks.sliding_window_view(buf, size)[at])
+
+
+def _message_records(records: bytes) -> list | None:
+    """[(log_time, channel_id, data)] of a decompressed chunk holding only Message records
+    (_message_table), None for anything else."""
+    table = _message_table(records)
+    return None if table is None else table.messages()
 
 
 class _FileScan:
@@ -190,7 +238,9 @@ class _FileScan:
             self.channels.setdefault(record.id, Channel(record.id, record.topic, name, record.message_encoding,
                                                         senc, sdata, dict(record.metadata)))
 
-    def _chunk(self, chunk, offset: int, out: list, partial: bool) -> None:
+    def _chunk(self, chunk, offset: int, out: list, partial: bool) -> MessageTable | None:
+        """A chunk's messages: a MessageTable (only Message records) or, read by the library,
+        appended to out (as far as they go when it breaks: _Damage after them)."""
         try:
             records = _decompress(chunk.compression, chunk.data, chunk.uncompressed_size, partial)
         except ValueError as exc:
@@ -199,20 +249,30 @@ class _FileScan:
             raise _Damage(offset, f"chunk does not decompress ({str(exc)[:80]})") from None
         if not partial and chunk.uncompressed_crc and zlib.crc32(records) != chunk.uncompressed_crc:
             raise _Damage(offset, "chunk CRC mismatch")
-        fast = _message_records(records)
+        fast = _message_table(records)
         if fast is not None:
-            out += fast
-            return
+            return fast
         try:
             for _, record in _records(_Bounded(io.BytesIO(records), len(records)), 0, skip_magic=True):
                 self._record(record, out)
         except _Damage as exc:
             if not partial:
                 raise _Damage(offset, exc.reason) from None
+        return None
 
     def batches(self) -> Iterator[tuple[int, list]]:
         """(chunk start time, [(log_time, channel_id, data), …]) per chunk or loose message run."""
+        for start, table in self.tables():
+            yield start, table.messages()
+
+    def tables(self) -> Iterator[tuple[int, MessageTable]]:
+        """(start time, MessageTable) per chunk or loose message run, in file order; the start
+        time is the table's earliest log time [ns]."""
         from mcap.records import Chunk, DataEnd, Footer
+
+        def table(fast, out):
+            t = fast if fast is not None else MessageTable.of(out)
+            return int(t.log_time.min()), t
 
         with open(self.path, "rb") as f:
             if f.read(8) != MCAP_MAGIC:
@@ -228,28 +288,29 @@ class _FileScan:
                         break
                     if isinstance(record, Chunk):
                         out: list = []
+                        fast = None
                         try:
-                            self._chunk(record, offset, out, partial=False)
+                            fast = self._chunk(record, offset, out, partial=False)
                         except _Damage as exc:
                             self.damage = exc
-                        if out:
-                            yield min(m[0] for m in out), out
+                        if out or (fast is not None and len(fast)):
+                            yield table(fast, out)
                         if self.damage is not None:
                             break
                         continue
                     self._record(record, loose)
                     if len(loose) >= LOOSE_BATCH:
-                        yield min(m[0] for m in loose), loose
+                        yield table(None, loose)
                         loose = []
             except _Damage as exc:
                 self.damage = exc
                 partial = self._truncated_chunk(f, exc.offset, size)
-                if partial:
-                    yield min(m[0] for m in partial), partial
+                if partial is not None and len(partial):
+                    yield table(None, partial) if isinstance(partial, list) else table(partial, [])
             if loose:
-                yield min(m[0] for m in loose), loose
+                yield table(None, loose)
 
-    def _truncated_chunk(self, f: BinaryIO, offset: int, size: int) -> list:
+    def _truncated_chunk(self, f: BinaryIO, offset: int, size: int) -> MessageTable | list | None:
         """The messages of a chunk cut off by the end of the file (what decompresses of it)."""
         from mcap.data_stream import ReadDataStream
         from mcap.records import Chunk
@@ -257,17 +318,17 @@ class _FileScan:
         f.seek(offset)
         head = f.read(9)
         if len(head) < 9 or head[0] != OP_CHUNK:
-            return []
+            return None
         try:
             chunk = Chunk.read(ReadDataStream(_Bounded(f, size, offset + 9)))
         except Exception:
-            return []
+            return None
         out: list = []
         try:
-            self._chunk(chunk, offset, out, partial=True)
+            fast = self._chunk(chunk, offset, out, partial=True)
         except _Damage:
-            return []
-        return out
+            return None
+        return fast if fast is not None else out
 
 
 def _summary_channels(path: Path) -> list[Channel] | None:
