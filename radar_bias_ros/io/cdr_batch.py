@@ -2,9 +2,13 @@
 
 cdr.decode_plot_array costs tens of µs of Python per message whatever its size; a real log
 has 4–25 plots per message, so per-message decoding dominated offline runs. Here the
-messages of a batch are joined into one byte array and walked together: step j reads the
-j-th plot of every message still having one, so the Python cost is per plot *index* (≤ the
-largest plot count), not per message; the columns are then gathered once for all plots.
+messages of a batch are joined into one byte array (or read where they lie, in an MCAP chunk:
+decode_plot_table) and walked together: step j reads the j-th plot of every message still
+having one, so the Python cost is per plot *index* (≤ the largest plot count), not per message;
+the columns are then gathered once for all plots. After the first two plots, the messages whose
+plots share one layout (the usual case: one radar, fixed-width ids) are read in one step
+(_uniform_rest, proved as cdr.decode_plot_array's strided path proves it); only the others
+go on plot by plot.
 
 Exactness: the walk checks every length field against its message's end, every string's NUL
 terminator and non-zero length, and that every string byte is ASCII. A message failing any
@@ -92,21 +96,29 @@ class _Walk:
 
     def text(self, msg: np.ndarray, body: np.ndarray, n: np.ndarray) -> np.ndarray:
         """Unicode column of the strings of CDR length n whose bodies are at payload offsets body
-        of messages msg. Refused (message marked bad, value ""): no NUL terminator, a body byte
-        NUL or not ASCII (cdr.decode_plot_array's UTF-8 decoding then decides)."""
-        width = max(int(n.max(initial=1)) - 1, 1)
-        out = np.empty(len(msg), dtype=f"<U{width}")
+        of messages msg. Refused (message marked bad, value undefined): no NUL terminator, a body
+        byte NUL or not ASCII (cdr.decode_plot_array's UTF-8 decoding then decides).
+
+        ASCII bytes widened to UCS-4 code units are numpy's unicode: a cast of integers, not
+        numpy's bytes-to-str conversion (measured 40× slower)."""
         ok = ~self.bad[msg]
-        for size in np.unique(n[ok]).tolist():
-            sel = np.flatnonzero(ok & (n == size))
+        live = n[ok]
+        if not live.size:
+            return np.zeros(len(msg), "<U1")
+        lo, hi = int(live.min()), int(live.max())
+        width = max(hi - 1, 1)
+        out = None if lo == hi and ok.all() else np.zeros(len(msg), f"<U{width}")
+        for size in ([lo] if lo == hi else np.unique(live).tolist()):
+            sel = np.flatnonzero(ok & (n == size)) if out is not None else np.arange(len(msg))
             chars = self.gather(self.base[msg[sel]] + body[sel], size)
             body_chars = chars[:, :-1]
-            clean = (chars[:, -1] == 0) & np.all((body_chars > 0) & (body_chars < 128), axis=1)
+            clean = (chars[:, -1] == 0) & ~np.any(body_chars - np.uint8(1) >= 127, axis=1)  # 1..127
             self.bad[msg[sel[~clean]]] = True
-            if size > 1:
-                out[sel[clean]] = body_chars[clean].view(f"S{size - 1}").reshape(-1).astype(out.dtype)
-            else:
-                out[sel] = ""
+            codes = np.zeros((len(sel), width), np.uint32)
+            codes[:, :size - 1] = body_chars
+            if out is None:
+                return codes.view(f"<U{width}").reshape(-1)
+            out[sel] = codes.view(f"<U{width}").reshape(-1)
         return out
 
     def gather(self, at: np.ndarray, size: int) -> np.ndarray:
@@ -168,18 +180,16 @@ def _walked(w: _Walk) -> DecodedBatch:
     count, cursor = np.zeros(k, np.int64), np.zeros(k, np.int64)
     count[rows], cursor[rows] = n, rel
     steps = []  # per plot index j, every message having a plot j: msg, start, 3 string lengths, range
+    walking = ~w.bad  # messages read plot by plot
     for j in range(int(count[~w.bad].max(initial=0))):
-        act = np.flatnonzero((count > j) & ~w.bad)
+        if j == 2:  # plots 2… of the messages whose plots all share plot 1's layout, at once
+            done, step = _uniform_rest(w, count, steps[1])
+            steps.append(step)
+            walking[done] = False
+        act = np.flatnonzero((count > j) & walking & ~w.bad)
         if not act.size:
             break
-        start = cursor[act] + (-cursor[act] % 4)
-        fl, r = w.string(act, start + 8)
-        rl, r = w.string(act, r)
-        tl, r = w.string(act, r)
-        o_range = r + (-r % 8)
-        w.bad[act[o_range + 16 > w.end[act]]] = True
-        cursor[act] = o_range + 16
-        steps.append(np.stack([act, start, fl, rl, tl, o_range]))
+        steps.append(_plot_step(w, act, cursor))
     t = np.concatenate(steps, axis=1) if steps else np.zeros((6, 0), np.int64)
     t = t[:, ~w.bad[t[0]]]
     t = t[:, np.argsort(t[0], kind="stable")]  # plot-index order → message order, plots in order
@@ -195,7 +205,7 @@ def _walked(w: _Walk) -> DecodedBatch:
     base = w.base[msg[keep]]
     stamp = _stamps(w.gather(base + start[keep], 8))
     values = np.ascontiguousarray(w.gather(base + o_range[keep], 16)).view("<f8").astype(float)
-    frame, radar, target = (s[keep] for s in strings)
+    frame, radar, target = strings if keep.all() else (s[keep] for s in strings)
     cols = PlotColumns(stamp, radar, target, values[:, 0].copy(), values[:, 1].copy(), frame)
     counts = np.where(good, count, -1)
     header_stamp = np.zeros(k, np.int64)
@@ -206,6 +216,49 @@ def _walked(w: _Walk) -> DecodedBatch:
         frames[g] = frames_of[good[hdr]]
         cols.header_stamp_ns, cols.header_frame_id = int(header_stamp[g[-1]]), str(frames[g[-1]])
     return DecodedBatch(cols, counts, header_stamp, frames)
+
+
+def _plot_step(w: _Walk, act: np.ndarray, cursor: np.ndarray) -> np.ndarray:
+    """The next plot of messages act, read at their cursors (moved past it): (6, len(act))
+    rows msg, start, the three CDR string lengths, range offset."""
+    start = cursor[act] + (-cursor[act] % 4)
+    fl, r = w.string(act, start + 8)
+    rl, r = w.string(act, r)
+    tl, r = w.string(act, r)
+    o_range = r + (-r % 8)
+    w.bad[act[o_range + 16 > w.end[act]]] = True
+    cursor[act] = o_range + 16
+    return np.stack([act, start, fl, rl, tl, o_range])
+
+
+def _uniform_rest(w: _Walk, count: np.ndarray, second: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(messages done, their plots 2… as _plot_step rows) for the messages whose plots 2… all
+    lie at plot 1's stride with plot 1's string lengths.
+
+    Plot 1 starts 8-aligned (after a float64), so with equal string lengths every later plot has
+    its layout and size (stride): if every length field sits where the stride predicts with the
+    predicted value and the last plot ends inside the message, a sequential read finds exactly
+    these offsets (induction), all bounds and non-zero lengths checked by plot 1's step."""
+    act, start, fl, rl, tl, o_range = second
+    stride = o_range + 16 - start
+    rest = count[act] - 2
+    sel = np.flatnonzero((rest > 0) & ~w.bad[act] & (start + (rest + 1) * stride <= w.end[act]))
+    act, start, fl, rl, tl, o_range, stride, rest = (x[sel] for x in (act, start, fl, rl, tl, o_range, stride, rest))
+    o_radar = _next_field(start + 8, fl) - start  # offsets of the length fields in a plot
+    o_target = _next_field(o_radar + start, rl) - start
+    owner = np.repeat(np.arange(len(act)), rest)
+    j = np.arange(len(owner)) - np.repeat(np.cumsum(rest) - rest, rest) + 1  # plot index − 1
+    at = start[owner] + j * stride[owner]
+    base = w.base[act[owner]] + at
+    fields = w.gather(np.concatenate([base + 8, base + o_radar[owner], base + o_target[owner]]), 4)
+    got = np.ascontiguousarray(fields).view("<u4").reshape(3, -1)
+    odd = (got[0] != fl[owner]) | (got[1] != rl[owner]) | (got[2] != tl[owner])
+    mixed = np.zeros(len(act), bool)
+    mixed[owner[odd]] = True
+    keep = ~mixed[owner]
+    o = owner[keep]
+    rows = np.stack([act[o], at[keep], fl[o], rl[o], tl[o], at[keep] + (o_range - start)[o]])
+    return act[~mixed], rows
 
 
 def _one_by_one(buffers: Sequence[bytes], small: int = 16) -> DecodedBatch:

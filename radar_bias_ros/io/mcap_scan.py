@@ -11,7 +11,9 @@ is kept in _FileScan.damage. What stays hand-written, and why the library cannot
 - the split of a chunk holding only Message records (_message_table): one struct call per
   message instead of the library's per-field reads, the messages kept as offsets into the
   chunk (MessageTable: no bytes object per message; measured: the bag-reading fast path);
-  anything else in a chunk goes through the library.
+  anything else in a chunk goes through the library;
+- MessageIndex records (unused here) are stepped over as the library reads them, without
+  building their entries (_StreamReader: 2 × 8-byte reads of Python per message otherwise).
 The summary section (channels without a scan) is read with the library's records too.
 """
 
@@ -118,13 +120,37 @@ def _decompress(compression: str, data: bytes, size: int, partial: bool) -> byte
     return out
 
 
+def _stream_reader():
+    """The mcap library's StreamReader, MessageIndex records stepped over (their entries empty)
+    byte for byte as its MessageIndex.read consumes them: 6 bytes, then 16 per entry until the
+    declared length is covered (EndOfFile where the stream ends first, as there)."""
+    from mcap.exceptions import EndOfFile
+    from mcap.opcode import Opcode
+    from mcap.records import MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    class _StreamReader(StreamReader):
+        def _read_record(self, opcode: int, length: int):
+            if opcode != Opcode.MESSAGE_INDEX:
+                return super()._read_record(opcode, length)
+            channel_id, records_length = struct.unpack("<HI", self._stream.read(6))
+            left = 16 * -(-records_length // 16)
+            while left:
+                piece = self._stream.read(min(left, 1 << 20))
+                if len(piece) < min(left, 1 << 20):
+                    raise EndOfFile()
+                left -= len(piece)
+            return MessageIndex(channel_id, [])
+
+    return _StreamReader
+
+
 def _records(stream: _Bounded, base: int, skip_magic: bool) -> Iterator[tuple[int, object]]:
     """(offset, record) of the mcap library's StreamReader over a bounded stream; _Damage (with
     the offset of the record that broke) on anything malformed or cut short."""
     from mcap.exceptions import EndOfFile, McapError
-    from mcap.stream_reader import StreamReader
 
-    reader = StreamReader(stream, skip_magic=skip_magic, emit_chunks=True, record_size_limit=None)
+    reader = _stream_reader()(stream, skip_magic=skip_magic, emit_chunks=True, record_size_limit=None)
     offset = base + stream.pos
     cut = "record runs past the end of its chunk" if skip_magic else "file ends inside a record"
     try:
