@@ -303,6 +303,7 @@ def _one_by_one(buffers: Sequence[bytes], small: int = 16) -> DecodedBatch:
 
 
 def _objects(values: list) -> np.ndarray:
+    """(K,) object array of the K str values (kept as they are: numpy unicode drops a trailing NUL)."""
     out = np.empty(len(values), object)
     out[:] = values
     return out

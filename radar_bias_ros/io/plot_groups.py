@@ -15,16 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import cdr
-from .cdr_batch import decode_plot_table
+from .cdr_batch import _objects, decode_plot_arrays, decode_plot_table
 from .mcap_scan import MessageTable
 
 _REJECTED, _UNDECIDED = -1, -2  # counts of a message that failed to decode / on an unknown channel
-
-
-def _objects(values: list) -> np.ndarray:
-    out = np.empty(len(values), object)
-    out[:] = values
-    return out
 
 
 @dataclass
@@ -162,8 +156,6 @@ def _single_run(seq: int, log_time: int, channel: int, cols: cdr.PlotColumns | N
 
 def _decode_single(kind: str, data: bytes) -> tuple[cdr.PlotColumns | None, str]:
     """A message decoded alone: (columns, "") or (None, CdrError text), as plot_messages does."""
-    from .cdr_batch import decode_plot_arrays
-
     if kind == cdr.PLOT_ARRAY:
         batch = decode_plot_arrays([data])
         return (batch.message(0), "") if batch.counts[0] >= 0 else (None, batch.errors[0][1])
