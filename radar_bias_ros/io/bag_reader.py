@@ -320,7 +320,7 @@ class BagReader:
 
     def read_columns(self, progress: bool = False) -> cdr.PlotColumns:
         """Every plot of the log as one PlotColumns (log-time order of messages)."""
-        return cdr.PlotColumns.concatenate([m.plots for m in self.plot_messages(progress)])
+        return cdr.PlotColumns.concatenate([g.columns for g in self.plot_groups(progress)])
 
     def read_plot_batch(self, network: Network, progress: bool = False) -> PlotBatch:
         """Every plot as a PlotBatch over `network`; plots of unconfigured radars are counted
