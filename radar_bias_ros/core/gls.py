@@ -187,6 +187,8 @@ def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarra
         x = np.linalg.solve(scaled, rhs[..., None])[..., 0]
         quadratic = (rhs * x).sum(axis=1)
     if model is None or model.is_paper:
+        if kernels.ENABLED:
+            return kernels.paper_residual(weighted_sq, quadratic, plot_count, MOTION)
         seen = (plot_count > 0.5).sum(axis=1)
         free = np.where(seen >= 2, seen, 0)
     return fit_residual(weighted_sq, quadratic, plot_count, MOTION + free)
@@ -311,13 +313,28 @@ def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray
     _check_plots(m, time, radar, rng, az)
     ref = _reference(network, reference_bias, time.shape[:-1])
     e1, e2 = unit_vectors(az - (ref[radar] if ref.ndim == 1 else np.take_along_axis(ref, radar, axis=-1)))
+    h, y = plot_rows(network, model, time - t0, radar, rng, e1, e2, velocity, track_range)
+    return _normal_of_rows(h, y, time.shape[:-1], model.size, sums_by)
+
+
+def plot_rows(network: Network, model: BiasModel, t: np.ndarray, radar: np.ndarray, rng: np.ndarray,
+              e1: np.ndarray, e2: np.ndarray, velocity=None, track_range=None) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened range and azimuth rows h (..., 2, 4+P), y (..., 2) of plots (...) (module docstring):
+    t = time − t0 [s], radar index, range [m], e1, e2 (..., 2) at the de-rotated azimuth;
+    velocity, track_range as in normal_equations_batch."""
+    m = len(network)
     sites, inv_sigma_range, sigma_azimuth = _network_constants(network)
+    if kernels.ENABLED:
+        if model.has("time_bias") and velocity is None:
+            raise ValueError("estimating time_bias needs a velocity per plot (the τ column is −e·v̄/σ)")
+        return kernels.plot_rows(e1, e2, t, radar, rng, sites, inv_sigma_range, sigma_azimuth, model.kinds, m,
+                                 velocity if model.has("time_bias") else None,
+                                 track_range if model.has("range_gain") else None)
     site = sites[radar]
     wr = inv_sigma_range[radar]
     sf = sigma_azimuth[radar]
     wa = 1.0 / (sf * rng)
-    t = time - t0
-    h = np.zeros(time.shape + (2, MOTION + model.size))
+    h = np.zeros(t.shape + (2, MOTION + model.size))
     h[..., 0, 0:2] = e1 * wr[..., None]
     h[..., 0, 2:4] = e1 * (t * wr)[..., None]
     h[..., 1, 0:2] = e2 * wa[..., None]
@@ -327,8 +344,13 @@ def normal_equations_batch(network: Network, time: np.ndarray, radar: np.ndarray
     else:
         h[..., :, MOTION:] = _bias_rows(model, radar, rng, e1, e2, wr, wa, sf, velocity, track_range)
     y = np.stack(((np.sum(e1 * site, axis=-1) + rng) * wr, np.sum(e2 * site, axis=-1) * wa), axis=-1)
-    lead = time.shape[:-1]
-    h = h.reshape(lead + (-1, MOTION + model.size))
+    return h, y
+
+
+def _normal_of_rows(h: np.ndarray, y: np.ndarray, lead: tuple, size: int, sums_by
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """normal_from_rows of the rows h (..., N, 2, D), y (..., N, 2) of plot sets lead, or their sums by key."""
+    h = h.reshape(lead + (-1, MOTION + size))
     y = y.reshape(lead + (-1,))
     if sums_by is not None:
         return grouped_normal_from_rows(h, y, *sums_by)
@@ -597,7 +619,10 @@ def eliminate_batch(information: np.ndarray, vector: np.ndarray, weighted_sq: np
     chi2, dof = np.zeros(count), np.zeros(count, dtype=np.int64)
     seen = plot_count > 0
     free = seen & (np.sum(seen, axis=1) >= 2)[:, None]
-    patterns, group = np.unique(free, axis=0, return_inverse=True)
+    if count and (free == free[:1]).all():  # the usual case: every segment sees the same radars
+        patterns, group = free[:1], np.zeros(count, np.int64)
+    else:
+        patterns, group = np.unique(free, axis=0, return_inverse=True)
     mo = np.arange(MOTION)
     for p, pattern in enumerate(patterns):
         rows = np.flatnonzero(group.reshape(-1) == p)
@@ -681,7 +706,7 @@ def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
 
 
 def loo_tracks(network: Network, time: np.ndarray, radar: np.ndarray, t0: np.ndarray,
-               segment: np.ndarray, information: np.ndarray, vector: np.ndarray
+               segment: np.ndarray, information: np.ndarray, vector: np.ndarray, by_key: bool = False
                ) -> tuple[np.ndarray, np.ndarray]:
     """Velocity (N, 2) [m/s] and range (N,) [m] the g and τ columns of each plot are taken about.
 
@@ -696,12 +721,16 @@ def loo_tracks(network: Network, time: np.ndarray, radar: np.ndarray, t0: np.nda
     The track is then off by the other radars' uncorrected biases (< 1 km in r̄, v λ ≈ 1.5 m/s
     in v̄): g·δr̄ < 0.2 m and τ·δv̄ < 2 m, which measured noise-free moves no estimate by
     more than 0.02 σ. The motion block does not depend on the g and τ columns: one pass does.
+    by_key: information (S·M, 4, 4), vector (S·M, 4) are already summed by segment·M + radar.
     """
     m, d = len(network), MOTION
     seg_count = int(segment.max()) + 1 if segment.size else 0
     key = segment * m + radar
-    per = group_sums(information, key, seg_count * m).reshape(seg_count, m, d, d)
-    vper = group_sums(vector, key, seg_count * m).reshape(seg_count, m, d)
+    if by_key:
+        per, vper = information.reshape(seg_count, m, d, d), vector.reshape(seg_count, m, d)
+    else:
+        per = group_sums(information, key, seg_count * m).reshape(seg_count, m, d, d)
+        vper = group_sums(vector, key, seg_count * m).reshape(seg_count, m, d)
     counts = group_sums(np.ones(len(radar)), key, seg_count * m).reshape(seg_count, m)
     total, vtotal = per.sum(axis=1, keepdims=True), vper.sum(axis=1, keepdims=True)
     # without radar k; where the others have too few plots to fix a motion, all plots (its own too)
@@ -725,9 +754,14 @@ def linearised_normal_equations(network: Network, model: BiasModel, time, radar,
     ref = None if reference_bias is None else np.asarray(reference_bias, dtype=float)
     velocity, track = None, None
     if any(model.has(k) for k in LINEARISED):
+        # motion block (λ only); compiled: summed by segment and radar in the same pass, the same
+        # per-plot terms added in the same order as loo_tracks' group_sums would
+        sums_by = (segment * len(network) + radar, (int(segment.max()) + 1 if segment.size else 0) * len(network)) \
+            if kernels.ENABLED else None
         info, vec, _ = normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None],
-                                              azimuth[:, None], t0[:, None], ref)  # motion block: λ only
-        velocity, track = loo_tracks(network, time, radar, t0, segment, info[:, :MOTION, :MOTION], vec[:, :MOTION])
+                                              azimuth[:, None], t0[:, None], ref, sums_by=sums_by)
+        velocity, track = loo_tracks(network, time, radar, t0, segment, info[:, :MOTION, :MOTION], vec[:, :MOTION],
+                                     by_key=sums_by is not None)
         velocity, track = velocity[:, None, :], track[:, None]
     return normal_equations_batch(network, time[:, None], radar[:, None], range_[:, None], azimuth[:, None],
                                   t0[:, None], ref, model, velocity, track,

@@ -99,6 +99,59 @@ def normal_from_rows(h: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 @_jit
+def _plot_rows(e1, e2, t, radar, rng, site, wr, sf, codes, m, velocity, track):
+    n = len(t)
+    h = np.zeros((n, 2, 4 + m * len(codes)))
+    y = np.empty((n, 2))
+    for p in range(n):  # each entry as gls.normal_equations_batch / _bias_rows compute it
+        w_r = wr[p]
+        w_a = 1.0 / (sf[p] * rng[p])
+        tr, ta = t[p] * w_r, t[p] * w_a
+        for a in range(2):
+            h[p, 0, a] = e1[p, a] * w_r
+            h[p, 0, 2 + a] = e1[p, a] * tr
+            h[p, 1, a] = e2[p, a] * w_a
+            h[p, 1, 2 + a] = e2[p, a] * ta
+        for c in range(len(codes)):
+            code = codes[c]
+            if code == 0:  # azimuth_bias
+                r_row, a_row = 0.0, 1.0 / sf[p]
+            elif code == 1:  # range_bias
+                r_row, a_row = w_r, 0.0
+            elif code == 2:  # range_gain
+                r_row, a_row = w_r * (track[p] if len(track) else rng[p]), 0.0
+            else:  # time_bias; + 0.0: numpy's sum of two -0.0 is +0.0
+                r_row = -(e1[p, 0] * velocity[p, 0] + e1[p, 1] * velocity[p, 1] + 0.0) * w_r
+                a_row = -(e2[p, 0] * velocity[p, 0] + e2[p, 1] * velocity[p, 1] + 0.0) * w_a
+            for k in range(m):
+                one = 1.0 if k == radar[p] else 0.0  # x·0 keeps the sign of x, as numpy's x·False
+                h[p, 0, 4 + c * m + k] = r_row * one
+                h[p, 1, 4 + c * m + k] = a_row * one
+        y[p, 0] = (e1[p, 0] * site[p, 0] + e1[p, 1] * site[p, 1] + 0.0 + rng[p]) * w_r
+        y[p, 1] = (e2[p, 0] * site[p, 0] + e2[p, 1] * site[p, 1] + 0.0) * w_a
+    return h, y
+
+
+KIND_CODES = {"azimuth_bias": 0, "range_bias": 1, "range_gain": 2, "time_bias": 3}
+
+
+def plot_rows(e1, e2, t, radar, rng, sites, inv_sigma_range, sigma_azimuth, kinds, m, velocity, track):
+    """The whitened rows h (..., 2, 4 + P), y (..., 2) of gls.normal_equations_batch, one pass per
+    plot instead of a dozen whole-array ones: plots (...) with e1, e2 (..., 2) from the de-rotated
+    azimuth, t = time − t0 [s], kinds the model's (codes KIND_CODES), velocity (..., 2) or None,
+    track range (...) or None."""
+    shape = np.shape(t)
+    flat = lambda a, k=(): np.ascontiguousarray(np.broadcast_to(a, shape + k), dtype=float).reshape((-1,) + k)  # noqa: E731
+    radar = np.ascontiguousarray(np.broadcast_to(radar, shape), dtype=np.int64).reshape(-1)
+    codes = np.array([KIND_CODES[k] for k in kinds], dtype=np.int64)
+    h, y = _plot_rows(flat(e1, (2,)), flat(e2, (2,)), flat(t), radar, flat(rng), sites[radar],
+                      inv_sigma_range[radar], sigma_azimuth[radar], codes, int(m),
+                      np.zeros((0, 2)) if velocity is None else flat(velocity, (2,)),
+                      np.zeros(0) if track is None else flat(track))
+    return h.reshape(shape + h.shape[1:]), y.reshape(shape + (2,))
+
+
+@_jit
 def _grouped_normal_from_rows(h, y, key, count):
     _, _, d = h.shape
     info = np.zeros((count, d, d))
@@ -196,6 +249,31 @@ def solve_quadratic(information: np.ndarray, vector: np.ndarray, on: np.ndarray,
 
 
 @_jit
+def _paper_residual(weighted_sq, quadratic, plot_count, motion):
+    k, m = plot_count.shape
+    chi2 = np.empty(k)
+    dof = np.empty(k, np.int64)
+    for f in range(k):
+        total, seen = 0.0, 0
+        for j in range(m):
+            total += plot_count[f, j]  # whole numbers: exact in any order
+            seen += plot_count[f, j] > 0.5
+        n2 = 2 * np.int64(np.rint(total))
+        x = weighted_sq[f] - quadratic[f]
+        chi2[f] = x if (x > 0.0 or x != x) else 0.0  # np.maximum(x, 0.0): NaN kept, -0.0 -> 0.0
+        dof[f] = n2 - min(n2, motion + (seen if seen >= 2 else 0))
+    return chi2, dof
+
+
+def paper_residual(weighted_sq: np.ndarray, quadratic: np.ndarray, plot_count: np.ndarray, motion: int
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """gls.fit_chi2's χ² and dof for the paper's model in one pass: fit_residual with the unknowns
+    determined counted by rule (motion + radars seen, if >= 2)."""
+    return _paper_residual(np.ascontiguousarray(weighted_sq, dtype=float), np.ascontiguousarray(quadratic, dtype=float),
+                           np.ascontiguousarray(plot_count, dtype=float), int(motion))
+
+
+@_jit
 def _prefix_sums(cum, base, lo, hi, a):
     n = 0
     for r in range(len(base)):
@@ -233,6 +311,101 @@ def run_cumsums(parts: np.ndarray, bounds: np.ndarray) -> np.ndarray:
     """Cumulative sums of the rows of parts (N, K) within each run [bounds[r], bounds[r+1]),
     each run's after a zero row: (N + runs, K) (segmenter._SplitBatch's layout, as np.cumsum)."""
     return _run_cumsums(np.ascontiguousarray(parts), np.asarray(bounds, dtype=np.int64))
+
+
+@_jit
+def _take_runs(floats, ints, size, where, lo, counts):
+    run = ints[0]
+    bounds = np.zeros(len(counts) + 1, np.int64)
+    for i in range(size):
+        r = run[i] - lo
+        if 0 <= r < len(where) and where[r] >= 0:
+            bounds[where[r] + 1] += 1
+    for r in range(len(counts)):
+        bounds[r + 1] += bounds[r]
+    n = bounds[len(counts)]
+    out_f = np.empty((floats.shape[0], n))
+    out_i = np.empty((ints.shape[0], n), np.int64)
+    fill = bounds[:-1].copy()
+    kept = 0
+    for i in range(size):  # a taken plot to its run's place (store order within a run), the rest moved up
+        r = run[i] - lo
+        w = where[r] if 0 <= r < len(where) else -1
+        if w >= 0:
+            o = fill[w]
+            fill[w] += 1
+            for c in range(floats.shape[0]):
+                out_f[c, o] = floats[c, i]
+            for c in range(ints.shape[0]):
+                out_i[c, o] = ints[c, i]
+        else:
+            for c in range(floats.shape[0]):
+                floats[c, kept] = floats[c, i]
+            for c in range(ints.shape[0]):
+                ints[c, kept] = ints[c, i]
+            kept += 1
+    return out_f, out_i, bounds, kept
+
+
+def take_runs(floats: np.ndarray, ints: np.ndarray, size: int, ids: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """run_store._RunStore.take in one pass: the columns floats (C, capacity) and ints (J, capacity,
+    ints[0] the run id) of the first `size` plots whose run is in ids, run after run in the order
+    of ids (each in store order): (C, taken), (J, taken); the run bounds (len(ids) + 1,); the
+    plots left moved to the front of floats and ints in place, and their count."""
+    ids = np.asarray(ids, dtype=np.int64)
+    lo = int(ids.min())
+    where = np.full(int(ids.max()) - lo + 1, -1, dtype=np.int64)
+    where[ids - lo] = np.arange(ids.size)
+    return _take_runs(floats, ints, int(size), where, lo, np.zeros(ids.size, np.int64))
+
+
+@_jit
+def _window_starts(time, bounds, window):
+    out = np.empty(len(time), np.int64)
+    for r in range(len(bounds) - 1):
+        a, b = bounds[r], bounds[r + 1]
+        j = a
+        for i in range(a, b):  # times ascend within a run: the start only moves forward
+            x = time[i] - window
+            while j < b and time[j] < x:
+                j += 1
+            out[i] = j - a
+    return out
+
+
+def window_starts(time: np.ndarray, bounds: np.ndarray, window: float) -> np.ndarray:
+    """Per plot of runs [bounds[r], bounds[r+1]) (times ascending in each), the run-local index of
+    the first plot of its run at or after time − window: np.searchsorted(t, t − window, "left")
+    of every run at once (split_batch._SplitBatch.window_start)."""
+    return _window_starts(np.ascontiguousarray(time, dtype=float), np.asarray(bounds, dtype=np.int64), float(window))
+
+
+@_jit
+def _window_failures(chi2, dof, ok, off, a, lo, hi, chi_buf, dof_buf, ok_buf, window_start, table):
+    bad = np.full(len(off), -1, np.int64)
+    g = 0
+    for q in range(len(off)):
+        for e in range(lo[q], hi[q] + 1):  # prefix [a, e), stored before any later one reads it
+            at = off[q] + e - a[q] - 1
+            chi_buf[at], dof_buf[at], ok_buf[at] = chi2[g], dof[g], ok[g]
+            w = window_start[off[q] + e - 1]
+            base = off[q] + max(w - a[q] - 1, 0)  # the fit of [a, w)
+            if bad[q] < 0 and w > a[q] and dof_buf[base] > 0:
+                inc, dinc = chi2[g] - chi_buf[base], dof[g] - dof_buf[base]
+                if not (dinc <= 0 or inc <= table[max(dinc, 0)]):
+                    bad[q] = e - a[q] - 1
+            g += 1
+    return bad
+
+
+def window_failures(chi2, dof, ok, off, a, lo, hi, chi_buf, dof_buf, ok_buf, window_start, table) -> np.ndarray:
+    """split_batch._SplitBatch._window_failures in one pass: the fits (chi2, dof, ok) of the prefixes
+    [a, lo) .. [a, hi] of each request (run offset off) stored in the buffers, and per request the
+    run-local buffer index of its first failing window test (χ² quantiles `table` by dof), or -1."""
+    i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
+    return _window_failures(np.ascontiguousarray(chi2, dtype=float), i64(dof), np.ascontiguousarray(ok, dtype=np.bool_),
+                            i64(off), i64(a), i64(lo), i64(hi), chi_buf, dof_buf, ok_buf, window_start, table)
 
 
 @_jit
@@ -318,14 +491,23 @@ def warm_up() -> float:
         _normal_from_rows(h, y)
         _group_sums(np.ones((3, 2)), np.array([0, 1, 0], np.int64), 2)
         _grouped_normal_from_rows(h, y, np.array([0, 0], np.int64), 1)
+        one, two, k = np.ones(1), np.ones((1, 2)), np.zeros(1, np.int64)
+        _plot_rows(two, two, one, k, one, two, one, one, np.arange(4), 1, two, one)
+        _plot_rows(two, two, one, k, one, two, one, one, k, 1, np.zeros((0, 2)), np.zeros(0))
         info = np.eye(5)[None].repeat(2, axis=0)
         _solve_quadratic(info, np.ones((2, 5)), np.ones((2, 5), np.bool_), 1e-12)
         sums = np.ones((3, 7))
         _solve_quadratic(sums[:, :4].reshape(-1, 2, 2), sums[:, 4:6], np.ones((3, 2), np.bool_), 1e-12)
         z = np.zeros(1, np.int64)
+        _paper_residual(np.ones(3), np.ones(3), np.ones((3, 2)), 4)
         _prefix_sums(np.ones((4, 3)), z, z + 1, z + 2, z)
         _run_cumsums(np.ones((4, 3)), np.array([0, 1, 4], np.int64))
         _column_fsums(np.ones((3, 2)))
+        _window_starts(np.ones(3), np.array([0, 1, 3], np.int64), 1.0)
+        buf, ibuf = np.zeros(4), np.zeros(4, np.int64)
+        _window_failures(buf[:2], ibuf[:2], np.zeros(2, np.bool_), z, z, z + 1, z + 2, buf, ibuf,
+                         np.zeros(4, np.bool_), ibuf, np.ones(3))
+        _take_runs(np.ones((3, 4)), np.zeros((2, 4), np.int64), 3, np.zeros(1, np.int64), 0, np.zeros(1, np.int64))
         _two_sum_rows(np.zeros(2), np.zeros(2), np.ones((3, 2)), -1.0)
     return time.perf_counter() - t0
 
