@@ -8,6 +8,10 @@ share of an estimate run). CPU seconds of this process (the fair figure on a sha
 Run: python bench/bench_bag_decode.py [--plots N] [--per-message K] [--mixed] [--bag BAG]
 (--mixed: radar ids of different lengths inside each message, the slower general path;
 --bag: read an existing bag instead, e.g. build/bench_cache/v1_t600_d7200_real).
+
+Measured on that bag (2.46 M plots, 169 817 messages of 4–25 plots, 4 topics, 160 chunks),
+shared 2-core machine: reading + grouping as estimate does it 4.78 CPU s before the group path
+(54f07fa: plot_messages, 512 PlotMessages concatenated per group), 1.68 CPU s now.
 """
 
 from __future__ import annotations
