@@ -270,7 +270,7 @@ class InformationWindow:
     def _accumulate(self, slots: np.ndarray, sign: float) -> None:
         """Add (sign +1) or subtract (−1) the held slots' segments, one after another in their order."""
         st = self._store
-        info, vec = st.info[slots], st.vec[slots]
+        info, vec = st.matrices(slots)
         if kernels.ENABLED:
             kernels.two_sum_rows(self._info.reshape(-1), self._info_c.reshape(-1), info, sign)
             kernels.two_sum_rows(self._vec, self._vec_c, vec, sign)

@@ -28,8 +28,7 @@ class SegmentStore:
         self.live = 0
 
     def _allocate(self, cap: int) -> None:
-        p, m = self.p, self.m
-        self.info, self.vec = np.empty((cap, p * p)), np.empty((cap, p))
+        m = self.m
         self.plots, self.informs = np.empty((cap, m), np.int64), np.empty((cap, m), bool)
         self.ends = np.full(cap, math.inf)  # t_end of each living slot, inf where dead or unused
 
@@ -50,27 +49,25 @@ class SegmentStore:
         return n
 
     def _write(self, i: int, segment: SegmentInformation) -> None:
-        self.info[i] = segment.information.reshape(-1)
-        self.vec[i] = segment.vector
         self.plots[i] = segment.plot_count
         self.informs[i] = self._informs_of(segment)
         self.ends[i] = float(segment.t_end)
 
     def _make_room(self) -> None:
-        """Compact when at least half the slots are dead, else double the arrays."""
-        if 2 * self.live <= self.used:
+        """Compact when the dead are at least half the living, else grow the arrays by half."""
+        if 2 * (self.used - self.live) >= self.live:
             self.compact()
             return
-        old = (self.info, self.vec, self.plots, self.informs, self.ends)
+        old = (self.plots, self.informs, self.ends)
         n = self.used
-        self._allocate(2 * len(self.ends))
-        for new, a in zip((self.info, self.vec, self.plots, self.informs, self.ends), old):
+        self._allocate(len(self.ends) * 3 // 2)
+        for new, a in zip((self.plots, self.informs, self.ends), old):
             new[:n] = a[:n]
 
     def compact(self) -> None:
         """Move the living slots to the front, in their order."""
         keep = np.flatnonzero(self.alive())
-        for a in (self.info, self.vec, self.plots, self.informs, self.ends):
+        for a in (self.plots, self.informs, self.ends):
             a[:len(keep)] = a[keep]
         self.ends[len(keep):] = math.inf
         self._objs = [self._objs[i] for i in keep.tolist()]
@@ -116,10 +113,16 @@ class SegmentStore:
         """The held segments, in the order they came."""
         return [s for s in self._objs if s is not None]
 
+    def matrices(self, slots) -> tuple[np.ndarray, np.ndarray]:
+        """information (L, P·P) and vector (L, P) of the segments in these living slots, in order."""
+        segs = [self._objs[i] for i in np.asarray(slots).tolist()]
+        if not segs:
+            return np.zeros((0, self.p * self.p)), np.zeros((0, self.p))
+        return (np.stack([s.information for s in segs]).reshape(len(segs), -1),
+                np.stack([s.vector for s in segs]))
+
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """info (L, P·P), vec (L, P), plots (L, M), informs (L, M) of the living slots, in order."""
         n = self.used
-        if self.live == n:
-            return self.info[:n], self.vec[:n], self.plots[:n], self.informs[:n]
-        keep = self.alive()
-        return self.info[:n][keep], self.vec[:n][keep], self.plots[:n][keep], self.informs[:n][keep]
+        keep = np.flatnonzero(self.alive())
+        return (*self.matrices(keep), self.plots[:n][keep], self.informs[:n][keep])
