@@ -74,3 +74,16 @@ def test_a_segment_not_held_cannot_be_replaced_and_state_round_trips():
         raise AssertionError("replace of an expired segment accepted")
     back = InformationWindow.from_state(w.to_state(), IDS)
     assert back.segment_count == 50 and np.array_equal(back.information, w.information)
+
+
+def test_extend_equals_adding_each_then_resum():
+    rng = np.random.default_rng(7)
+    segs = [_segment(rng, 100.0 + rng.uniform(0, 50)) for _ in range(300)]
+    one, many = InformationWindow(IDS, 300.0), InformationWindow(IDS, 300.0)
+    for s in segs:
+        one.add(s)
+    one.resum()
+    many.extend(segs)
+    assert many.segments == segs and many.plot_count == one.plot_count
+    assert np.array_equal(many.information, one.information) and np.array_equal(many.vector, one.vector)
+    assert one.expire(420.0) == many.expire(420.0) > 0 and many.segments == one.segments

@@ -128,26 +128,51 @@ def _read(bag: Path, front, network, span: float) -> dict:
     first_end = None  # newest stamp of the first message with plots [ns]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BagWarning)  # reported once each, as one line, by the caller
-        for m in reader.plot_messages():
-            stamps = m.plots.stamp_ns[m.plots.stamp_ns != INVALID_STAMP]
-            if stamps.size:
-                a, b = int(stamps.min()), int(stamps.max())
-                if first_end is None:
-                    first_end = b
-                elif a > first_end + span * 1e9:
-                    break
-                if group and lo is not None and max(hi, b) - min(lo, a) > GROUP_SPAN * 1e9:
-                    feed()
-                    lo = hi = None
-                lo, hi = (a, b) if lo is None else (min(lo, a), max(hi, b))
-            group.append(m.plots)
-            counts["messages"] += 1
-            counts["plots"] += len(m.plots)
+        for g in reader.plot_groups():
+            bounds = g.bounds()
+            first, last = _stamp_spans(g.columns.stamp_ns, bounds)
+            cut = 0  # messages of g before this one are in `group` already
+            stop = False
+            for i, (a, b) in enumerate(zip(first.tolist(), last.tolist())):
+                if a <= b:  # the message has a valid stamp
+                    if first_end is None:
+                        first_end = b
+                    elif a > first_end + span * 1e9:
+                        stop = True
+                        break
+                    if (group or i > cut) and lo is not None and max(hi, b) - min(lo, a) > GROUP_SPAN * 1e9:
+                        group.append(g.slice(cut, i, bounds).columns)
+                        cut = i
+                        feed()
+                        lo = hi = None
+                    lo, hi = (a, b) if lo is None else (min(lo, a), max(hi, b))
+            end = i if stop else len(g)
+            if end > cut:
+                group.append(g.slice(cut, end, bounds).columns)
+            counts["messages"] += end
+            counts["plots"] += int(bounds[end])
+            if stop:
+                break
         if group:
             feed()
     if reader.stats.rejected_messages:  # as estimate_bag counts them
         front.count_rejected("undecodable_message", reader.stats.rejected_messages)
     return {**counts, "warnings": list(reader.warnings), "unknown_radars": unknown}
+
+
+def _stamp_spans(stamp_ns: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K,) oldest and newest valid stamp [ns] of each message's plots (bounds (K + 1,));
+    first > last where a message has none (no plot, or only invalid stamps)."""
+    big, small = np.iinfo(np.int64).max, np.iinfo(np.int64).min
+    valid = stamp_ns != INVALID_STAMP
+    k = len(bounds) - 1
+    first, last = np.full(k, big), np.full(k, small)
+    full = np.flatnonzero(bounds[1:] > bounds[:-1])
+    if full.size:
+        starts = bounds[full]
+        first[full] = np.minimum.reduceat(np.where(valid, stamp_ns, big), starts)
+        last[full] = np.maximum.reduceat(np.where(valid, stamp_ns, small), starts)
+    return first, last
 
 
 def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, workers: _Workers | None,

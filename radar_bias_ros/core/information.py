@@ -293,6 +293,15 @@ class InformationWindow:
         self._oldest_end = min(self._oldest_end, segment.t_end)
         self._accumulate(np.array([i]), 1.0)
 
+    def extend(self, segments: list[SegmentInformation]) -> None:
+        """Add many segments, the totals then re-summed exactly (as add() each, then resum())."""
+        for segment in segments:
+            self._check(segment)
+        for segment in segments:
+            self._store.add(segment)
+        self._oldest_end = self._store.oldest_end()
+        self.resum()
+
     def holds(self, segment: SegmentInformation) -> bool:
         """This very segment object is in the window."""
         return self._store.slot(segment) is not None

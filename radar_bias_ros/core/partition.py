@@ -43,15 +43,11 @@ from .segmenter import ClosedSegment
 
 def share_of(targets: np.ndarray, jobs: int, cache: dict | None = None) -> np.ndarray:
     """(N,) share index in [0, jobs) of each target id: crc32 of its UTF-8 bytes mod jobs."""
-    uniq, inverse = np.unique(np.asarray(targets), return_inverse=True)
+    keys = np.asarray(targets).tolist()
     cache = {} if cache is None else cache
-    out = np.empty(len(uniq), np.int64)
-    for i, t in enumerate(uniq.tolist()):
-        s = cache.get(t)
-        if s is None:
-            s = cache[t] = zlib.crc32(str(t).encode("utf-8")) % jobs
-        out[i] = s
-    return out[inverse.reshape(-1)]
+    for t in set(keys).difference(cache):  # a dict lookup per plot: no sort of the ids per call
+        cache[t] = zlib.crc32(str(t).encode("utf-8")) % jobs
+    return np.fromiter(map(cache.__getitem__, keys), np.int64, len(keys))
 
 
 def fixed_settings(settings: EstimatorSettings) -> EstimatorSettings:
@@ -134,9 +130,7 @@ def combine(network: Network, settings: EstimatorSettings, shares: list[dict]) -
     """An estimator holding the shares' segments together (its window summed exactly), and the
     statistics of OnlineEstimator.statistics() for the whole stream."""
     est = OnlineEstimator(network, fixed_settings(settings))
-    for part in shares:
-        for seg in unpack_segments(part["segments"]):
-            est.window.add(seg)
+    est.window.extend([seg for part in shares for seg in unpack_segments(part["segments"])])
     newest = max((p["newest_time"] for p in shares if p["newest_time"] is not None), default=None)
     est.newest_time = newest
     est.expire()
