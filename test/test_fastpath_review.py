@@ -1,0 +1,48 @@
+"""Review of the compiled fast paths (issue 12) on odd input: each must give what its
+per-message / numpy reference gives, and bad input must not corrupt the accumulated state."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from radar_bias_ros.core import kernels
+from radar_bias_ros.core.merge import EventTimeMerge, MergeSettings
+from radar_bias_ros.core.plots import PlotBatch
+from test_merge_batched import _batch, _cells, _state
+
+
+def _nan_arrival_stream():
+    """Two radars one message a second; radar 1 falls silent after t = 5; one message of radar 0
+    comes with a NaN arrival clock just after."""
+    msgs = []
+    for i in range(40):
+        for k in range(2):
+            if k == 1 and i > 5:
+                continue
+            arrival = math.nan if (i, k) == (6, 0) else i + 0.1 * k
+            msgs.append((_batch([i + 0.5], [k], [k]), arrival, f"r{k}", None))
+    return msgs
+
+
+@pytest.mark.skipif(not kernels.ENABLED, reason="numba missing: push_release_many is push() per message")
+def test_a_nan_arrival_clock_is_no_clock_reading_on_both_paths():
+    """A NaN arrival must not enter the merge's clocks: the per-message path then judged the
+    silent radar's lateness NaN (never late) and released nothing ever after, while the
+    compiled path dropped it after max_lateness: their cells differed from message 13 on."""
+    settings = MergeSettings(max_lateness=1.0, slack=0.0, step=1.0)
+    msgs = _nan_arrival_stream()
+    one, many = EventTimeMerge(2, settings), EventTimeMerge(2, settings)
+    want = []
+    for plots, arrival, source, stamp in msgs:
+        one.push(plots, arrival, source, stamp)
+        want.append(_cells(one.release()))
+    bounds = np.r_[0, np.cumsum([len(m[0]) for m in msgs])]
+    got = many.push_release_many(PlotBatch.concatenate([m[0] for m in msgs]), bounds, [m[1] for m in msgs],
+                                 [m[2] for m in msgs], [m[3] for m in msgs])
+    assert [_cells(c) for c in got] == want
+    assert _state(many) == _state(one)
+    assert np.isfinite(one._ref[:one._n_ref]).all() and math.isfinite(one.latest_arrival)
+    assert one.frontier >= 30.0  # radar 1 is no longer waited for: the cells keep coming
