@@ -528,7 +528,7 @@ def _merge_messages(time, radar, bounds, arrival, stamp, source, known, m0, cloc
     stop = len(arrival)
     for m in range(m0, len(arrival)):
         # push(): the checks first, so a message the fast path cannot take leaves no trace
-        a = max(arrival[m], latest)
+        a = latest if np.isnan(arrival[m]) else max(arrival[m], latest)  # NaN: no clock reading
         if not np.isfinite(a):
             stop = m
             break

@@ -118,7 +118,8 @@ class EventTimeMerge:
     def push(self, plots: PlotBatch, arrival: float, source: str = "", stamp: float | None = None) -> None:
         """One message of `source`: its plots (radar indices), arrival clock [s], header stamp [s]
         (used as watermark evidence only when the message is empty: a sector with no plot)."""
-        arrival = max(float(arrival), self.latest_arrival)
+        arrival = float(arrival)  # NaN: no clock reading (it must not enter the clocks)
+        arrival = self.latest_arrival if math.isnan(arrival) else max(arrival, self.latest_arrival)
         self.first_arrival = min(self.first_arrival, arrival)
         lead = float(self.watermark.max()) if len(self.watermark) else -np.inf
         plots = self._jump_guard(plots, lead, self.max_time_jump, self.jump_confirm, self.rejected)
@@ -171,7 +172,7 @@ class EventTimeMerge:
         stale = plots.time < self._running_newest(plots, message) - RESEND_HORIZON
         if (stale & ~(plots.time < self.frontier)).any():  # may re-send a held plot: push() each
             return False
-        arrival = np.maximum.accumulate(np.maximum(np.asarray(arrival, float), self.latest_arrival))
+        arrival = np.maximum.accumulate(np.fmax(np.asarray(arrival, float), self.latest_arrival))  # NaN: none
         self.first_arrival = min(self.first_arrival, float(arrival[0]))
         if len(plots):
             self._jump_guard.run = 0
