@@ -46,3 +46,25 @@ def test_a_nan_arrival_clock_is_no_clock_reading_on_both_paths():
     assert _state(many) == _state(one)
     assert np.isfinite(one._ref[:one._n_ref]).all() and math.isfinite(one.latest_arrival)
     assert one.frontier >= 30.0  # radar 1 is no longer waited for: the cells keep coming
+
+
+def test_a_segment_object_added_twice_expires_without_losing_the_window():
+    """The array store keys slots by the object's id: the same SegmentInformation added twice (or
+    put in place of another while held) made expire() raise KeyError after the totals were
+    already taken out, leaving totals and store disagreeing (a list of segments took it)."""
+    from radar_bias_ros.core.information import InformationWindow
+    from test_segment_store import IDS, _fsums, _segment
+
+    rng = np.random.default_rng(11)
+    w = InformationWindow(IDS, 300.0)
+    a, b, c = _segment(rng, 100.0), _segment(rng, 101.0), _segment(rng, 700.0)
+    w.add(a)
+    w.add(a)
+    w.add(b)
+    w.replace(b, a)  # b's place taken by a third copy of a
+    w.add(c)
+    assert w.segment_count == 4 and w.holds(a) and not w.holds(b)
+    assert w.expire(500.0) == 3
+    assert w.segments == [c] and w.segment_count == 1 and w.plot_count == int(c.plot_count.sum())
+    info, vec = _fsums([c])
+    assert np.array_equal(w.information, info) and np.array_equal(w.vector, vec)
