@@ -10,6 +10,7 @@ living, so adding, dropping and re-summing cost O(P²) per segment, amortised.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -39,6 +40,7 @@ class SegmentStore:
 
     def add(self, segment: SegmentInformation) -> int:
         """Append a segment; returns its slot."""
+        segment = self._distinct(segment)
         n = self.used
         if n == len(self.ends):
             self._make_room()
@@ -85,7 +87,13 @@ class SegmentStore:
         i = self._slot.get(id(segment))
         return i if i is not None and self._objs[i] is segment else None
 
+    def _distinct(self, segment: SegmentInformation) -> SegmentInformation:
+        """The segment, or a shallow copy if this object is already held (slots are keyed by id)."""
+        return copy.copy(segment) if self.slot(segment) is not None else segment
+
     def replace(self, i: int, segment: SegmentInformation) -> None:
+        if segment is not self._objs[i]:
+            segment = self._distinct(segment)
         del self._slot[id(self._objs[i])]
         self._write(i, segment)
         self._objs[i] = segment
