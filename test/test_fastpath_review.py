@@ -10,8 +10,7 @@ import pytest
 
 from radar_bias_ros.core import kernels
 from radar_bias_ros.core.merge import EventTimeMerge, MergeSettings
-from radar_bias_ros.core.plots import PlotBatch
-from test_merge_batched import _batch, _cells, _state
+from test_merge_batched import _batch, _both_routes, _state
 
 
 def _nan_arrival_stream():
@@ -35,14 +34,8 @@ def test_a_nan_arrival_clock_is_no_clock_reading_on_both_paths():
     settings = MergeSettings(max_lateness=1.0, slack=0.0, step=1.0)
     msgs = _nan_arrival_stream()
     one, many = EventTimeMerge(2, settings), EventTimeMerge(2, settings)
-    want = []
-    for plots, arrival, source, stamp in msgs:
-        one.push(plots, arrival, source, stamp)
-        want.append(_cells(one.release()))
-    bounds = np.r_[0, np.cumsum([len(m[0]) for m in msgs])]
-    got = many.push_release_many(PlotBatch.concatenate([m[0] for m in msgs]), bounds, [m[1] for m in msgs],
-                                 [m[2] for m in msgs], [m[3] for m in msgs])
-    assert [_cells(c) for c in got] == want
+    got, want = _both_routes(one, many, msgs)
+    assert got == want
     assert _state(many) == _state(one)
     assert np.isfinite(one._ref[:one._n_ref]).all() and math.isfinite(one.latest_arrival)
     assert one.frontier >= 30.0  # radar 1 is no longer waited for: the cells keep coming

@@ -84,6 +84,19 @@ def _cells(cells: list[PlotBatch]) -> list:
             for c in cells]
 
 
+def _both_routes(one: EventTimeMerge, many: EventTimeMerge, group: list) -> tuple[list, list]:
+    """The cells released after each message of group ((plots, arrival, source, stamp) each):
+    by push_release_many on `many`, and by push() then release() per message on `one`."""
+    want = []
+    for plots, arrival, source, stamp in group:
+        one.push(plots, arrival, source, stamp)
+        want.append(_cells(one.release()))
+    bounds = np.r_[0, np.cumsum([len(m[0]) for m in group])]
+    got = many.push_release_many(PlotBatch.concatenate([m[0] for m in group]), bounds, [m[1] for m in group],
+                                 [m[2] for m in group], [m[3] for m in group])
+    return [_cells(c) for c in got], want
+
+
 @pytest.mark.skipif(not kernels.ENABLED, reason="numba missing: push_release_many is push() per message")
 @pytest.mark.parametrize("seed, speed", [(1, 1.0), (2, 1.0), (3, 100.0), (4, 100.0)])
 def test_batched_merge_equals_push_and_release_per_message(seed, speed):
@@ -99,14 +112,8 @@ def test_batched_merge_equals_push_and_release_per_message(seed, speed):
     i = 0
     while i < len(stream):
         group = stream[i:i + int(rng.choice([1, 2, 7, 64, 300]))]
-        want = []
-        for plots, arrival, source, stamp in group:
-            one.push(plots, arrival, source, stamp)
-            want.append(_cells(one.release()))
-        bounds = np.r_[0, np.cumsum([len(m[0]) for m in group])]
-        got = many.push_release_many(PlotBatch.concatenate([m[0] for m in group]), bounds, [m[1] for m in group],
-                                     [m[2] for m in group], [m[3] for m in group])
-        assert [_cells(c) for c in got] == want, f"messages {i}..{i + len(group)}"
+        got, want = _both_routes(one, many, group)
+        assert got == want, f"messages {i}..{i + len(group)}"
         i += len(group)
         assert _state(many) == _state(one), f"after message {i}"
     r = one.rejected
