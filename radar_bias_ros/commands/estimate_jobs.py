@@ -131,27 +131,25 @@ def _read(bag: Path, front, network, span: float) -> dict:
         for g in reader.plot_groups():
             bounds = g.bounds()
             first, last = _stamp_spans(g.columns.stamp_ns, bounds)
-            cut = 0  # messages of g before this one are in `group` already
-            stop = False
+            cut, end = 0, len(g)  # messages of g before `cut` are in `group` already; `end`: the span's end
             for i, (a, b) in enumerate(zip(first.tolist(), last.tolist())):
                 if a <= b:  # the message has a valid stamp
                     if first_end is None:
                         first_end = b
                     elif a > first_end + span * 1e9:
-                        stop = True
+                        end = i
                         break
-                    if (group or i > cut) and lo is not None and max(hi, b) - min(lo, a) > GROUP_SPAN * 1e9:
+                    if lo is not None and max(hi, b) - min(lo, a) > GROUP_SPAN * 1e9:  # lo set: a message waits
                         group.append(g.slice(cut, i, bounds).columns)
                         cut = i
                         feed()
                         lo = hi = None
                     lo, hi = (a, b) if lo is None else (min(lo, a), max(hi, b))
-            end = i if stop else len(g)
             if end > cut:
                 group.append(g.slice(cut, end, bounds).columns)
             counts["messages"] += end
             counts["plots"] += int(bounds[end])
-            if stop:
+            if end < len(g):
                 break
         if group:
             feed()
