@@ -246,11 +246,20 @@ def _model(network: Network, model: BiasModel | None) -> BiasModel:
 
 
 def normal_from_rows(h: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """HᵀH, Hᵀy, yᵀy of whitened rows h (..., R, D), y (..., R): any rows, with or without bias columns."""
-    if kernels.ENABLED and h.ndim >= 3 and h.shape[-2] == 2:  # per plot: its range and azimuth rows
-        info, vec, wsq = kernels.normal_from_rows(h, y)
-        return info, vec, wsq if wsq.ndim else wsq[()]
-    ht = np.swapaxes(h, -1, -2)
+    """HᵀH, Hᵀy, yᵀy of whitened rows h (..., R, D), y (..., R): any rows, with or without bias columns.
+
+    Per plot (R = 2: its range and azimuth rows) each entry is r0·r0' + r1·r1': two products and
+    one addition, each rounded once, the order kernels.normal_from_rows repeats, so the two
+    routes agree bit for bit whatever the BLAS (numpy's stacked matmul rounds as its BLAS's
+    tiles do; on the ill-conditioned four-kind information that moved λ̂ by up to 1e-7)."""
+    if h.shape[-2] == 2:
+        if kernels.ENABLED and h.ndim >= 3:
+            info, vec, wsq = kernels.normal_from_rows(h, y)
+            return info, vec, wsq if wsq.ndim else wsq[()]
+        r0, r1, y0, y1 = h[..., 0, :], h[..., 1, :], y[..., 0], y[..., 1]
+        return (r0[..., :, None] * r0[..., None, :] + r1[..., :, None] * r1[..., None, :],
+                r0 * y0[..., None] + r1 * y1[..., None], y0 * y0 + y1 * y1)
+    ht = np.swapaxes(h, -1, -2)  # a plot set's rows: one route, BLAS rounding
     return ht @ h, (ht @ y[..., None])[..., 0], np.sum(y * y, axis=-1)
 
 
@@ -691,17 +700,14 @@ LOO_MIN_PLOTS = 4  # plots the other radars need for a leave-one-radar-out track
 
 
 def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
-    """Sums of rows of a (N, ...) by integer key (N,) in [0, count): (count, ...) (sorted
-    reduceat: np.add.at is an order of magnitude slower)."""
+    """Sums of rows of a (N, ...) by integer key (N,) in [0, count): (count, ...), each key's rows
+    added to 0.0 one after the other in their order. np.add.at adds in index order (unbuffered),
+    as kernels.group_sums does: bit for bit; a sorted reduceat would be faster but sums a group
+    of more than 9 rows with 8 partial sums (numpy's pairwise summation)."""
     if kernels.ENABLED:
         return kernels.group_sums(a, key, count)
-    out = np.zeros((count,) + a.shape[1:])
-    if not len(key):
-        return out
-    order = np.argsort(key, kind="stable")
-    k = key[order]
-    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
-    out[k[starts]] = np.add.reduceat(a[order], starts, axis=0)
+    out = np.zeros((count,) + np.shape(a)[1:])
+    np.add.at(out, np.asarray(key, dtype=np.int64), a)
     return out
 
 

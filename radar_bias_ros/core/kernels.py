@@ -36,41 +36,10 @@ def _jit(fn):
         if compiled is None:
             import numba
 
-            _define_fma()
             compiled = _COMPILED[fn.__name__] = numba.njit(cache=True, nogil=True)(fn)
         return compiled(*args)
     call.__name__ = fn.__name__
     return call
-
-
-def _fma(a, b, c):
-    """a·b + c rounded once (the reference, where numba is missing, rounds twice)."""
-    return a * b + c
-
-
-def _define_fma() -> None:
-    """_fma as LLVM's fused multiply-add: OpenBLAS's 2-term products (numpy's stacked matmul of
-    gls.normal_from_rows) are fma(a1, b1, a0·b0) in HᵀH (but in some edge tiles of its kernels)
-    and fma(a0, b0, a1·b1) in Hᵀy (measured on x86-64), so the kernel mostly rounds as the
-    reference does; exactly so for the paper's model of up to 4 radars (D = 8)."""
-    global _fma
-    if getattr(_fma, "_is_intrinsic", False):
-        return
-    from llvmlite import ir
-    from numba.core import types
-    from numba.extending import intrinsic
-
-    @intrinsic
-    def fma(typingctx, a, b, c):
-        sig = types.float64(types.float64, types.float64, types.float64)
-
-        def codegen(context, builder, signature, args):
-            f64 = ir.DoubleType()
-            fn = builder.module.declare_intrinsic("llvm.fma", [f64], ir.FunctionType(f64, [f64, f64, f64]))
-            return builder.call(fn, args)
-        return sig, codegen
-    fma._is_intrinsic = True
-    _fma = fma
 
 
 @_jit
@@ -79,13 +48,13 @@ def _normal_from_rows(h, y):
     info = np.empty((n, d, d))
     vec = np.empty((n, d))
     wsq = np.empty(n)
-    for p in range(n):
+    for p in range(n):  # as the reference: 2 products, 1 addition (numba contracts no fma unasked)
         for i in range(d):
             for j in range(i, d):
-                s = _fma(h[p, 1, i], h[p, 1, j], h[p, 0, i] * h[p, 0, j])
+                s = h[p, 0, i] * h[p, 0, j] + h[p, 1, i] * h[p, 1, j]
                 info[p, i, j] = s
                 info[p, j, i] = s
-            vec[p, i] = _fma(h[p, 0, i], y[p, 0], h[p, 1, i] * y[p, 1])  # OpenBLAS's gemv order
+            vec[p, i] = h[p, 0, i] * y[p, 0] + h[p, 1, i] * y[p, 1]
         wsq[p] = y[p, 0] * y[p, 0] + y[p, 1] * y[p, 1]
     return info, vec, wsq
 
@@ -163,8 +132,8 @@ def _grouped_normal_from_rows(h, y, key, count):
             if h[p, 0, i] == 0.0 and h[p, 1, i] == 0.0:
                 continue  # a column of another radar: adds exact zeros
             for j in range(d):
-                info[g, i, j] += _fma(h[p, 1, i], h[p, 1, j], h[p, 0, i] * h[p, 0, j])
-            vec[g, i] += _fma(h[p, 0, i], y[p, 0], h[p, 1, i] * y[p, 1])
+                info[g, i, j] += h[p, 0, i] * h[p, 0, j] + h[p, 1, i] * h[p, 1, j]
+            vec[g, i] += h[p, 0, i] * y[p, 0] + h[p, 1, i] * y[p, 1]
         wsq[g] += y[p, 0] * y[p, 0] + y[p, 1] * y[p, 1]
     return info, vec, wsq
 
@@ -189,7 +158,7 @@ def _group_sums(a, key, count):
 
 def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
     """gls.group_sums: sums of rows of a (N, ...) by integer key (N,) in [0, count), each key's
-    rows added in their order (as the reference's stable sort + reduceat)."""
+    rows added to 0.0 in their order (as the reference's np.add.at)."""
     a = np.asarray(a, dtype=float)
     flat = np.ascontiguousarray(a.reshape(len(a), -1))
     return _group_sums(flat, np.asarray(key, dtype=np.int64), int(count)).reshape((count,) + a.shape[1:])
