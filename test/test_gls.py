@@ -200,3 +200,18 @@ def test_bad_plots_and_references_are_errors():
         normal_equations(NET, plots, 0.0, np.zeros(2))
     with pytest.raises(ValueError):
         normal_equations(NET, plots, 0.0).eliminate(np.ones(3))
+
+
+def test_lu_quadratic_is_the_linear_solve():
+    """fit_chi2's bᵀΛ⁻¹b by its own LU (gls._lu_quadratic, the kernel's order) against LAPACK's
+    solve, on systems that need pivoting (zero leading diagonal, rows swapped) and not."""
+    from radar_bias_ros.core.gls import _lu_quadratic
+    rng = np.random.default_rng(8)
+    for d in (1, 5, 20):
+        g = rng.normal(size=(50, d, d))
+        a = g @ np.swapaxes(g, 1, 2) + d * np.eye(d)
+        a[:25] = g[:25] + 3 * d * np.eye(d)  # not symmetric
+        a[:10, 0, 0] = 0.0 if d > 1 else 1.0  # the first pivot from another row
+        b = rng.normal(size=(50, d))
+        want = np.einsum("ki,ki->k", b, np.linalg.solve(a, b[..., None])[..., 0])
+        np.testing.assert_allclose(_lu_quadratic(a, b), want, rtol=1e-10)

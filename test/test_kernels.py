@@ -1,8 +1,9 @@
 """The compiled kernels (core/kernels.py) against the numpy reference they replace (gls.py,
 segmenter.py with kernels.ENABLED off): each kernel on random inputs, and the whole online
-estimator on fixed-seed turning traffic, paper model and all four kinds: the same segments
-(aircraft, reason, times, plots per radar, counters) and estimates within 1e-12 relative
-(5e-12 for all four kinds, see below)."""
+estimator on fixed-seed traffic, paper model and all four kinds, in the review's hard geometries
+too (sparse traffic, half the radars silent): the same segments (aircraft, reason, times, plots
+per radar, counters) and every reported estimate and covariance bit for bit (the normal
+equations' sums are rounded in one order by both routes, whatever numpy's BLAS)."""
 
 import numpy as np
 import pytest
@@ -39,8 +40,15 @@ def _rows(rng, n, d):
     return h, rng.normal(size=(n, 2)) * 1e3
 
 
+def _bits(a) -> np.ndarray:
+    """The float64 bit patterns of a (signed zeros and NaN payloads told apart)."""
+    return np.ascontiguousarray(a, dtype=float).view(np.int64)
+
+
 @pytest.mark.parametrize("d", [8, 16, 20])
 def test_normal_equations_kernels(reference, d):
+    """Each plot's HᵀH, Hᵀy, yᵀy, their sums by key (groups of ~70 plots: more than numpy's
+    pairwise summation adds one after the other) and group_sums: bit for bit, any model size."""
     rng = np.random.default_rng(d)
     h, y = _rows(rng, 500, d)
     key = rng.integers(0, 7, size=500)
@@ -48,33 +56,57 @@ def test_normal_equations_kernels(reference, d):
     with reference():
         want = gls.normal_from_rows(h, y), gls.grouped_normal_from_rows(h, y, key, 9), gls.group_sums(h, key, 9)
     for g, w in zip(got[0] + got[1] + (got[2],), want[0] + want[1] + (want[2],)):
-        assert g.shape == w.shape
-        np.testing.assert_allclose(g, w, rtol=1e-14, atol=1e-14 * np.abs(w).max())
-    if d == 8:  # the paper's model of 4 radars: rounded as numpy's BLAS does, bit for bit
-        assert all(np.array_equal(g, w) for g, w in zip(got[0], want[0]))
+        assert g.shape == w.shape and np.array_equal(_bits(g), _bits(w))
+    # the reference's sums themselves: every plot of a key added in plot order (not reduceat's order)
+    seq = np.zeros((9, 2, d))
+    for k, row in zip(key, h):
+        seq[k] = seq[k] + row
+    assert np.array_equal(_bits(want[2]), _bits(seq))
 
 
-def test_fit_chi2_kernel(reference):
+@pytest.mark.parametrize("d", [8, 20])
+def test_fit_chi2_kernel(reference, d):
+    """The segmenter's χ² tests (kernels.solve_quadratic against gls._lu_quadratic) bit for bit,
+    the paper's model (D = 8) and all four kinds (D = 20)."""
+    from radar_bias_ros.core.model import BiasModel
     rng = np.random.default_rng(5)
-    h, y = _rows(rng, 3000, 20)
+    h, y = _rows(rng, 3000, d)
     key = rng.integers(0, 300, size=3000)
     info, vec, wsq = gls.grouped_normal_from_rows(h, y, key, 300)
     counts = np.stack([np.bincount(key[h[:, 0, 4 + k] != 0], minlength=300) for k in range(4)], axis=1)
-    from radar_bias_ros.core.model import BiasModel
-    model = BiasModel(4, DEFAULT_ESTIMATE)
+    model = BiasModel(4, PAPER if d == 8 else DEFAULT_ESTIMATE)
     got = gls.fit_chi2(info, vec, wsq, counts, model, 5)
     with reference():
         want = gls.fit_chi2(info, vec, wsq, counts, model, 5)
     np.testing.assert_array_equal(got[1], want[1])
-    np.testing.assert_allclose(got[0], want[0], rtol=1e-9, atol=1e-9 * wsq.max())
+    # bit for bit: χ² = zᵀWz − bᵀΛ⁻¹b cancels; LAPACK's rounding moved it by ulps of zᵀWz
+    assert np.array_equal(_bits(got[0]), _bits(want[0]))
+    assert (got[0] > 0).sum() > 250
+
+
+NETWORK = Network(tuple(Radar(f"R{i + 1}", x * 1e3, y * 1e3, 70.0, 0.0014, p) for i, (x, y, p) in enumerate(SITES_KM)))
+# (scenario, radars whose messages are dropped): the test traffic, and the independent review's
+# hard cases, where the four-kind information is worst conditioned and BLAS rounding (numpy's
+# stacked matmul) against the kernels' fma moved λ̂ by 9e-12 (sparse) and 1.2e-7 (sparse, R3 and
+# R4 silent), τ̂ by 1.1e-6 (measured in-process before both routes summed in one order)
+TRAFFIC = {
+    "turning": (dict(n_targets=12, duration=600.0, turn_fraction=0.3, gross_error_probability=0.01, seed=31), ()),
+    "sparse": (dict(n_targets=3, duration=900.0, turn_fraction=0.3, detection_probability=0.3, seed=7), ()),
+    "two_silent": (dict(n_targets=12, duration=600.0, turn_fraction=0.3, gross_error_probability=0.01, seed=31),
+                   (2, 3)),
+    "sparse_two_silent": (dict(n_targets=3, duration=900.0, turn_fraction=0.3, detection_probability=0.3, seed=7),
+                          (2, 3)),
+}
 
 
 @pytest.fixture(scope="module")
 def traffic():
-    net = Network(tuple(Radar(f"R{i + 1}", x * 1e3, y * 1e3, 70.0, 0.0014, p) for i, (x, y, p) in enumerate(SITES_KM)))
-    plots, _ = simulate(Scenario(net, BIAS, n_targets=12, duration=600.0, turn_fraction=0.3,
-                                 gross_error_probability=0.01, seed=31))
-    return net, [b for _, b in scan_batches(plots, net)]
+    """name -> the scenario's batches as the radars send them, the silent radars' left out."""
+    out = {}
+    for name, (scenario, silent) in TRAFFIC.items():
+        plots, _ = simulate(Scenario(NETWORK, BIAS, **scenario))
+        out[name] = [b for k, b in scan_batches(plots, NETWORK) if k not in silent]
+    return out
 
 
 def _run(net, batches, kinds):
@@ -85,20 +117,29 @@ def _run(net, batches, kinds):
     return segments, dict(est.segmenter.stats), est.solve()
 
 
+REPORTED = ("azimuth_bias", "covariance", "observable", "range_bias", "range_gain", "time_bias", "full_covariance")
+
+
 @pytest.mark.parametrize("kinds", [PAPER, DEFAULT_ESTIMATE], ids=["paper", "all_kinds"])
-def test_estimator_kernels_equal_reference(reference, traffic, kinds):
-    net, batches = traffic
-    segments, stats, solution = _run(net, batches, kinds)
+@pytest.mark.parametrize("name", list(TRAFFIC))
+def test_estimator_kernels_equal_reference(reference, traffic, name, kinds):
+    """What the estimate reports (λ̂, b̂, ĝ, τ̂, P, NaN where not observable) bit for bit on both
+    routes: on this information (scaled eigenvalues down to 1e-8) any other rounding order of
+    the sums moves the estimates far beyond 1e-12."""
+    batches = traffic[name]
+    segments, stats, solution = _run(NETWORK, batches, kinds)
     with reference():
-        want_segments, want_stats, want = _run(net, batches, kinds)
-    assert len(segments) >= 40 and segments == want_segments
+        want_segments, want_stats, want = _run(NETWORK, batches, kinds)
+    assert len(segments) >= (40 if name in ("turning", "two_silent") else 5) and segments == want_segments
     assert stats == want_stats
-    # The four-kind information is ill-conditioned (scaled eigenvalues to 1e-8): rounding moves λ̂
-    # by 3e-13 when the reference itself sums each plot's HᵀH in another order (einsum instead of
-    # matmul), and by 1.5e-12 with the kernels' rounding (measured); the paper's model by < 1e-12.
-    rtol = 1e-12 if kinds == PAPER else 5e-12
-    np.testing.assert_allclose(solution.azimuth_bias, want.azimuth_bias, rtol=rtol, atol=0.0)
-    np.testing.assert_allclose(solution.covariance, want.covariance, rtol=rtol, atol=0.0)
+    assert solution.parameters == want.parameters
+    for field in REPORTED:
+        assert np.array_equal(_bits(getattr(solution, field)), _bits(getattr(want, field))), field
+    # not a comparison of NaNs: the radars heard are estimated, the silent ones are not
+    heard = ~np.isin(np.arange(4), TRAFFIC[name][1])
+    assert np.array_equal(solution.observable, heard)
+    if kinds != PAPER:
+        assert np.isfinite(solution.time_bias[heard]).all() and np.isfinite(solution.range_bias[heard]).all()
 
 
 def test_column_fsums_is_math_fsum():
@@ -153,7 +194,7 @@ def test_plot_rows_kernel(reference, kinds):
     a radar at the origin of Π, velocities of exactly 0), in any leading shape."""
     from radar_bias_ros.core.geometry import unit_vectors
     from radar_bias_ros.core.model import BiasModel
-    net = Network(tuple(Radar(f"R{i + 1}", x * 1e3, y * 1e3, 70.0, 0.0014, p) for i, (x, y, p) in enumerate(SITES_KM)))
+    net = NETWORK
     model = BiasModel(4, kinds)
     rng = np.random.default_rng(len(kinds))
     for shape in [(300,), (300, 1), (4, 25)]:

@@ -153,6 +153,35 @@ def fit_residual(weighted_sq, quadratic, plot_count, determined) -> tuple[np.nda
     return np.maximum(weighted_sq - quadratic, 0.0), n2 - np.minimum(n2, determined)
 
 
+def _lu_quadratic(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """bᵀa⁻¹b of k systems a (k, D, D), b (k, D): LU with partial pivoting, column after column,
+    each sum in index order, as kernels.solve_quadratic rounds, bit for bit (np.linalg.solve's
+    LAPACK orders its sums as its build chooses: χ² differed by ulps of zᵀWz, enough to flip a
+    χ² test that falls within them of its threshold, and so a segment)."""
+    a, x = a.copy(), b.copy()
+    k, d = b.shape
+    fits = np.arange(k)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for c in range(d):
+            p = c + np.argmax(np.abs(a[:, c:, c]), axis=1)  # the first of the largest, as the kernel's strict >
+            a[fits, c], a[fits, p] = a[fits, p], a[fits, c]
+            x[fits, c], x[fits, p] = x[fits, p], x[fits, c]
+            l = a[:, c + 1:, c] / a[:, c, c, None]
+            on = l != 0.0  # the kernel skips rows with nothing to eliminate (x − 0·y is not x for x = −0.0)
+            a[:, c + 1:, c + 1:] = np.where(on[:, :, None], a[:, c + 1:, c + 1:] - l[:, :, None] * a[:, c, None, c + 1:],
+                                            a[:, c + 1:, c + 1:])
+            x[:, c + 1:] = np.where(on, x[:, c + 1:] - l * x[:, c, None], x[:, c + 1:])
+        for i in range(d - 1, -1, -1):  # back substitution
+            t = x[:, i]
+            for j in range(i + 1, d):
+                t = t - a[:, i, j] * x[:, j]
+            x[:, i] = t / a[:, i, i]
+    quadratic = np.zeros(k)
+    for i in range(d):
+        quadratic = quadratic + b[:, i] * x[:, i]
+    return quadratic
+
+
 def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray,
              plot_count: np.ndarray, model: BiasModel | None = None, min_plots: int = 1
              ) -> tuple[np.ndarray, np.ndarray]:
@@ -183,9 +212,7 @@ def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarra
         s = on / np.sqrt(np.where(on, diag, 1.0))
         scaled = information * (s[:, :, None] * s[:, None, :])
         scaled.reshape(k, d * d)[:, ::d + 1] += ~on + RIDGE
-        rhs = vector * s
-        x = np.linalg.solve(scaled, rhs[..., None])[..., 0]
-        quadratic = (rhs * x).sum(axis=1)
+        quadratic = _lu_quadratic(scaled, vector * s)
     if model is None or model.is_paper:
         if kernels.ENABLED:
             return kernels.paper_residual(weighted_sq, quadratic, plot_count, MOTION)
