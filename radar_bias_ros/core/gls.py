@@ -158,28 +158,28 @@ def _lu_quadratic(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     each sum in index order, as kernels.solve_quadratic rounds, bit for bit (np.linalg.solve's
     LAPACK orders its sums as its build chooses: χ² differed by ulps of zᵀWz, enough to flip a
     χ² test that falls within them of its threshold, and so a segment)."""
-    a, x = a.copy(), b.copy()
     k, d = b.shape
+    ab = np.concatenate((a, b[:, :, None]), axis=2)  # [a | b]: b's rows swapped and reduced with a's
     fits = np.arange(k)
     with np.errstate(divide="ignore", invalid="ignore"):
         for c in range(d):
-            p = c + np.argmax(np.abs(a[:, c:, c]), axis=1)  # the first of the largest, as the kernel's strict >
-            a[fits, c], a[fits, p] = a[fits, p], a[fits, c]
-            x[fits, c], x[fits, p] = x[fits, p], x[fits, c]
-            l = a[:, c + 1:, c] / a[:, c, c, None]
-            on = l != 0.0  # the kernel skips rows with nothing to eliminate (x − 0·y is not x for x = −0.0)
-            a[:, c + 1:, c + 1:] = np.where(on[:, :, None], a[:, c + 1:, c + 1:] - l[:, :, None] * a[:, c, None, c + 1:],
-                                            a[:, c + 1:, c + 1:])
-            x[:, c + 1:] = np.where(on, x[:, c + 1:] - l * x[:, c, None], x[:, c + 1:])
-        for i in range(d - 1, -1, -1):  # back substitution
-            t = x[:, i]
-            for j in range(i + 1, d):
-                t = t - a[:, i, j] * x[:, j]
-            x[:, i] = t / a[:, i, i]
-    quadratic = np.zeros(k)
-    for i in range(d):
-        quadratic = quadratic + b[:, i] * x[:, i]
-    return quadratic
+            p = c + np.abs(ab[:, c:, c]).argmax(axis=1)  # the first of the largest, as the kernel's strict >
+            ab[fits, c], ab[fits, p] = ab[fits, p], ab[fits, c]
+            l = ab[:, c + 1:, c, None] / ab[:, c, None, c, None]
+            rest = ab[:, c + 1:, c + 1:]
+            # rows with l = 0 are skipped, as by the kernel (−0.0 − 0·y would be +0.0)
+            rest[...] = np.where(l != 0.0, rest - l * ab[:, c, None, c + 1:], rest)
+        x = ab[:, :, d]
+        for i in range(d - 1, -1, -1):  # back substitution: x_i − a_i,i+1 x_i+1 − … in index order
+            x[:, i] = _sum_in_order(np.concatenate((x[:, i, None], -(ab[:, i, i + 1:d] * x[:, i + 1:])), axis=1)) \
+                / ab[:, i, i]
+    return _sum_in_order(np.concatenate((np.zeros((k, 1)), b * x), axis=1))  # 0 + b_0 x_0 + …, as the kernel
+
+
+def _sum_in_order(terms: np.ndarray) -> np.ndarray:
+    """Σ over the last axis, added one after the other from the first: np.cumsum is defined as that
+    recurrence (np.sum adds pairwise, in blocks of 8)."""
+    return terms.cumsum(axis=-1)[..., -1]
 
 
 def fit_chi2(information: np.ndarray, vector: np.ndarray, weighted_sq: np.ndarray,
