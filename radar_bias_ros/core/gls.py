@@ -171,8 +171,8 @@ def _lu_quadratic(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             rest[...] = np.where(l != 0.0, rest - l * ab[:, c, None, c + 1:], rest)
         x = ab[:, :, d]
         for i in range(d - 1, -1, -1):  # back substitution: x_i − a_i,i+1 x_i+1 − … in index order
-            x[:, i] = _sum_in_order(np.concatenate((x[:, i, None], -(ab[:, i, i + 1:d] * x[:, i + 1:])), axis=1)) \
-                / ab[:, i, i]
+            terms = np.concatenate((x[:, i, None], -(ab[:, i, i + 1:d] * x[:, i + 1:])), axis=1)
+            x[:, i] = _sum_in_order(terms) / ab[:, i, i]
     return _sum_in_order(np.concatenate((np.zeros((k, 1)), b * x), axis=1))  # 0 + b_0 x_0 + …, as the kernel
 
 

@@ -1,15 +1,17 @@
 """Compiled forms (numba) of the small-matrix loops of the segmenter and the GLS.
 
 The numpy functions of gls.py stay the readable reference of each formula; where numba is
-installed they call these kernels instead (tests compare the two routes: segments identical,
-estimates within 1e-12 relative). Each kernel does per plot (or per fit) the arithmetic that
-numpy spreads over dozens of whole-array passes and temporaries: for a few hundred flops per
-plot, numpy's per-call and memory traffic costs dominated (profile in README, *Offline throughput*).
+installed they call these kernels instead. Both do the same IEEE operations in the same order
+(no fma, no BLAS or LAPACK call on the compared paths, sums in index order), so the routes agree
+bit for bit (test_kernels: segments, estimates, covariances). Each kernel does per plot (or per
+fit) the arithmetic that numpy spreads over dozens of whole-array passes and temporaries: for a
+few hundred flops per plot, numpy's per-call and memory traffic costs dominated (profile in
+README, *Offline throughput*).
 
 Compiled once per install: `cache=True` keeps the machine code in __pycache__ beside this file
 (or numba's user cache when that is read-only); tools/bootstrap.sh compiles them (warm_up).
 Without numba, or with RADAR_BIAS_KERNELS=0 in the environment, the numpy reference runs: the
-results are the same to rounding, only slower (so a ROS install without python3-numba works).
+results are the same bits, only slower (so a ROS install without python3-numba works).
 """
 
 from __future__ import annotations
@@ -167,7 +169,7 @@ def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
 @_jit
 def _solve_quadratic(information, vector, on, ridge):
     """bᵀΛ⁻¹b of k fits, on the Jacobi-scaled Λ (unit diagonal where not on, + ridge), by LU
-    with partial pivoting (as LAPACK's gesv)."""
+    with partial pivoting, in gls._lu_quadratic's order."""
     k, d = vector.shape
     quadratic = np.empty(k)
     a = np.empty((d, d))
