@@ -187,45 +187,47 @@ def test_window_starts_kernel():
         assert np.array_equal(kernels.window_starts(time, bounds, window), want)
 
 
-def test_window_failures_kernel(reference):
-    """_SplitBatch._window_failures by kernels.window_failures: the same buffers and first failures
-    as the numpy route, on prefix requests of several runs over two rounds."""
-    from types import SimpleNamespace
+@pytest.mark.parametrize("kinds,settled", [(PAPER, False), (DEFAULT_ESTIMATE, False), (DEFAULT_ESTIMATE, True)],
+                         ids=["paper", "all_kinds_free", "all_kinds_settled"])
+@pytest.mark.parametrize("tight", [False, True], ids=["default", "tight"])
+def test_split_kernel_equal_reference(monkeypatch, traffic, kinds, settled, tight):
+    """split_kernel against run_splitter._RunSplitter (its reference) on the same batches: every
+    piece (run, bounds, reason, sums and spans bit for bit), the dropped plots, the sums left and
+    every counter, on turning traffic with gross errors, with the paper's test model, the
+    four-kind free one (λ, b, τ) and the settled one; "tight" makes the outlier, window and trim
+    branches frequent (short windows, a loose gate, a long look-ahead)."""
+    import copy
 
-    from radar_bias_ros.core.chi2_threshold import _Chi2Threshold
+    from radar_bias_ros.core.model import BiasModel
+    from radar_bias_ros.core.segmenter import Segmenter, SegmenterConfig
     from radar_bias_ros.core.split_batch import _SplitBatch
+    net, batches = traffic
+    config = SegmenterConfig(manoeuvre_window=6.0, window_significance=0.05, outlier_gate=1e-2,
+                             outlier_lookahead=6, min_duration=10.0, min_plots_per_radar=3) if tight else None
+    compiled, seen = _SplitBatch._compiled_pieces, []
 
-    def run_rounds():
-        rng = np.random.default_rng(11)
-        lengths = np.array([40, 1, 25, 60])
-        offset = np.concatenate(([0], np.cumsum(lengths)[:-1]))
-        time = np.concatenate([np.cumsum(rng.uniform(0.5, 3.0, n)) for n in lengths])
-        bounds = np.concatenate(([0], np.cumsum(lengths)))
-        threshold = _Chi2Threshold(1e-3)
-        seg = SimpleNamespace(_window_threshold=threshold,
-                              _window_ok=lambda inc, dof: (dof <= 0) | (inc <= threshold(dof)))
-        n = int(lengths.sum())
-        batch = SimpleNamespace(seg=seg, offset=offset, chi=np.zeros(n), dof=np.zeros(n, np.int64),
-                                ok=np.zeros(n, bool), window_start=kernels.window_starts(time, bounds, 12.0))
-        out = []
-        for hi_of in (lambda m: min(m, 16), lambda m: m):  # a first block, then the rest of each run
-            run = np.array([0, 1, 2, 3])
-            a = np.array([0, 0, 3, 5])
-            lo = np.array([1, 1, 4, 6]) if not out else np.array([17, 1, 20, 22])
-            hi = np.array([hi_of(int(m)) for m in lengths])
-            keep = hi >= lo
-            run, a, lo, hi = run[keep], a[keep], lo[keep], hi[keep]
-            k = int((hi - lo + 1).sum())
-            dof = rng.integers(-1, 40, size=k)
-            chi2 = np.abs(rng.normal(size=k)) * dof.clip(1) * rng.choice([1.0, 3.0], size=k)
-            out.append(_SplitBatch._window_failures(batch, run, a, lo, hi, chi2, dof, chi2 < 30))
-        return out, batch
-
-    got, gb = run_rounds()
-    with reference():
-        want, wb = run_rounds()
-    assert all(np.array_equal(g, w) for g, w in zip(got, want)) and any((g >= 0).any() for g in got)
-    assert np.array_equal(gb.chi, wb.chi) and np.array_equal(gb.dof, wb.dof) and np.array_equal(gb.ok, wb.ok)
+    def both(batch):
+        twin = copy.copy(batch)
+        twin.seg = copy.copy(batch.seg)
+        twin.seg.stats = copy.copy(batch.seg.stats)
+        for name in ("cum", "keep", "chi", "dof", "ok"):
+            setattr(twin, name, getattr(batch, name).copy())
+        want = twin._reference_pieces()
+        got = compiled(batch)
+        seen.append(len(got))
+        assert [p[:4] for p in got] == [p[:4] for p in want]
+        assert all(g[4].tobytes() == w[4].tobytes() and g[5:] == w[5:] for g, w in zip(got, want))
+        assert batch.seg.stats == twin.seg.stats
+        for name in ("cum", "keep"):
+            assert np.array_equal(getattr(batch, name), getattr(twin, name))
+        return got
+    monkeypatch.setattr(_SplitBatch, "_compiled_pieces", both)
+    seg = Segmenter(net, config, BiasModel(len(net), kinds))
+    for b in batches:
+        seg.add(b, settled=settled)
+    seg.flush()
+    assert sum(seen) >= 40 and seg.stats["manoeuvre"] > 0 and seg.stats["outlier"] > 0
+    assert seg.stats["trimmed"] > 0 or not tight
 
 
 def test_paper_residual_kernel():

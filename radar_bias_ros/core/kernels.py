@@ -37,10 +37,27 @@ def _jit(fn):
             import numba
 
             _define_fma()
+            _define_inner(numba)
             compiled = _COMPILED[fn.__name__] = numba.njit(cache=True, nogil=True)(fn)
         return compiled(*args)
     call.__name__ = fn.__name__
     return call
+
+
+_INNER: list = []
+
+
+def _inner(fn):
+    """fn is called from kernels (not from Python): it becomes a numba function in its module
+    before the first kernel that may call it is compiled."""
+    _INNER.append(fn)
+    return fn
+
+
+def _define_inner(numba) -> None:
+    for fn in _INNER:
+        if not hasattr(fn.__globals__[fn.__name__], "py_func"):
+            fn.__globals__[fn.__name__] = numba.njit(cache=True, nogil=True)(fn)
 
 
 def _fma(a, b, c):
@@ -195,50 +212,55 @@ def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
     return _group_sums(flat, np.asarray(key, dtype=np.int64), int(count)).reshape((count,) + a.shape[1:])
 
 
+@_inner
+def _quadratic(information, vector, on, ridge, a, x, b0):
+    """bᵀΛ⁻¹b of one fit, on the Jacobi-scaled Λ (D, D) (unit diagonal where not on, + ridge), by LU
+    with partial pivoting (as LAPACK's gesv); a (D, D), x, b0 (D,): work space."""
+    d = len(vector)
+    for i in range(d):
+        b0[i] = 1.0 / np.sqrt(information[i, i]) if on[i] else 0.0  # the scales s, for a moment
+    for i in range(d):
+        for j in range(d):
+            a[i, j] = information[i, j] * (b0[i] * b0[j])
+        a[i, i] += (0.0 if on[i] else 1.0) + ridge
+    for i in range(d):
+        x[i] = vector[i] * b0[i]
+        b0[i] = x[i]
+    for c in range(d):  # LU with partial pivoting, applied to the right-hand side on the fly
+        p = c
+        big = abs(a[c, c])
+        for i in range(c + 1, d):
+            if abs(a[i, c]) > big:
+                big, p = abs(a[i, c]), i
+        if p != c:
+            for j in range(d):
+                a[c, j], a[p, j] = a[p, j], a[c, j]
+            x[c], x[p] = x[p], x[c]
+        piv = a[c, c]
+        for i in range(c + 1, d):
+            l = a[i, c] / piv
+            if l != 0.0:
+                for j in range(c + 1, d):
+                    a[i, j] -= l * a[c, j]
+                x[i] -= l * x[c]
+    for i in range(d - 1, -1, -1):
+        t = x[i]
+        for j in range(i + 1, d):
+            t -= a[i, j] * x[j]
+        x[i] = t / a[i, i]
+    rhs_x = 0.0
+    for i in range(d):
+        rhs_x += b0[i] * x[i]
+    return rhs_x
+
+
 @_jit
 def _solve_quadratic(information, vector, on, ridge):
-    """bᵀΛ⁻¹b of k fits, on the Jacobi-scaled Λ (unit diagonal where not on, + ridge), by LU
-    with partial pivoting (as LAPACK's gesv)."""
     k, d = vector.shape
     quadratic = np.empty(k)
-    a = np.empty((d, d))
-    x = np.empty(d)
-    s = np.empty(d)
+    a, x, b0 = np.empty((d, d)), np.empty(d), np.empty(d)
     for f in range(k):
-        for i in range(d):
-            s[i] = 1.0 / np.sqrt(information[f, i, i]) if on[f, i] else 0.0
-        for i in range(d):
-            for j in range(d):
-                a[i, j] = information[f, i, j] * (s[i] * s[j])
-            a[i, i] += (0.0 if on[f, i] else 1.0) + ridge
-            x[i] = vector[f, i] * s[i]
-        rhs_x = 0.0
-        b0 = x.copy()
-        for c in range(d):  # LU with partial pivoting, applied to the right-hand side on the fly
-            p = c
-            big = abs(a[c, c])
-            for i in range(c + 1, d):
-                if abs(a[i, c]) > big:
-                    big, p = abs(a[i, c]), i
-            if p != c:
-                for j in range(d):
-                    a[c, j], a[p, j] = a[p, j], a[c, j]
-                x[c], x[p] = x[p], x[c]
-            piv = a[c, c]
-            for i in range(c + 1, d):
-                l = a[i, c] / piv
-                if l != 0.0:
-                    for j in range(c + 1, d):
-                        a[i, j] -= l * a[c, j]
-                    x[i] -= l * x[c]
-        for i in range(d - 1, -1, -1):
-            t = x[i]
-            for j in range(i + 1, d):
-                t -= a[i, j] * x[j]
-            x[i] = t / a[i, i]
-        for i in range(d):
-            rhs_x += b0[i] * x[i]
-        quadratic[f] = rhs_x
+        quadratic[f] = _quadratic(information[f], vector[f], on[f], ridge, a, x, b0)
     return quadratic
 
 
@@ -271,28 +293,6 @@ def paper_residual(weighted_sq: np.ndarray, quadratic: np.ndarray, plot_count: n
     determined counted by rule (motion + radars seen, if >= 2)."""
     return _paper_residual(np.ascontiguousarray(weighted_sq, dtype=float), np.ascontiguousarray(quadratic, dtype=float),
                            np.ascontiguousarray(plot_count, dtype=float), int(motion))
-
-
-@_jit
-def _prefix_sums(cum, base, lo, hi, a):
-    n = 0
-    for r in range(len(base)):
-        n += hi[r] - lo[r] + 1
-    out = np.empty((n, cum.shape[1]))
-    o = 0
-    for r in range(len(base)):
-        z = base[r] + a[r]
-        for e in range(base[r] + lo[r], base[r] + hi[r] + 1):
-            for j in range(cum.shape[1]):
-                out[o, j] = cum[e, j] - cum[z, j]
-            o += 1
-    return out
-
-
-def prefix_sums(cum: np.ndarray, base: np.ndarray, lo: np.ndarray, hi: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """Packed sums of the prefixes [a, lo) .. [a, hi] of each request: rows cum[base + e] −
-    cum[base + a] for e in lo..hi, request after request (segmenter._SplitBatch._answer)."""
-    return _prefix_sums(cum, *(np.ascontiguousarray(v, dtype=np.int64) for v in (base, lo, hi, a)))  # one signature
 
 
 @_jit
@@ -379,33 +379,6 @@ def window_starts(time: np.ndarray, bounds: np.ndarray, window: float) -> np.nda
     the first plot of its run at or after time − window: np.searchsorted(t, t − window, "left")
     of every run at once (split_batch._SplitBatch.window_start)."""
     return _window_starts(np.ascontiguousarray(time, dtype=float), np.asarray(bounds, dtype=np.int64), float(window))
-
-
-@_jit
-def _window_failures(chi2, dof, ok, off, a, lo, hi, chi_buf, dof_buf, ok_buf, window_start, table):
-    bad = np.full(len(off), -1, np.int64)
-    g = 0
-    for q in range(len(off)):
-        for e in range(lo[q], hi[q] + 1):  # prefix [a, e), stored before any later one reads it
-            at = off[q] + e - a[q] - 1
-            chi_buf[at], dof_buf[at], ok_buf[at] = chi2[g], dof[g], ok[g]
-            w = window_start[off[q] + e - 1]
-            base = off[q] + max(w - a[q] - 1, 0)  # the fit of [a, w)
-            if bad[q] < 0 and w > a[q] and dof_buf[base] > 0:
-                inc, dinc = chi2[g] - chi_buf[base], dof[g] - dof_buf[base]
-                if not (dinc <= 0 or inc <= table[max(dinc, 0)]):
-                    bad[q] = e - a[q] - 1
-            g += 1
-    return bad
-
-
-def window_failures(chi2, dof, ok, off, a, lo, hi, chi_buf, dof_buf, ok_buf, window_start, table) -> np.ndarray:
-    """split_batch._SplitBatch._window_failures in one pass: the fits (chi2, dof, ok) of the prefixes
-    [a, lo) .. [a, hi] of each request (run offset off) stored in the buffers, and per request the
-    run-local buffer index of its first failing window test (χ² quantiles `table` by dof), or -1."""
-    i64 = lambda v: np.ascontiguousarray(v, dtype=np.int64)  # noqa: E731
-    return _window_failures(np.ascontiguousarray(chi2, dtype=float), i64(dof), np.ascontiguousarray(ok, dtype=np.bool_),
-                            i64(off), i64(a), i64(lo), i64(hi), chi_buf, dof_buf, ok_buf, window_start, table)
 
 
 @_jit
@@ -500,16 +473,14 @@ def warm_up() -> float:
         _solve_quadratic(sums[:, :4].reshape(-1, 2, 2), sums[:, 4:6], np.ones((3, 2), np.bool_), 1e-12)
         z = np.zeros(1, np.int64)
         _paper_residual(np.ones(3), np.ones(3), np.ones((3, 2)), 4)
-        _prefix_sums(np.ones((4, 3)), z, z + 1, z + 2, z)
         _run_cumsums(np.ones((4, 3)), np.array([0, 1, 4], np.int64))
         _column_fsums(np.ones((3, 2)))
         _window_starts(np.ones(3), np.array([0, 1, 3], np.int64), 1.0)
-        buf, ibuf = np.zeros(4), np.zeros(4, np.int64)
-        _window_failures(buf[:2], ibuf[:2], np.zeros(2, np.bool_), z, z, z + 1, z + 2, buf, ibuf,
-                         np.zeros(4, np.bool_), ibuf, np.ones(3))
         _take_runs(np.ones((3, 4)), np.zeros((2, 4), np.int64), 3, np.zeros(1, np.int64), 0, np.zeros(1, np.int64))
         _two_sum_rows(np.zeros(2), np.zeros(2), np.ones((3, 2)), -1.0)
         _warm_up_merge()
+        from .split_kernel import warm_up as warm_up_split
+        warm_up_split()
     return time.perf_counter() - t0
 
 

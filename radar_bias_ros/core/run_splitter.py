@@ -16,24 +16,22 @@ class _RunSplitter:
     """Splits one closed run into straight segments by the χ² tests (module docstring, stage 2).
 
     split() is a generator of fit requests (see _SplitBatch); cum, parts, chi, dof, ok and
-    window_start are this run's views of the batch arrays. χ² = zᵀWz − bᵀΛ⁻¹b over the motion and
+    window_start and keep (plots not dropped as gross errors) are this run's views of the batch
+    arrays (split_kernel does the same work compiled). χ² = zᵀWz − bᵀΛ⁻¹b over the motion and
     the λ of the radars seen (gls.fit_chi2), dof = 2N − 4 − (#radars seen, if >= 2). The accepted
-    pieces end in `pieces` as (b, reason, packed sums of [a, b), t_min, t_max).
+    pieces end in `pieces` as (b, reason, packed sums of [a, b), t_min, t_max, a).
     """
 
     BLOCK, GROWTH = 16, 3  # prefix ends examined in a first block; later blocks grow by GROWTH
 
-    def __init__(self, batch: _SplitBatch, run: int, target: str, reason: str, ref: np.ndarray | None,
-                 time: np.ndarray) -> None:
-        self.seg, self.run, self.target, self.reason, self.time = batch.seg, run, target, reason, time
-        self.reference = np.zeros(batch.seg.m if batch.seg.model.is_paper else batch.seg.model.size) \
-            if ref is None else ref
+    def __init__(self, batch: _SplitBatch, run: int, reason: str, time: np.ndarray) -> None:
+        self.seg, self.run, self.reason, self.time = batch.seg, run, reason, time
         n = self.n = len(time)
         a, c = int(batch.offset[run]), int(batch.base[run])
         self.parts, self.cum = batch.parts[a:a + n], batch.cum[c:c + n + 1]
         self.chi, self.dof, self.ok = batch.chi[a:a + n], batch.dof[a:a + n], batch.ok[a:a + n]
         self.window_start = batch.window_start[a:a + n]
-        self.keep = np.ones(n, dtype=bool)
+        self.keep = batch.keep[a:a + n]
         self.dropped = 0
         self.pieces: list[tuple] = []
 

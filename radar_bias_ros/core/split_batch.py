@@ -11,6 +11,7 @@ from .gls import eliminate_batch, normal_equations_batch
 from .run_splitter import _RunSplitter
 from .segment_rows import _corrected, _local_velocity, build_information
 from .segmenter_config import ClosedSegment
+from .split_kernel import MANOEUVRE, STATS, split_runs
 
 if TYPE_CHECKING:
     from .segmenter import Segmenter
@@ -28,6 +29,7 @@ class _SplitBatch:
     land in the buffers chi, dof, ok (plot i of a run holds the fit of [a, a + 1 + i)) — or an
     array of packed sums (k, K), answered with their (χ², dof, test outcome). One fit_chi2 call
     per round serves every run's requests; the window tests of the prefixes run vectorised.
+    That is the reference; where the kernels run, split_kernel does the same in one compiled call.
     """
 
     def __init__(self, seg: Segmenter, closing: list, cols: dict, bounds: np.ndarray) -> None:
@@ -58,20 +60,29 @@ class _SplitBatch:
         self.window_start = kernels.window_starts(cols["time"], bounds, window) if kernels.ENABLED else \
             np.zeros(n, dtype=np.int64)
         self.chi, self.dof, self.ok = np.zeros(n), np.zeros(n, np.int64), np.zeros(n, bool)
-        self.splitters = []
-        for r, ((_, target, reason, ref_r), a, b) in enumerate(zip(closing, bounds[:-1].tolist(),
-                                                                  bounds[1:].tolist())):
-            t = cols["time"][a:b]
-            if not kernels.ENABLED:
+        self.keep = np.ones(n, bool)  # plots not dropped as gross errors
+        self.closing = closing
+        size = m if seg.model.is_paper else seg.model.size
+        self.references = [np.zeros(size) if c[3] is None else c[3] for c in closing]
+        if not kernels.ENABLED:
+            for r, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist())):
+                t = cols["time"][a:b]
                 c = int(self.base[r])
                 np.cumsum(self.parts[a:b], axis=0, out=self.cum[c + 1:c + 1 + b - a])
                 self.window_start[a:b] = np.searchsorted(t, t - window, side="left")
-            self.splitters.append(_RunSplitter(self, r, target, reason, ref_r, t))
 
     def segments(self) -> list[ClosedSegment]:
-        """Run every splitter to its end; ClosedSegments of the accepted pieces, in closing order."""
+        """Split every run; ClosedSegments of the accepted pieces, in closing order."""
+        return self._eliminate(self._compiled_pieces() if kernels.ENABLED else self._reference_pieces())
+
+    def _reference_pieces(self) -> list[tuple]:
+        """Every run split by its _RunSplitter (the reference of split_kernel): the pieces as
+        (run, a, b, reason, sums, t_min, t_max), a and b run-local."""
+        bounds = np.r_[self.offset, len(self.keep)].tolist()
+        splitters = [_RunSplitter(self, r, c[2], self.raw["time"][a:b])
+                     for r, (c, a, b) in enumerate(zip(self.closing, bounds[:-1], bounds[1:]))]
         active = []
-        for sp in self.splitters:
+        for sp in splitters:
             gen = sp.split()
             try:
                 active.append((gen, sp, next(gen)))
@@ -87,7 +98,22 @@ class _SplitBatch:
                     pass
                 o += len(reqs)
             active = running
-        return self._eliminate()
+        return [(sp.run, p[5], p[0], p[1], p[2], p[3], p[4]) for sp in splitters for p in sp.pieces]
+
+    def _compiled_pieces(self) -> list[tuple]:
+        """The pieces of split_kernel.split_runs, as the splitters' (run, a, b, reason, sums, t_min,
+        t_max); its counters added to the segmenter's as the splitters add them."""
+        pieces, spans, counts = split_runs(self, np.arange(len(self.closing)))
+        stats = self.seg.stats
+        for key, value in zip(STATS, counts.tolist()):
+            if value or (key == "trimmed" and counts[-1]) or (key == "used" and counts[4]):
+                stats[key] += value
+        run, a, b, code = pieces.T
+        base = self.base[run]
+        sums = self.cum[base + b] - self.cum[base + a]  # no plot of [a, b) was dropped after its piece was cut
+        reasons = [self.closing[r][2] if c != MANOEUVRE else "manoeuvre" for r, c in zip(run.tolist(), code.tolist())]
+        return list(zip(run.tolist(), a.tolist(), b.tolist(), reasons, sums, spans[:, 0].tolist(),
+                        spans[:, 1].tolist()))
 
     def _answer(self, active: list) -> list:
         """Fit every request of one round at once (see class docstring)."""
@@ -96,11 +122,8 @@ class _SplitBatch:
         if prefix:
             run, a, lo, hi = np.array(prefix, dtype=np.int64).T
             cum = self.cum
-            if kernels.ENABLED:
-                sums[:0] = [kernels.prefix_sums(cum, self.base[run], lo, hi, a)]
-            else:
-                sums[:0] = [cum[c + x:c + y + 1] - cum[c + z] for c, x, y, z in
-                            zip(self.base[run].tolist(), lo.tolist(), hi.tolist(), a.tolist())]
+            sums[:0] = [cum[c + x:c + y + 1] - cum[c + z] for c, x, y, z in
+                        zip(self.base[run].tolist(), lo.tolist(), hi.tolist(), a.tolist())]
         chi2, dof, ok = self.seg._fits(sums[0] if len(sums) == 1 else np.concatenate(sums))
         o = 0
         if prefix:
@@ -123,10 +146,6 @@ class _SplitBatch:
         its first prefix whose window test fails, -1 where all pass. The window ending at e holds
         plots [w, e); its χ² increment is tested against the fit of [a, w) when that one is
         determined (dof > 0)."""
-        if kernels.ENABLED:
-            self.seg._window_ok(np.zeros(1), np.array([int(dof.max())]))  # the quantile table covers every dof
-            return kernels.window_failures(chi2, dof, ok, self.offset[run], a, lo, hi, self.chi, self.dof,
-                                           self.ok, self.window_start, self.seg._window_threshold.table)
         count = hi - lo + 1
         start = count.cumsum() - count
         row = np.repeat(np.arange(len(run)), count)
@@ -143,26 +162,27 @@ class _SplitBatch:
         first = np.minimum.reduceat(np.where(fail, np.arange(n), n), start)
         return np.where(first < n, first - start + lo - a - 1, -1)
 
-    def _eliminate(self) -> list[ClosedSegment]:
-        """ClosedSegments of the accepted pieces, motion eliminated in one batch (gls.eliminate_batch)."""
-        pieces = [(sp, piece) for sp in self.splitters for piece in sp.pieces]
+    def _eliminate(self, pieces: list[tuple]) -> list[ClosedSegment]:
+        """ClosedSegments of the accepted pieces (run, a, b, reason, sums, t_min, t_max; a, b
+        run-local), motion eliminated in one batch (gls.eliminate_batch)."""
         if not pieces:
             return []
         model = self.seg.model
-        ref = np.stack([sp.reference for sp, _ in pieces])
+        ref = np.stack([self.references[p[0]] for p in pieces])
+        target = [self.closing[p[0]][1] for p in pieces]
         if not model.is_paper:
             sources = []
-            for sp, piece in pieces:
-                a, b = piece[5], piece[0]
-                idx = int(self.offset[sp.run]) + np.flatnonzero(sp.keep[a:b]) + a
+            for r, a, b, *_ in pieces:
+                off = int(self.offset[r])
+                idx = off + a + np.flatnonzero(self.keep[off + a:off + b])
                 sources.append({k: v[idx] for k, v in self.raw.items()})
             infos = build_information(self.seg.network, model, sources, ref)
-            return [ClosedSegment(sp.target, info, piece[1], src, sp.reference)
-                    for (sp, piece), info, src in zip(pieces, infos, sources)]
+            return [ClosedSegment(t, info, p[3], src, self.references[p[0]])
+                    for t, p, info, src in zip(target, pieces, infos, sources)]
         d = self.seg.d
         dd = d * d
-        sums = np.stack([piece[2] for _, piece in pieces])
+        sums = np.stack([p[4] for p in pieces])
         counts = np.rint(sums[:, dd + d + 1:]).astype(np.int64)
         infos = eliminate_batch(sums[:, :dd].reshape(-1, d, d), sums[:, dd:dd + d], sums[:, dd + d], counts,
-                                np.array([p[3] for _, p in pieces]), np.array([p[4] for _, p in pieces]), ref)
-        return [ClosedSegment(sp.target, info, piece[1]) for (sp, piece), info in zip(pieces, infos)]
+                                np.array([p[5] for p in pieces]), np.array([p[6] for p in pieces]), ref)
+        return [ClosedSegment(t, info, p[3]) for t, p, info in zip(target, pieces, infos)]
