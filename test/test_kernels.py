@@ -47,8 +47,8 @@ def _bits(a) -> np.ndarray:
 
 @pytest.mark.parametrize("d", [8, 16, 20])
 def test_normal_equations_kernels(reference, d):
-    """Each plot's HᵀH, Hᵀy, yᵀy, their sums by key (groups of ~70 plots: more than numpy's
-    pairwise summation adds one after the other) and group_sums: bit for bit, any model size."""
+    """Each plot's HᵀH, Hᵀy, yᵀy, their sums by key (groups of ~70 plots) and group_sums: bit for
+    bit, any model size."""
     rng = np.random.default_rng(d)
     h, y = _rows(rng, 500, d)
     key = rng.integers(0, 7, size=500)

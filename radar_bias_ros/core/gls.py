@@ -729,8 +729,8 @@ LOO_MIN_PLOTS = 4  # plots the other radars need for a leave-one-radar-out track
 def group_sums(a: np.ndarray, key: np.ndarray, count: int) -> np.ndarray:
     """Sums of rows of a (N, ...) by integer key (N,) in [0, count): (count, ...), each key's rows
     added to 0.0 one after the other in their order. np.add.at adds in index order (unbuffered),
-    as kernels.group_sums does: bit for bit; a sorted reduceat would be faster but sums a group
-    of more than 9 rows with 8 partial sums (numpy's pairwise summation)."""
+    as kernels.group_sums does: bit for bit; a sorted reduceat would be faster but adds in an
+    order of its own (measured with numpy 2.5: not row after row from 3 rows on)."""
     if kernels.ENABLED:
         return kernels.group_sums(a, key, count)
     out = np.zeros((count,) + np.shape(a)[1:])
