@@ -223,3 +223,28 @@ def test_estimate_groups_cut_and_interleave_references_as_one_message_at_a_time(
         runs.append(events)
     assert runs[0] == runs[1]
     assert sum(e[0] == "ref" for e in runs[0]) > 10 and sum(e[0] == "group" for e in runs[0]) >= 700 // size
+
+
+def test_non_utf8_strings_give_the_same_error_text_on_both_routes(tmp_path):
+    """Messages whose ids are not valid UTF-8 (beside valid non-ASCII ones) in a real bag: the
+    group route and the per-message route reject the same messages with the same text, that of
+    cdr.decode_plot_array ("string is not UTF-8"), and keep every other plot."""
+    from test_cdr_batch import _with_strings
+
+    rng = np.random.default_rng(3)
+    path = tmp_path / "utf8"
+    with BagWriter(path, chunk_size=1 << 14) as w:
+        for k in range(400):
+            if k % 37 == 11:
+                data = _with_strings(5, k % 5, k % 3, b"\xc3(")  # a lead byte without its continuation
+            elif k % 37 == 12:
+                data = _with_strings(5, k % 5, k % 3, "é".encode())
+            else:
+                t, radar, target, rng_m, az = _plots(rng, 8, "R3")
+                data = cdr.encode_plot_array(cdr.seconds_to_ns(t), radar, target, rng_m, az)
+            w.write("/r/radar_plots", T0 + k * 10**8, data, cdr.PLOT_ARRAY)
+    want, _, reader = _assert_same_read(path)
+    assert reader.stats.rejected_messages == sum(k % 37 == 11 for k in range(400)) == 11
+    assert "string is not UTF-8" in reader._first_error and "ASCII" not in reader._first_error
+    bad = sum(k % 37 == 11 for k in range(400))
+    assert sum(len(c) for _, _, c in want) == 8 * (400 - 2 * bad) + 5 * bad

@@ -30,10 +30,8 @@ def _per_message(buffers):
     for b in buffers:
         try:
             out.append(cdr.decode_plot_array(b))
-        except cdr.CdrError as exc:
+        except cdr.CdrError as exc:  # every refusal, non-UTF-8 strings included (no other exception)
             out.append(str(exc))
-        except UnicodeDecodeError:  # non-ASCII in plots 2..n: the batch rejects the message alone
-            out.append("RadarPlotArray: string is not ASCII")
     return out
 
 
@@ -144,3 +142,36 @@ def test_empty_batch_and_empty_messages():
     assert len(decode_plot_arrays([]).columns) == 0
     rng = np.random.default_rng(1)
     _assert_same([_message(rng, 0, False), _message(rng, 0, False, "x")])
+
+
+def _with_strings(n: int, plot: int, field: int, body: bytes) -> bytes:
+    """A message of n plots whose field (0 frame_id, 1 radar_id, 2 target_id) of plot `plot`
+    is replaced by `body` (same byte length as the placeholder "QQ")."""
+    names = [np.full(n, "fr"), np.full(n, "R1"), np.array([f"T{i:03d}" for i in range(n)])]
+    names[field] = names[field].astype("<U4")
+    names[field][plot] = "QQ"
+    data = cdr.encode_plot_array(np.arange(n) * 10**9, names[1], names[2], np.full(n, 1e5), np.full(n, 1.0),
+                                 frame_id=names[0])
+    assert data.count(b"QQ\x00") == 1
+    return data.replace(b"QQ\x00", body + b"\x00")
+
+
+@pytest.mark.parametrize("batch_size", [1, 5, 40])  # alone, the small-batch loop, the bulk walk
+def test_non_utf8_strings_refused_with_the_per_message_text(batch_size):
+    """A string that is not valid UTF-8, in any field of the first, a middle or the last plot, is
+    refused with decode_plot_array's own words ("string is not UTF-8"), never "not ASCII"; valid
+    non-ASCII UTF-8 there decodes to its text."""
+    rng = np.random.default_rng(6)
+    for n in (1, 3, 6):
+        for plot in sorted({0, n // 2, n - 1}):
+            for field in range(3):
+                bad, good = _with_strings(n, plot, field, b"\xff\xfe"), _with_strings(n, plot, field, "é".encode())
+                with pytest.raises(cdr.CdrError, match="string is not UTF-8"):
+                    cdr.decode_plot_array(bad)
+                filler = [_message(rng, 4, False) for _ in range(batch_size - 1)]
+                batch = _assert_same([*filler[:batch_size // 2], bad, good, *filler[batch_size // 2:]])
+                (i, text), = batch.errors
+                assert i == batch_size // 2 and "string is not UTF-8" in text and "ASCII" not in text, text
+                decoded = batch.message(i + 1)
+                column = (decoded.frame_id, decoded.radar_id, decoded.target_id)[field]
+                assert column[plot] == "é"

@@ -13,8 +13,10 @@ go on plot by plot.
 Exactness: the walk checks every length field against its message's end, every string's NUL
 terminator and non-zero length, and that every string byte is ASCII. A message failing any
 check (or with a non-ASCII string) is handed to cdr.decode_plot_array alone, which decodes it
-or raises CdrError as it always did; so the result equals per-message decoding message for
-message, and a malformed message is rejected alone without losing the rest of the batch.
+(valid UTF-8) or raises CdrError as it always did; so the result equals per-message decoding
+message for message, error text included (a string that is not valid UTF-8: "string is not
+UTF-8", never "not ASCII": non-ASCII UTF-8 is valid), and a malformed message is rejected alone
+without losing the rest of the batch.
 """
 
 from __future__ import annotations
@@ -281,11 +283,8 @@ def _one_by_one(buffers: Sequence[bytes], small: int = 16) -> DecodedBatch:
         else:
             try:
                 single = cdr.decode_plot_array(data)
-            except cdr.CdrError as exc:
+            except cdr.CdrError as exc:  # non-UTF-8 strings too: "string is not UTF-8 ..."
                 errors.append((i, str(exc)))
-                continue
-            except UnicodeDecodeError:  # as _with_fallback
-                errors.append((i, "RadarPlotArray: string is not ASCII"))
                 continue
             if rows:
                 parts.append(cdr._rows_to_columns(rows))
@@ -329,11 +328,8 @@ def _with_fallback(buffer, batch: DecodedBatch) -> DecodedBatch:
     for i in refused:
         try:
             single = cdr.decode_plot_array(buffer(i))
-        except cdr.CdrError as exc:
+        except cdr.CdrError as exc:  # its text, whatever the route (non-UTF-8: "string is not UTF-8 ...")
             batch.errors.append((i, str(exc)))
-            continue
-        except UnicodeDecodeError:  # a non-ASCII id where the per-message decoder reads ASCII only
-            batch.errors.append((i, "RadarPlotArray: string is not ASCII"))
             continue
         counts[i] = len(single)
         batch.header_stamp_ns[i] = single.header_stamp_ns
