@@ -57,10 +57,11 @@ requires_ros = pytest.mark.skipif(not ros_available() and os.environ.get("CI") !
                                   reason="rclpy / radar_bias_msgs not installed (run `make test`)")
 
 
-# Tests whose exact counts depend on a node keeping pace with a paced publisher: under
+# Tests whose exact counts depend on a node keeping pace with a paced publisher (the recorder's
+# too: test_record_failure.py): under
 # `make test` they run after the parallel part, alone (4 workers on 2 cores starve them; the
 # ASTERIX bridge test feeds a real UDP socket at 1 kHz).
-SERIAL = ("test_bad_input_node.py", "test_replay_record.py", "test_asterix_bridge.py")
+SERIAL = ("test_bad_input_node.py", "test_replay_record.py", "test_asterix_bridge.py", "test_record_failure.py")
 
 
 def pytest_configure(config) -> None:

@@ -36,7 +36,8 @@ class BagWriter:
     """Write a rosbag2 bag directory (Jazzy layout, one mcap file).
 
     path: the bag directory. It is built in a temporary sibling (io.staging) and appears at
-    `path` only on close(): a writer that fails or is aborted leaves nothing. `path` must not
+    `path` only on close() or keep(): a writer aborted leaves nothing; keep(), after a failure,
+    closes what was written so far as a valid bag (nothing when it holds no message). `path` must not
     exist (an empty directory is taken) unless overwrite=True, and then it must be a bag: only
     metadata.yaml, *.mcap and the `also_owned` file names may be in it, and it is replaced as a
     whole. compression: "zstd", "lz4" or "none" (MCAP chunk compression); chunk_size:
@@ -74,6 +75,9 @@ class BagWriter:
         self._end = 0
         self.custom_data = dict(custom_data or {})
         self.closed = False
+        self.received = 0     # messages handed to write()
+        self.error: BaseException | None = None  # what broke the writer (a failed write), if anything
+        self._broken = False  # a write raised: the mcap writer's state no longer matches the file
 
     @property
     def directory(self) -> Path:
@@ -107,7 +111,14 @@ class BagWriter:
             self.add_topic(topic, type_name)
         stats = self._topics[topic]
         t = int(log_time_ns)
-        self._mcap.add_message(stats.channel_id, t, data, t, 0)
+        if self._broken:
+            raise BagError(f"{self.path}: an earlier write failed; the bag takes no more messages")
+        self.received += 1
+        try:
+            self._mcap.add_message(stats.channel_id, t, data, t, 0)
+        except BaseException as exc:  # e.g. a chunk half written (disk full): keep() ends the file as it is
+            self._broken, self.error = True, exc
+            raise
         stats.count += 1
         self._start = t if self._start is None else min(self._start, t)
         self._end = max(self._end, t)
@@ -155,6 +166,54 @@ class BagWriter:
         except BaseException:
             self._stage.abort()
             raise
+
+    def keep(self, keep_empty: bool = False) -> int:
+        """Close, keeping what was recorded whatever failed: returns the messages the bag at `path`
+        now holds (a valid bag, metadata.yaml counting exactly those). With none (and not
+        keep_empty), as abort(): nothing appears at `path`, an existing bag there is left alone.
+
+        A healthy writer is closed as close() does (every message received is kept). One broken
+        by a write error (error: that error; close() itself may be what fails, the disk full
+        when the last chunk is written) has its file ended after its last whole record
+        (io.mcap_repair: the chunk being written is lost) and its messages counted by reading
+        the file back. An existing bag at `path` is replaced (overwrite) only by a bag that
+        holds messages. BagError when the bag cannot be finished: the temporary directory is
+        then left in place (named in the message) and nothing at `path` is touched.
+        """
+        if self.closed:
+            raise ValueError("bag already closed")
+        self.closed = True
+        if not self._broken:
+            try:
+                self._mcap.finish()
+                self._stream.close()
+            except Exception as exc:  # finish() writes the last chunk and the summary: the disk may be full
+                self._broken, self.error = True, exc
+        try:
+            if self._broken:
+                self._recount()
+            if not keep_empty and not sum(t.count for t in self._topics.values()):
+                self._stage.abort()
+                return 0
+            (self._stage.path / "metadata.yaml").write_text(metadata_yaml(self.metadata()), encoding="utf-8")
+            self._stage.commit()
+        except (OSError, ValueError) as exc:
+            raise BagError(f"{self.path}: could not finish the bag ({exc}); what was written is in "
+                           f"{self._stage.path}") from None
+        return sum(t.count for t in self._topics.values())
+
+    def _recount(self) -> None:
+        """End the torn file (io.mcap_repair) and take the counts and times from what it holds."""
+        from radar_bias_ros.io.mcap_repair import end_torn
+
+        try:
+            self._stream.close()  # flushes what it still holds (it may fail again: then as it is)
+        except OSError:
+            pass
+        kept = end_torn(self._stage.path / self.file_name)
+        for stats in self._topics.values():
+            stats.count = kept.counts.get(stats.channel_id, 0)
+        self._start, self._end = kept.start_ns, kept.end_ns
 
     def abort(self) -> None:
         """Discard the bag: nothing appears at `path` (an existing bag there is left as it was)."""
