@@ -153,3 +153,23 @@ def test_flat_parameters_are_validated_too():
         network_from_parameters({"radar_ids": ["R1"], "radars.R1.x": 0.0, "radars.R1.y": 0.0,
                                  "radars.R1.sigma_range": 0.0, "radars.R1.sigma_azimuth": 1e-3,
                                  "radars.R1.rotation_period": 4.0, "radars.R1.plots_per_segment": 20})
+
+
+def test_parameter_sections_as_rcl_applies_them(tmp_path):
+    """The sections of a parameters file that apply to a node, names flattened with dots as rcl
+    does; shared sections (a wildcard last name) told from those naming one node."""
+    from radar_bias_ros.io.config import is_shared_section, parameter_sections
+
+    path = tmp_path / "p.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    a: 1\n    segment: {epsilon: 0.2, deep: {x: [1, 2]}}\n"
+                    "    empty: {}\n"
+                    "bias_estimator:\n  ros__parameters: {b: 2}\n"
+                    "/ns/*:\n  ros__parameters: {c: 3}\n"
+                    "/**/bias_estimator:\n  ros__parameters: {d: 4}\n"
+                    "other_node:\n  ros__parameters: {e: 5}\n")
+    assert parameter_sections(path, "/bias_estimator") == [
+        ("/**", {"a": 1, "segment.epsilon": 0.2, "segment.deep.x": [1, 2]}), ("bias_estimator", {"b": 2}),
+        ("/**/bias_estimator", {"d": 4})]
+    assert [k for k, _ in parameter_sections(path, "/ns/bias_estimator")] == ["/**", "/ns/*", "/**/bias_estimator"]
+    assert [is_shared_section(k) for k in ("/**", "/*", "/ns/*", "bias_estimator", "/**/bias_estimator")] == [
+        True, True, True, False, False]

@@ -213,6 +213,41 @@ def _merged_parameters(doc: dict, path: Path, node_name: str | None) -> dict:
     return merged
 
 
+def _flatten(params: dict, prefix: str = "") -> dict[str, Any]:
+    """{'segment': {'epsilon': 0.3}} → {'segment.epsilon': 0.3}: parameter names as rcl makes
+    them from the nested mappings of a ros__parameters section."""
+    out: dict[str, Any] = {}
+    for key, value in params.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):  # (an empty mapping sets nothing)
+            out.update(_flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def is_shared_section(key: str) -> bool:
+    """Whether a parameters-file section is for any node ('/**', '/*', 'ns/*'): its last name is a
+    wildcard, so it may hold parameters of other nodes; else it names one node."""
+    return "*" in key.strip("/").rsplit("/", 1)[-1]
+
+
+def parameter_sections(path: str | Path, node_name: str) -> list[tuple[str, dict[str, Any]]]:
+    """(section name, {parameter name: value}) of each section of the parameters file at `path`
+    that applies to the node of fully qualified name `node_name` ('/bias_estimator'), in file
+    order, names flattened as rcl flattens them ('segment.epsilon'). Sections that do not
+    apply, or are not `ros__parameters` mappings (rcl decides those), are left out."""
+    path = Path(path)
+    fq = node_name if node_name.startswith("/") else "/" + node_name
+    out = []
+    for key, section in _read_yaml(path).items():
+        if not isinstance(key, str) or not _node_pattern(key).match(fq):
+            continue
+        if isinstance(section, dict) and isinstance(section.get("ros__parameters"), dict):
+            out.append((key, _flatten(section["ros__parameters"])))
+    return out
+
+
 # --------------------------------------------------------------------------- validation
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 import re
@@ -20,7 +21,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..core.validation import checked_number  # noqa: F401  (one number check, shared with the CLI)
-from ..io.config import NetworkConfig, network_config_from_parameters
+from ..io.config import ConfigError, NetworkConfig, is_shared_section, network_config_from_parameters, parameter_sections
+from .parameter_names import NODE_PARAMETERS, all_names, package_parameter
 
 # Plots: reliable with a deep queue, so a paced feed loses nothing while the estimator works
 # (measured: bench/bench_estimator_node.py). Sensor-data best effort would drop plots silently.
@@ -73,9 +75,9 @@ def declare_network(node: Node) -> NetworkConfig:
     ids = [i for i in ids if i]
     known = {f"radars.{rid}.{key}" for rid in ids for key in RADAR_KEYS}
     unknown = sorted(n for n in node._parameter_overrides if n.startswith("radars.") and n not in known)
-    if unknown:  # a misspelt key (sigma_azimth) or a radar missing from radar_ids: say which
-        raise ValueError(f"unknown network parameter(s) {', '.join(unknown)} "
-                         f"(radar_ids: {', '.join(ids)}; radar keys: {', '.join(RADAR_KEYS)})")
+    # a misspelt key (sigma_azimth) or a radar missing from radar_ids: say which (and where)
+    refuse_unknown(node, unknown, known, f"unknown network parameter(s) {', '.join(unknown)} "
+                   f"(radar_ids: {', '.join(ids)}; radar keys: {', '.join(RADAR_KEYS)})")
     flat: dict = {"radar_ids": ids}
     anything = describe("see config/novosibirsk.yaml", read_only=True, dynamic_typing=True)
     for key in ("origin.latitude", "origin.longitude"):
@@ -132,13 +134,90 @@ def _applied(text: str, value) -> bool:
             except (yaml.YAMLError, TypeError, ValueError):
                 return False
         return want == value or (math.isnan(want) and math.isnan(value))
-    if isinstance(value, str):
-        return value == text
+    if isinstance(value, str):  # as typed, or as YAML reads it ('-p cache_dir:=""' is the empty string)
+        if value == text:
+            return True
+        try:
+            return yaml.safe_load(text) == value
+        except yaml.YAMLError:
+            return False
     try:
         want = yaml.safe_load(text)
     except yaml.YAMLError:
         return False
     return isinstance(want, list) and list(want) == list(value)
+
+
+def params_files(argv: list[str]) -> list[str]:
+    """Every `--params-file F` after --ros-args, in order."""
+    out, ros = [], False
+    for i, a in enumerate(argv):
+        if a == "--ros-args":
+            ros = True
+        elif a == "--":
+            ros = False
+        elif ros and a == "--params-file" and i + 1 < len(argv):
+            out.append(argv[i + 1])
+    return out
+
+
+def nearest_name(name: str, candidates: set[str]) -> str | None:
+    """The valid name a misspelt one most likely meant: the closest (difflib ratio) in its own
+    group (same prefix: top level, `segment.`, …) if one is fairly close, else the closest."""
+    group = name.rpartition(".")[0]
+    same = sorted(c for c in candidates if c.rpartition(".")[0] == group)
+    near = difflib.get_close_matches(name, same, 1, 0.5) or difflib.get_close_matches(name, sorted(candidates), 1, 0.0)
+    return near[0] if near else None
+
+
+def _file_entries(node: Node, argv: list[str]) -> Iterator[tuple[str, str, str]]:
+    """(file, section, parameter name) of every key the parameters files of argv set for node."""
+    for path in params_files(argv):
+        try:
+            sections = parameter_sections(path, node.get_fully_qualified_name())
+        except ConfigError as exc:  # rcl read it; our limits (size, nesting) may still refuse it
+            raise ValueError(str(exc)) from None
+        for key, params in sections:
+            for name in params:
+                yield path, key, name
+
+
+def _unknown_in_file(node: Node, path: str, key: str, name: str, candidates: set[str]) -> ValueError:
+    """The one-line error for a key of a parameters file that the node does not have."""
+    if is_shared_section(key):
+        who, hint = "no node of radar_bias_ros has", nearest_name(name, candidates | all_names())
+    else:
+        who, owners = f"{node.get_name()} has no", [n for n, names in NODE_PARAMETERS.items() if name in names]
+        hint = None if owners else nearest_name(name, candidates)
+        if owners:
+            return ValueError(f"{path}: section {key}: {who} parameter {name[:60]} "
+                              f"(a parameter of {' and '.join(owners)})")
+    return ValueError(f"{path}: section {key}: {who} parameter {name[:60]}"
+                      + (f" (nearest valid name: {hint})" if hint else ""))
+
+
+def check_params_files(node: Node, argv: list[str]) -> None:
+    """ValueError for a key of a parameters file that this node would ignore, naming the file,
+    the section, the key and the nearest valid name: in a section naming this node, any name it
+    does not declare; in a shared section (`/**`, read by every node), a name that no node of
+    this package has (nodes.parameter_names: the shared config holds the others' parameters)."""
+    own = set(node.list_parameters([], 0).names)
+    for path, key, name in _file_entries(node, argv):
+        if name in own or name.startswith("qos_overrides.") or (is_shared_section(key) and package_parameter(name)):
+            continue
+        raise _unknown_in_file(node, path, key, name, own)
+
+
+def refuse_unknown(node: Node, unknown: list[str], known: set[str], fallback: str) -> None:
+    """ValueError for names the node found among its overrides and does not have (a misspelt
+    `segment.*` key, a radar not in radar_ids): in check_params_files' words when a parameters
+    file sets one (its file, section, nearest valid name among `known`), else `fallback` (a -p)."""
+    if not unknown:
+        return
+    for path, key, name in _file_entries(node, _COMMAND_LINE):
+        if name in unknown:
+            raise _unknown_in_file(node, path, key, name, known | set(node.list_parameters([], 0).names))
+    raise ValueError(fallback)
 
 
 def check_command_line(node: Node, argv: list[str]) -> None:
@@ -195,9 +274,10 @@ _COMMAND_LINE: list[str] = []  # the running node's argv, kept by spin_node for 
 
 
 def check_overrides(node: Node) -> None:
-    """check_command_line on the node's own command line. Call it once every parameter is
-    declared and before the node reads a file, logs or creates anything: a refused start is
-    then exactly one line on stderr."""
+    """check_params_files and check_command_line on the node's own command line. Call it once
+    every parameter is declared and before the node reads a file, logs or creates anything: a
+    refused start is then exactly one line on stderr."""
+    check_params_files(node, _COMMAND_LINE)
     check_command_line(node, _COMMAND_LINE)
 
 

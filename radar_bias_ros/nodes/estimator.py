@@ -35,7 +35,8 @@ from ..io import cdr
 from ..io.names import check_topic
 from ..io.state import NotAStateFile, StateFile
 from .common import (DIAGNOSTICS_QOS, LATCHED_QOS, PLOT_INPUT_QOS, PLOT_QOS, check_overrides, checked_number,
-                     declare, declare_network, describe, diagnostic, diagnostic_array, qos_text, spin_node)
+                     declare, declare_network, describe, diagnostic, diagnostic_array, qos_text, refuse_unknown,
+                     spin_node)
 
 SEGMENT_HELP = {
     "epsilon": "Segment closes when a radar's range changed by this fraction (paper's ε)",
@@ -177,8 +178,8 @@ class BiasEstimatorNode(Node):
     def _refuse_unknown(self, prefix: str, known: set[str]) -> None:
         """A misspelt key under our own prefix must not be ignored silently."""
         unknown = sorted(n for n in self._parameter_overrides if n.startswith(prefix) and n not in known)
-        if unknown:
-            raise ValueError(f"unknown parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+        refuse_unknown(self, unknown, known, f"unknown parameter(s) {', '.join(unknown)} "
+                       f"(known: {', '.join(sorted(known))})")
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         values = {}
