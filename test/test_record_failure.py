@@ -73,10 +73,12 @@ class _Feed:
         self.context.try_shutdown()
 
 
-def _recorder(out: Path, *options: str, file_size_limit: int | None = None) -> subprocess.Popen:
+def _recorder(out: Path, *options: str, file_size_limit: int | None = None, nohup: bool = False) -> subprocess.Popen:
     def limit() -> None:
         if file_size_limit is not None:
             resource.setrlimit(resource.RLIMIT_FSIZE, (file_size_limit, file_size_limit))
+        if nohup:  # as nohup(1) starts it
+            signal.signal(signal.SIGHUP, signal.SIG_IGN)
 
     return subprocess.Popen([str(RADAR_BIAS), "record", str(out), "--topics", TOPIC, "--estimate-topic=", *options],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ,
@@ -212,3 +214,28 @@ def test_a_write_error_before_the_first_chunk_is_whole_keeps_the_old_bag(tmp_pat
                            f"written ({out} is left as it was)")
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rec"]
+
+
+def test_under_nohup_sighup_is_ignored_and_the_recording_goes_on(tmp_path):
+    out = tmp_path / "rec"
+    recorder = _recorder(out, nohup=True)
+    feed = _Feed()
+    try:
+        feed.wait_for_recorder(recorder)
+        for k in range(10):
+            feed.publish(k)
+        assert feed.pub.wait_for_all_acked(timeout=feed.seconds(30))
+        recorder.send_signal(signal.SIGHUP)
+        for k in range(10, 20):  # taken after the hangup too
+            feed.publish(k)
+        assert feed.pub.wait_for_all_acked(timeout=feed.seconds(30))
+        time.sleep(2.0)
+        recorder.send_signal(signal.SIGINT)
+        got_out, err = recorder.communicate(timeout=60)
+    finally:
+        feed.close()
+        if recorder.poll() is None:
+            recorder.kill()
+    assert recorder.returncode == 0 and "error" not in err, err
+    assert got_out.strip() == f"recorded to {out}: {TOPIC} 20 messages"
+    assert _recorded(out) == feed.sent

@@ -53,7 +53,7 @@ class _StopFlag:
     """Set by SIGINT, SIGTERM (a clean stop) or SIGHUP (the terminal went away: a failure, the bag
     kept all the same): the spin loop ends at its next turn (≤ 0.1 s) and the bag is closed;
     never interrupts a write. Installed also when the shell started this process with SIGINT
-    ignored, as it does for background jobs."""
+    ignored, as it does for background jobs; not for SIGHUP under nohup (ignored: it goes on)."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
@@ -179,7 +179,9 @@ def run(args: argparse.Namespace) -> int:
         context.try_shutdown()
         raise
     stop = _StopFlag()
-    old = {sig: signal.signal(sig, stop) for sig in stop.SIGNALS}
+    # SIGHUP ignored (nohup): the recording is meant to outlive the terminal, so it stays ignored
+    old = {sig: signal.signal(sig, stop) for sig in stop.SIGNALS
+           if sig != signal.SIGHUP or signal.getsignal(sig) is not signal.SIG_IGN}
     failure: BaseException | None = None
     try:
         try:
