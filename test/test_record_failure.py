@@ -192,7 +192,7 @@ def test_a_failure_before_any_message_leaves_the_old_bag_as_it_was(tmp_path):
 
 def test_a_write_error_before_the_first_chunk_is_whole_keeps_the_old_bag(tmp_path):
     """The first chunk write fails (40 kB limit): no message reached the file whole, so nothing
-    replaces the old bag (--overwrite); the error and "nothing was recorded" are said."""
+    replaces the old bag (--overwrite); the error, and that none of them reached the file, are said."""
     out = tmp_path / "rec"
     before = _old_bag(out)
     recorder = _recorder(out, "--overwrite", file_size_limit=40_000)
@@ -210,8 +210,9 @@ def test_a_write_error_before_the_first_chunk_is_whole_keeps_the_old_bag(tmp_pat
         if recorder.poll() is None:
             recorder.kill()
     assert recorder.returncode == 2, err
-    assert err.strip() == (f"radar-bias record: error: [Errno 27] File too large; nothing was recorded, no bag "
-                           f"written ({out} is left as it was)")
+    said = re.fullmatch(r"radar-bias record: error: \[Errno 27\] File too large; none of the (\d+) messages "
+                        r"received reached the file, no bag written \((\S+) is left as it was\)", err.strip())
+    assert said and said[2] == str(out) and 0 < int(said[1]) <= len(feed.sent), err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rec"]
 

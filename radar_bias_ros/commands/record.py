@@ -155,8 +155,12 @@ def _finish(args: argparse.Namespace, writer, failure: BaseException | None, sto
         outcome = (f"{args.out} holds the {kept} messages recorded up to the failure ({_summary(writer)})"
                    + (f"; the last {lost} received were lost with the chunk being written" if lost else ""))
     elif kept == 0:
-        outcome = "nothing was recorded, no bag written" + (f" ({args.out} is left as it was)" if existed else "")
-    print(f"radar-bias record: error: {_reason(failure)}; {outcome}", file=sys.stderr)
+        outcome = ("nothing was recorded" if not writer.received else
+                   f"none of the {writer.received} messages received reached the file") + ", no bag written" + (
+            f" ({args.out} is left as it was)" if existed else "")
+    said = outcome if kept is None and failure is not None and str(failure) == outcome else \
+        f"{_reason(failure)}; {outcome}"
+    print(f"radar-bias record: error: {said}", file=sys.stderr)
     if isinstance(failure, KeyboardInterrupt):
         return 130
     return 128 + signal.SIGHUP if failure is None else 2

@@ -169,8 +169,9 @@ class BagWriter:
 
     def keep(self, keep_empty: bool = False) -> int:
         """Close, keeping what was recorded whatever failed: returns the messages the bag at `path`
-        now holds (a valid bag, metadata.yaml counting exactly those). With none (and not
-        keep_empty), as abort(): nothing appears at `path`, an existing bag there is left alone.
+        now holds (a valid bag, metadata.yaml counting exactly those). With none (unless
+        keep_empty and nothing failed), as abort(): nothing appears at `path`, an existing bag
+        there is left alone.
 
         A healthy writer is closed as close() does (every message received is kept). One broken
         by a write error (error: that error; close() itself may be what fails, the disk full
@@ -192,7 +193,7 @@ class BagWriter:
         try:
             if self._broken:
                 self._recount()
-            if not keep_empty and not sum(t.count for t in self._topics.values()):
+            if not (keep_empty and self.error is None) and not sum(t.count for t in self._topics.values()):
                 self._stage.abort()
                 return 0
             (self._stage.path / "metadata.yaml").write_text(metadata_yaml(self.metadata()), encoding="utf-8")

@@ -21,7 +21,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..core.validation import checked_number  # noqa: F401  (one number check, shared with the CLI)
-from ..io.config import ConfigError, NetworkConfig, is_shared_section, network_config_from_parameters, parameter_sections
+from ..io.config import (ConfigError, NetworkConfig, is_shared_section, network_config_from_parameters,
+                         parameter_sections)
 from .parameter_names import NODE_PARAMETERS, all_names, package_parameter
 
 # Plots: reliable with a deep queue, so a paced feed loses nothing while the estimator works
