@@ -4,7 +4,9 @@ plot or report (segmenter outliers, reference reports)."""
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import chdtri
+
+# scipy.special (with the scipy.linalg it loads: ≈ 0.45 CPU-s) is imported at the first threshold,
+# not with the module: a command or node that refuses its input exits without paying for it.
 
 
 class _Chi2Threshold:
@@ -17,6 +19,8 @@ class _Chi2Threshold:
         dof = np.maximum(dof, 0)
         top = int(dof.max()) if dof.size else 0
         if top >= len(self.table):
+            from scipy.special import chdtri
+
             self.table = chdtri(np.maximum(np.arange(max(2 * top, 256)), 1), self.alpha)
         return self.table[dof]
 
@@ -24,4 +28,6 @@ class _Chi2Threshold:
 def gate_threshold(alpha: float) -> float:
     """χ²₂ quantile at 1 − α: the d² (or χ² increment) of one plot or report above which it is a
     gross-error candidate."""
+    from scipy.special import chdtri
+
     return float(chdtri(2, alpha))

@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from typing import Iterator
 
 import numpy as np
-from scipy.special import ndtr
 
 from .geometry import plane_to_polar, unit_vectors
 from .network import Network
@@ -318,6 +317,8 @@ class Simulator:
         return targets[keep], taus[keep]
 
     def _radar_plots(self, k: int, fleet: _Fleet, ta: float, tb: float) -> dict | None:
+        from scipy.special import ndtr  # here, not with the module: see chi2_threshold
+
         sc, radar = self.sc, self.sc.network.radars[k]
         target, tau = self._crossings(k, fleet, ta, tb)
         order = np.lexsort((target, tau))  # noise is drawn in time order: chunk-length independent
