@@ -215,17 +215,24 @@ BAD_SETTINGS = [("max_time_jump", "-5.0", "max_time_jump"), ("max_time_jump", ".
                 ("segment", "{min_duration: 400.0, max_duration: 300.0}", "min_duration")]
 
 
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory) -> Path:
+    """One 60-s bag of 2 aircraft (only read) for every BAD_SETTINGS case, not one simulate each."""
+    sim = tmp_path_factory.mktemp("refuse") / "bag"
+    r = subprocess.run([str(BIN / "radar-bias"), "simulate", "--config", str(CONFIG), "--duration", "60",
+                        "--targets", "2", "--out", str(sim)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return sim
+
+
 @pytest.mark.parametrize("key, value, says", BAD_SETTINGS)
-def test_the_command_line_and_the_node_refuse_the_same_settings(tmp_path, key, value, says):
+def test_the_command_line_and_the_node_refuse_the_same_settings(tmp_path, small_bag, key, value, says):
     text = CONFIG.read_text()
     bad = tmp_path / "bad.yaml"
     bad.write_text(text + f"\n/**/bias_estimator:\n  ros__parameters:\n    {key}: {value}\n")
     code, out = start("--params-file", str(bad))
     assert code == 2 and says in out and "Traceback" not in out, out
-    sim = tmp_path / "bag"
-    r = subprocess.run([str(BIN / "radar-bias"), "simulate", "--config", str(CONFIG), "--duration", "60",
-                        "--targets", "2", "--out", str(sim)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    sim = small_bag
     r = subprocess.run([str(BIN / "radar-bias"), "estimate", str(sim), "--config", str(bad)],
                        capture_output=True, text=True)
     assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
