@@ -59,8 +59,10 @@ requires_ros = pytest.mark.skipif(not ros_available() and os.environ.get("CI") !
 
 # Tests whose exact counts depend on a node keeping pace with a paced publisher: under
 # `make test` they run after the parallel part, alone (4 workers on 2 cores starve them; the
-# ASTERIX bridge test feeds a real UDP socket at 1 kHz).
-SERIAL = ("test_bad_input_node.py", "test_replay_record.py", "test_asterix_bridge.py")
+# ASTERIX bridge's UDP test feeds a real socket at 1 kHz). A file name takes all its tests,
+# FILE::TEST one test (with all its parameters): the bridge's refusals and its file replay
+# (reliable, 63 plots, no pace) run in the parallel part, as test_asterix_bridge_cat021.py's do.
+SERIAL = ("test_bad_input_node.py", "test_replay_record.py", "test_asterix_bridge.py::test_udp_feed_reaches_the_estimator")
 
 
 def pytest_configure(config) -> None:
@@ -69,5 +71,5 @@ def pytest_configure(config) -> None:
 
 def pytest_collection_modifyitems(config, items) -> None:
     for item in items:
-        if item.path.name in SERIAL:
+        if item.path.name in SERIAL or f"{item.path.name}::{item.originalname}" in SERIAL:
             item.add_marker(pytest.mark.serial)
