@@ -11,6 +11,7 @@ failure points at the core or at the node).
 
 from __future__ import annotations
 
+import functools
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -55,6 +56,14 @@ def clean_messages(duration: float, n_targets: int, seed: int, gross: float = 0.
     messages = [cdr.encode_plot_array(cdr.seconds_to_ns(b.time), np.full(len(b), net.radar_ids[k]), b.target,
                                       b.range, b.azimuth) for k, b in scan_batches(plots, net, SECTORS)]
     return messages, plots, truth
+
+
+@functools.cache
+def clean_run(duration: float, n_targets: int, seed: int):
+    """clean_messages and their reference(), built once per scenario: both stamps of the bad-input
+    test start from the same clean sequence (≈ 3.4 CPU-s), and the reference is only read after."""
+    clean, _, _ = clean_messages(duration, n_targets, seed)
+    return clean, reference(clean)
 
 
 def reference(messages: list[bytes]):
@@ -281,9 +290,9 @@ def start_estimator(tmp_path):
 # ~1.4 σ); the estimator's max_time_jump guard (60 s) now rejects both.
 @pytest.mark.parametrize("future", [1e6, 300.0], ids=["stamp_11_days_ahead", "stamp_300_s_ahead"])
 def test_bad_input_is_counted_and_leaves_the_estimate_unchanged(ros, tmp_path, future):
-    clean, _, _ = clean_messages(duration=900.0, n_targets=30, seed=5)
+    clean, want = clean_run(duration=900.0, n_targets=30, seed=5)
     dirty, injected = bad_feed(clean, future)
-    want, got = reference(clean), reference(dirty)
+    got = reference(dirty)
     # the core first: the bad sequence ends exactly where the clean one does
     assert_same_estimate_core(got, want)
     stats = expected_stats(got)
