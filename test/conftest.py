@@ -69,7 +69,52 @@ def pytest_configure(config) -> None:
     config.addinivalue_line("markers", "serial: run outside the parallel part of `make test` (timing-sensitive)")
 
 
-def pytest_collection_modifyitems(config, items) -> None:
+# Files whose tests are long (node runs, whole-bag estimates, many processes), with their summed
+# test time [s] in one measured run of the parallel part (4 workers, machine loaded: relative only).
+SLOW_FILES = {"test_live_merge.py": 265, "test_fuzz.py": 257, "test_estimate_jobs.py": 205,
+              "test_referenced.py": 150, "test_estimator_node.py": 112, "test_replay_adsb.py": 109,
+              "test_referenced_output.py": 108, "test_demo.py": 69}
+
+
+def _slow_files_first(items: list, workers: int) -> list:
+    """The collection reordered so that each xdist worker starts with a share of SLOW_FILES.
+
+    --dist worksteal hands worker k the k-th of `workers` contiguous blocks of the collection and
+    later moves tests from the end of the longest queue: a long test collected late started last
+    and bounded the wall time (test_live_merge.py ended each measured run). Here the slow files
+    (whole, so that module fixtures are built once) are dealt to the blocks heaviest first, each
+    block's share at its start; the rest keeps its order. Deterministic: every worker collects the
+    same order, as xdist requires."""
+    by_file: dict[str, list] = {}
+    for item in items:
+        if item.path.name in SLOW_FILES:
+            by_file.setdefault(item.path.name, []).append(item)
+    if not by_file:
+        return items
+    share = [[] for _ in range(workers)]
+    load = [0.0] * workers
+    for name in sorted(by_file, key=lambda n: -SLOW_FILES[n]):
+        k = load.index(min(load))
+        share[k] += by_file[name]
+        load[k] += SLOW_FILES[name]
+    rest = [item for item in items if item.path.name not in by_file]
+    out, left = [], len(items)
+    for k in range(workers):  # block sizes as worksteal cuts them: pending // workers left
+        size = left // (workers - k)
+        fill = max(size - len(share[k]), 0)
+        out += share[k] + rest[:fill]
+        rest = rest[fill:]
+        left -= size
+    return out + rest
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_collection_modifyitems(config, items):
+    """Serial marks before -m deselects; the order after, on the tests that will run."""
     for item in items:
         if item.path.name in SERIAL or f"{item.path.name}::{item.originalname}" in SERIAL:
             item.add_marker(pytest.mark.serial)
+    yield
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", 1))
+    if workers > 1:
+        items[:] = _slow_files_first(items, workers)
