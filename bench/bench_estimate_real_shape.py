@@ -147,6 +147,7 @@ def run_process(exe: list[str], bag: Path, jobs: int | None, config: Path = CONF
         cpu[proc.pid] = max(cpu.get(proc.pid, 0.0), usage.ru_utime + usage.ru_stime - sum(
             v for k, v in cpu.items() if k != proc.pid))  # the parent alone (its workers subtracted)
         idle = max(max(cpu.values(), default=total), total / (os.cpu_count() or 1))
+        run_process.per_process = [cpu[proc.pid]] + [v for k, v in cpu.items() if k != proc.pid]
         return wall, total, peak, json.loads(out.read()), idle
 
 
@@ -211,7 +212,8 @@ def main() -> None:
             verdict = "meets" if rate >= TARGET_RATE else "misses"
             print(f"  --jobs {j or '-'}: {wall:6.2f} s wall = {rate:9,.0f} plots/s ({verdict} {TARGET_RATE:,.0f}); "
                   f"CPU {cpu:6.2f} s = {meta['plots'] / cpu:9,.0f} plots per CPU-s; peak RSS {peak / 2**20:4.0f} MB"
-                  f"{note}; λ̂ [mrad] {', '.join(f'{x * 1e3:+.4f}' for x in doc['azimuth_bias'])}, "
+                  f"{note}; CPU s per process (the first: the command's) "
+                  f"{', '.join(f'{c:.1f}' for c in run_process.per_process)}; λ̂ [mrad] {', '.join(f'{x * 1e3:+.4f}' for x in doc['azimuth_bias'])}, "
                   f"{doc.get('segment_count')} segments", flush=True)
     if args.profile:
         profile_estimate(bags[variants[0]], config)

@@ -1,10 +1,13 @@
 """`radar-bias estimate BAG --jobs N`: the offline estimate partitioned over aircraft, N processes.
 
 This process reads the log once (streamed), validates and guards every plot and keeps the
-stream's clock (core.partition.FrontEstimator); N worker processes each segment one share
-of the aircraft (BackEstimator), fed through pipes (a full pipe blocks the reader, so memory
-stays bounded whatever the log's length); the shares' segments are then added with correctly
-rounded sums. The partition is exact, so the result is the same for every N (tests: within
+stream's clock (core.partition.FrontEstimator), and segments share 0 of the aircraft itself
+(BackEstimator); N − 1 worker processes (forked before the kernels load numba, so they start at
+once) segment one share each, fed through pipes by sender threads with bounded queues (the
+reader never waits for a busy worker, unless it falls QUEUE_BATCHES behind: memory stays
+bounded whatever the log's length). Share 0 is smaller by the reader's own load (READER_LOAD),
+so the processes finish together. The shares' segments are then added with correctly rounded
+sums. The partition is exact, so the result is the same for every N (tests: within
 1e-9 relative of --jobs 1; what differs is the rounding of segments closed in different
 batches, ~1e-13 relative).
 
@@ -31,8 +34,12 @@ exceeds 5 s), so the time-jump guard sees it as before.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import math
 import multiprocessing
+import queue
+import sys
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -44,46 +51,102 @@ from ..io.stamps import INVALID_STAMP
 from .estimate import OfflineResult, _unknown_ids
 
 FIRST_PASS_SPAN = 1800.0  # plot time [s] of the first pass that fixes the linearisation point
-MAX_JOBS = 64  # worker processes at most (each holds an interpreter, ~100 MB)
+MAX_JOBS = 64  # processes at most (each worker holds an interpreter, ~190 MB RSS with the kernels)
 GROUP_SPAN = 5.0  # consecutive messages within this much plot time [s] go to the estimator together
 SEND_BATCH = 32  # groups sent to a worker in one pipe message (fewer pickles, writes and wake-ups)
+QUEUE_BATCHES = 2  # batches waiting for a worker's pipe at most (≈ 2 MB each)
+READER_LOAD = 0.27  # the reader's CPU (read, decode, validate, split, pickle) per plot relative to
+# segmenting it (measured on the bench's 2.46 M-plot log): share 0, segmented by the reading process,
+# is that much smaller, so both processes of --jobs 2 carry the same load
 
 
 def _serve_shares(conn, network, settings) -> None:
-    """A worker: for each pass, (fixed, flush) then lists of (plots, clock) items for one share's
-    BackEstimator until None, then its result sent back; a None pass header ends the worker."""
+    """A worker: for each pass, (fixed, flush, last) then lists of (plots, clock) items for one
+    share's BackEstimator until None, then its result sent back (_send_result); after the last
+    pass (or a None header) the worker ends: its memory is gone before the parent combines."""
     from ..core.partition import BackEstimator
 
     while (head := conn.recv()) is not None:
-        fixed, flush = head
+        fixed, flush, last = head
         back = BackEstimator(network, settings, fixed)
         while (items := conn.recv()) is not None:
             for item in items:
                 back.add_share(*item)
         if flush:
             back.flush()
-        conn.send(back.back_result())
+        result = back.back_result()
+        del back  # its segmenter and window, before the result crosses the pipe (memory)
+        _trim_heap()
+        _send_result(conn, result)
+        if last:
+            break
     conn.close()
 
 
+def _send_result(conn, result: dict) -> None:
+    """A share's result: the counters pickled, then each stacked segment array as raw bytes
+    (written from its buffer: no pickled copy of the window on either side)."""
+    arrays = result.pop("segments")
+    conn.send((result, {k: (a.dtype.str, a.shape) for k, a in arrays.items()}))
+    for a in arrays.values():
+        conn.send_bytes(np.ascontiguousarray(a))
+
+
+def _receive_result(conn) -> dict:
+    """_send_result's dict, each array read straight into its own buffer."""
+    result, layout = conn.recv()
+    segments = {}
+    for k, (dtype, shape) in layout.items():
+        segments[k] = np.empty(shape, dtype)
+        conn.recv_bytes_into(segments[k].reshape(-1).view(np.uint8))  # bytes: recv_bytes_into counts items
+    return {**result, "segments": segments}
+
+
+def _trim_heap() -> None:
+    """Hand the C heap's freed pages back to the system (glibc's malloc_trim; nothing elsewhere):
+    a share's segmenter, freed at the end of a pass, otherwise stays in the process's RSS."""
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (AttributeError, OSError):
+        pass
+
+
+def _context():
+    """fork where the process has not loaded numba yet (the kernels load it on first use): the
+    worker starts at once, its imports shared, and no thread of numba's or LLVM's is lost
+    across the fork (OpenBLAS's threads are fork-safe); spawn otherwise (fresh interpreters)."""
+    methods = multiprocessing.get_all_start_methods()
+    if "fork" in methods and "numba" not in sys.modules:
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context("spawn")
+
+
 class _Workers:
-    """jobs worker processes (spawn: fresh interpreters, as a fork of a process with BLAS threads
-    may deadlock), started once for both passes; terminated on the way out, Ctrl-C included."""
+    """jobs - 1 worker processes for shares 1 .. jobs - 1 (share 0 is segmented by the reading
+    process itself: one interpreter fewer), started once for both passes; terminated on the way
+    out, Ctrl-C included."""
 
     def __init__(self, jobs: int, network, settings) -> None:
-        ctx = multiprocessing.get_context("spawn")
+        ctx = _context()
         self.conns, self.procs = [], []
         try:
-            for _ in range(jobs):
-                mine, theirs = ctx.Pipe()
-                p = ctx.Process(target=_serve_shares, args=(theirs, network, settings), daemon=True)
-                p.start()
-                theirs.close()
-                self.conns.append(mine)
-                self.procs.append(p)
+            with warnings.catch_warnings():  # 3.12 warns of any fork beside a native (OpenBLAS) thread
+                warnings.simplefilter("ignore", DeprecationWarning)
+                for _ in range(jobs - 1):
+                    mine, theirs = ctx.Pipe()
+                    p = ctx.Process(target=_serve_shares, args=(theirs, network, settings), daemon=True)
+                    p.start()
+                    theirs.close()
+                    self.conns.append(mine)
+                    self.procs.append(p)
         except BaseException:
             self.close()
             raise
+
+    def join(self) -> None:
+        """Wait for the workers to end (after their last pass)."""
+        for p in self.procs:
+            p.join()
 
     def close(self) -> None:
         for c in self.conns:
@@ -104,6 +167,43 @@ class _Workers:
             for p in self.procs:
                 p.terminate()
         self.close()
+
+
+class _Sender:
+    """Sends one worker its items from a thread, so the reading process (segmenting share 0 too)
+    never waits while the worker works: up to QUEUE_BATCHES batches wait in a bounded queue
+    (memory stays bounded: the reader waits only when the worker falls that far behind). Writing
+    to the pipe releases the GIL; a failed send (the worker died) is raised by the next put."""
+
+    _STOP = object()
+
+    def __init__(self, conn) -> None:
+        self.conn, self.error = conn, None
+        self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_BATCHES)
+        self.thread = threading.Thread(target=self._run, name="estimate-jobs-sender", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while (obj := self.queue.get()) is not self._STOP:
+            if self.error is None:  # after a failure the queue is still drained: put() never blocks for good
+                try:
+                    self.conn.send(obj)
+                except BaseException as exc:  # noqa: BLE001 - handed to the reading thread
+                    self.error = exc
+
+    def _check(self) -> None:
+        if self.error is not None:
+            raise RuntimeError(f"a --jobs worker process failed: {self.error!r}") from self.error
+
+    def put(self, obj) -> None:
+        self._check()
+        self.queue.put(obj)
+
+    def finish(self) -> None:
+        """Everything queued sent (the thread ends); raises a failed send."""
+        self.queue.put(self._STOP)
+        self.thread.join()
+        self._check()
 
 
 def _read(bag: Path, front, network, span: float) -> dict:
@@ -174,38 +274,46 @@ def _stamp_spans(stamp_ns: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, 
 
 
 def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, workers: _Workers | None,
-          span: float = math.inf) -> list[dict]:
-    """One pass over the log: the front here, the shares' backs in this process (no workers) or
-    in the worker processes, fed through pipes (a full pipe blocks the reader: memory stays
-    bounded). Returns one dict per share for core.partition.combine (the front's counts in each)."""
+          span: float = math.inf, last: bool = True) -> list[dict]:
+    """One pass over the log: the front and share 0's back here, the other shares' backs in the
+    worker processes, fed through pipes by sender threads. Returns one dict per share for
+    core.partition.combine (the front's counts in each)."""
     from ..core.partition import BackEstimator, FrontEstimator
 
-    if workers is None:
-        back = BackEstimator(network, settings, fixed)
-        front = FrontEstimator(network, settings, 1, lambda j, plots, clock: back.add_share(plots, clock))
-        counts = _read(bag, front, network, span)
-        if flush:
-            back.flush()
-        results = [back.back_result()]
-    else:
-        conns = workers.conns
-        for c in conns:
-            c.send((fixed, flush))
-        queued: list[list] = [[] for _ in conns]  # each share's items, sent SEND_BATCH at a time
+    back = BackEstimator(network, settings, fixed)
+    senders = [_Sender(c) for c in workers.conns] if workers is not None else []
+    # on an error the senders are left alone: the workers are terminated on the way out, which ends them
+    for s in senders:
+        s.put((fixed, flush, last))
+    queued: list[list] = [[] for _ in senders]  # each worker's items, sent SEND_BATCH at a time
 
-        def send(j: int, plots, clock) -> None:
-            queued[j].append((plots, clock))
-            if len(queued[j]) >= SEND_BATCH:
-                conns[j].send(queued[j])
-                queued[j] = []
+    def send(j: int, plots, clock) -> None:
+        if j == 0:
+            back.add_share(plots, clock)
+            return
+        q = queued[j - 1]
+        q.append((plots, clock))
+        if len(q) >= SEND_BATCH:
+            senders[j - 1].put(q)
+            queued[j - 1] = []
 
-        front = FrontEstimator(network, settings, jobs, send)
-        counts = _read(bag, front, network, span)
-        for c, q in zip(conns, queued):
-            if q:
-                c.send(q)
-            c.send(None)
-        results = [c.recv() for c in conns]
+    front = FrontEstimator(network, settings, jobs, send, READER_LOAD if jobs > 1 else 0.0)
+    counts = _read(bag, front, network, span)
+    for s, q in zip(senders, queued):
+        if q:
+            s.put(q)
+        s.put(None)
+    for s in senders:
+        s.finish()
+    if flush:
+        back.flush()
+    results = [back.back_result()]
+    del back
+    if workers is not None:
+        _trim_heap()
+        results += [_receive_result(c) for c in workers.conns]
+        if last:
+            workers.join()
     head = {**front.front_result(), **counts}
     return [{**r, **head} for r in results]
 
@@ -225,7 +333,8 @@ def estimate_bag_jobs(bag: Path, network, settings, jobs: int, *, flush: bool = 
         passes = 1
         if settings.derotate:  # the linearisation point: λ̂ of the log's first FIRST_PASS_SPAN about 0
             first, _ = combine(network, settings,
-                               _pass(Path(bag), network, settings, fixed, jobs, True, workers, FIRST_PASS_SPAN))
+                               _pass(Path(bag), network, settings, fixed, jobs, True, workers, FIRST_PASS_SPAN,
+                                     last=False))
             fixed = linearisation_point(first)
             del first  # its window is not needed any more (memory)
             passes = 2

@@ -19,7 +19,9 @@ off, Segmenter.add arguments): see commands/estimate_jobs.py for how it is chose
 Not exact: the aircraft cap (segment.max_aircraft, 10 000 by default) is a share's, so it
 only binds N times later; a log that reaches it is not a log this mode is for.
 
-Shares: an aircraft's share is crc32(target_id) mod jobs (stable across processes and runs).
+Shares: an aircraft's share is where crc32(target_id) falls among fixed ranges of its values
+(share_cuts: equal, or share 0 smaller when its process also reads the log), stable across
+processes and runs.
 Segments of all shares are summed exactly (InformationWindow.resum: correctly rounded sums),
 so the result depends on the number of shares only through the rounding of each segment's
 information (segments closed together are computed as one batch), not on their order.
@@ -41,12 +43,28 @@ from .plots import PlotBatch
 from .segmenter import ClosedSegment
 
 
-def share_of(targets: np.ndarray, jobs: int, cache: dict | None = None) -> np.ndarray:
-    """(N,) share index in [0, jobs) of each target id: crc32 of its UTF-8 bytes mod jobs."""
+def share_cuts(jobs: int, reader_load: float = 0.0) -> np.ndarray:
+    """(jobs - 1,) upper ends in [0, 1] of shares 0 .. jobs - 2 on the crc32 scale (crc32 / 2³²).
+
+    reader_load: the reader's CPU per plot relative to a share's segmenting of all plots, when
+    share 0 is segmented by the process that also reads (commands.estimate_jobs): share 0 then
+    gets that much less of the aircraft, so every process carries the same load; 0: equal shares."""
+    if jobs <= 1:
+        return np.empty(0)
+    first = max(0.0, (1.0 - (jobs - 1) * reader_load) / jobs)
+    return first + (1.0 - first) * np.arange(jobs - 1) / (jobs - 1)
+
+
+def share_of(targets: np.ndarray, jobs: int, cache: dict | None = None, cuts: np.ndarray | None = None) -> np.ndarray:
+    """(N,) share index in [0, jobs) of each target id: where crc32 of its UTF-8 bytes / 2³² falls
+    among the cuts (share_cuts; default equal shares)."""
     keys = np.asarray(targets).tolist()
     cache = {} if cache is None else cache
-    for t in set(keys).difference(cache):  # a dict lookup per plot: no sort of the ids per call
-        cache[t] = zlib.crc32(str(t).encode("utf-8")) % jobs
+    new = list(set(keys).difference(cache))  # a dict lookup per plot: no sort of the ids per call
+    if new:
+        cuts = share_cuts(jobs) if cuts is None else cuts
+        crc = np.array([zlib.crc32(str(t).encode("utf-8")) for t in new], float) / 2.0 ** 32
+        cache.update(zip(new, np.searchsorted(cuts, crc, side="right").tolist()))
     return np.fromiter(map(cache.__getitem__, keys), np.int64, len(keys))
 
 
@@ -72,10 +90,12 @@ class FrontEstimator(OnlineEstimator):
     send(share, plots, clock) — every share gets every call, empty or not, so its segmenter
     sees the clock advance exactly when a single process's would. Its own segmenter is unused."""
 
-    def __init__(self, network: Network, settings: EstimatorSettings, jobs: int, send) -> None:
+    def __init__(self, network: Network, settings: EstimatorSettings, jobs: int, send,
+                 reader_load: float = 0.0) -> None:
         super().__init__(network, fixed_settings(settings))
         self.jobs, self.send = jobs, send
         self._shares: dict = {}
+        self._cuts = share_cuts(jobs, reader_load)
 
     def add(self, plots: PlotBatch) -> list[ClosedSegment]:
         plots = self._admit(plots)
@@ -83,7 +103,7 @@ class FrontEstimator(OnlineEstimator):
             for j in range(self.jobs):
                 self.send(j, plots if j == 0 else plots[:0], self.newest_time)
             return []
-        share = share_of(plots.target, self.jobs, self._shares)
+        share = share_of(plots.target, self.jobs, self._shares, self._cuts)
         for j in range(self.jobs):
             self.send(j, plots[share == j], self.newest_time)
         return []
