@@ -55,9 +55,10 @@ MAX_JOBS = 64  # processes at most (each worker holds an interpreter, ~190 MB RS
 GROUP_SPAN = 5.0  # consecutive messages within this much plot time [s] go to the estimator together
 SEND_BATCH = 32  # groups sent to a worker in one pipe message (fewer pickles, writes and wake-ups)
 QUEUE_BATCHES = 2  # batches waiting for a worker's pipe at most (≈ 2 MB each)
-READER_LOAD = 0.27  # the reader's CPU (read, decode, validate, split, pickle) per plot relative to
-# segmenting it (measured on the bench's 2.46 M-plot log): share 0, segmented by the reading process,
-# is that much smaller, so both processes of --jobs 2 carry the same load
+READER_LOAD = 0.40  # the reader's CPU (read, decode, validate, split, pickle) per plot relative to
+# segmenting it: share 0, segmented by the reading process, is that much smaller, so both processes
+# of --jobs 2 carry the same load (bench_estimate_real_shape, 2.46 M plots, 3 alternated runs: CPU s
+# of reader / worker 17.3–21.0 / 16.4–21.0 at 0.40, 17.9–21.9 / 14.7–17.6 at 0.27)
 
 
 def _serve_shares(conn, network, settings) -> None:
