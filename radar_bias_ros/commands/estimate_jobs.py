@@ -38,6 +38,7 @@ import ctypes
 import math
 import multiprocessing
 import queue
+import signal
 import sys
 import threading
 import time
@@ -67,6 +68,7 @@ def _serve_shares(conn, network, settings) -> None:
     pass (or a None header) the worker ends: its memory is gone before the parent combines."""
     from ..core.partition import BackEstimator
 
+    _worker_signals()
     while (head := conn.recv()) is not None:
         fixed, flush, last = head
         back = BackEstimator(network, settings, fixed)
@@ -82,6 +84,20 @@ def _serve_shares(conn, network, settings) -> None:
         if last:
             break
     conn.close()
+
+
+_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+def _worker_signals() -> None:
+    """A worker's Ctrl-C and SIGTERM: Ctrl-C reaches the whole process group, but the parent ends
+    the workers (a worker's KeyboardInterrupt would only print its traceback); SIGTERM (terminate())
+    ends it at once and quietly, not through the CLI's handler inherited across a fork (which raised
+    _Terminated in the worker: a traceback on every error of the reader). The parent starts the
+    workers with both signals blocked (_Workers), so no signal reaches one before this."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
 
 
 def _send_result(conn, result: dict) -> None:
@@ -122,6 +138,16 @@ def _context():
     return multiprocessing.get_context("spawn")
 
 
+@contextlib.contextmanager
+def _blocked(signals):
+    """signals held (pending) in this thread inside the block, and in what it forks or spawns."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, signals)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 class _Workers:
     """jobs - 1 worker processes for shares 1 .. jobs - 1 (share 0 is segmented by the reading
     process itself: one interpreter fewer), started once for both passes; terminated on the way
@@ -131,7 +157,9 @@ class _Workers:
         ctx = _context()
         self.conns, self.procs = [], []
         try:
-            with warnings.catch_warnings():  # 3.12 warns of any fork beside a native (OpenBLAS) thread
+            # 3.12 warns of any fork beside a native (OpenBLAS) thread; SIGINT and SIGTERM blocked
+            # (held, not lost: delivered here after the loop) until the worker has its own handlers
+            with warnings.catch_warnings(), _blocked(_SIGNALS):
                 warnings.simplefilter("ignore", DeprecationWarning)
                 for _ in range(jobs - 1):
                     mine, theirs = ctx.Pipe()
