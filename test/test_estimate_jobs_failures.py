@@ -21,7 +21,7 @@ HANG = 120  # [s] a run still going after this long is hung (not a timing assert
 
 # Runs the CLI (argv[2:]) with `argv[1]` = "WHO:WHAT:PASS" injected at the 20th add_share of that
 # pass: WHO "worker" (the first worker) or "parent" (the reading process, which segments share 0);
-# WHAT "kill" (SIGKILL itself), "raise", "result" (worker: dies instead of sending its result),
+# WHAT "kill" (SIGKILL itself), "raise", "result" (worker: raises instead of sending its result),
 # "sigint" (parent: Ctrl-C to the whole process group, as a terminal sends it).
 INJECT = r'''
 import os, signal, sys
@@ -132,3 +132,20 @@ def test_ctrl_c_ends_quietly_with_its_workers(bag, tmp_path, jobs, when):
     traceback of any process, no process left."""
     code, out, err, left = _run(tmp_path, f"parent:sigint:{when}", _estimate(bag, jobs))
     assert (code, out, err, left) == (130, "", "", [])
+
+
+@pytest.mark.parametrize("jobs,inject", [(2, "worker:kill:1"), (2, "worker:kill:2"), (3, "worker:kill:2"),
+                                         (2, "worker:result:1"), (2, "worker:result:2"), (2, "worker:raise:2")])
+def test_a_worker_that_dies_ends_the_run_with_one_error(bag, tmp_path, jobs, inject):
+    """A worker killed (the OOM killer, kill -9) or failing while it is fed, or before it sends its
+    result, in either pass: no hang, no result, exit 2 with the CLI's one-line error (the worker's
+    own traceback above it when it raised), no process left."""
+    code, out, err, left = _run(tmp_path, inject, _estimate(bag, jobs))
+    assert (code, out, left) == (2, "", [])
+    last = err.splitlines()[-1]
+    assert last.startswith("radar-bias estimate: error: a --jobs worker process ") and "Traceback" not in last
+    if "kill" in inject:
+        assert "Traceback" not in err and "killed by SIGKILL" in last
+    else:  # raised: the worker's traceback says what went wrong
+        assert "RuntimeError: injected failure" in err and "exit code 1" in last
+

@@ -109,14 +109,31 @@ def _send_result(conn, result: dict) -> None:
         conn.send_bytes(np.ascontiguousarray(a))
 
 
-def _receive_result(conn) -> dict:
+def _receive_result(conn, proc) -> dict:
     """_send_result's dict, each array read straight into its own buffer."""
-    result, layout = conn.recv()
-    segments = {}
-    for k, (dtype, shape) in layout.items():
-        segments[k] = np.empty(shape, dtype)
-        conn.recv_bytes_into(segments[k].reshape(-1).view(np.uint8))  # bytes: recv_bytes_into counts items
+    try:
+        result, layout = conn.recv()
+        segments = {}
+        for k, (dtype, shape) in layout.items():
+            segments[k] = np.empty(shape, dtype)
+            conn.recv_bytes_into(segments[k].reshape(-1).view(np.uint8))  # bytes: recv_bytes_into counts items
+    except (EOFError, OSError) as exc:
+        raise _worker_failed(proc, exc) from exc
     return {**result, "segments": segments}
+
+
+def _worker_failed(proc, exc: BaseException) -> ChildProcessError:
+    """The error of a worker that ended (or broke its pipe) before its pass did: an OSError, so the
+    CLI reports it as one line (exit 2), with how the worker ended."""
+    proc.join(timeout=5)
+    code = proc.exitcode
+    if code is None:
+        how = f"its pipe failed: {exc!r}"
+    elif code < 0:
+        how = f"killed by {signal.Signals(-code).name}" if -code in signal.valid_signals() else f"signal {-code}"
+    else:
+        how = f"exit code {code}"
+    return ChildProcessError(f"a --jobs worker process ended before its share was done ({how})")
 
 
 def _trim_heap() -> None:
@@ -206,8 +223,8 @@ class _Sender:
 
     _STOP = object()
 
-    def __init__(self, conn) -> None:
-        self.conn, self.error = conn, None
+    def __init__(self, conn, proc) -> None:
+        self.conn, self.proc, self.error = conn, proc, None
         self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_BATCHES)
         self.thread = threading.Thread(target=self._run, name="estimate-jobs-sender", daemon=True)
         self.thread.start()
@@ -222,7 +239,7 @@ class _Sender:
 
     def _check(self) -> None:
         if self.error is not None:
-            raise RuntimeError(f"a --jobs worker process failed: {self.error!r}") from self.error
+            raise _worker_failed(self.proc, self.error) from self.error
 
     def put(self, obj) -> None:
         self._check()
@@ -310,7 +327,7 @@ def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, wor
     from ..core.partition import BackEstimator, FrontEstimator
 
     back = BackEstimator(network, settings, fixed)
-    senders = [_Sender(c) for c in workers.conns] if workers is not None else []
+    senders = [_Sender(c, p) for c, p in zip(workers.conns, workers.procs)] if workers is not None else []
     # on an error the senders are left alone: the workers are terminated on the way out, which ends them
     for s in senders:
         s.put((fixed, flush, last))
@@ -340,7 +357,7 @@ def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, wor
     del back
     if workers is not None:
         _trim_heap()
-        results += [_receive_result(c) for c in workers.conns]
+        results += [_receive_result(c, p) for c, p in zip(workers.conns, workers.procs)]
         if last:
             workers.join()
     head = {**front.front_result(), **counts}
