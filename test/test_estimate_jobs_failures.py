@@ -149,3 +149,36 @@ def test_a_worker_that_dies_ends_the_run_with_one_error(bag, tmp_path, jobs, inj
     else:  # raised: the worker's traceback says what went wrong
         assert "RuntimeError: injected failure" in err and "exit code 1" in last
 
+
+@pytest.mark.parametrize("jobs", [2, 3])
+def test_no_sender_thread_outlives_a_failed_run(bag, monkeypatch, jobs):
+    """A worker killed mid-feed (here from the parent, in this process): the error, and no
+    sender thread left behind. One left in its send at interpreter exit crashed the CLI now and
+    then (SIGSEGV after "deallocated BytesIO object has exported buffers", --jobs 3)."""
+    import threading
+
+    from radar_bias_ros.commands import estimate_jobs
+    from radar_bias_ros.commands.estimate import estimator_settings
+    from radar_bias_ros.core import partition
+    from radar_bias_ros.io.config import load_config
+
+    cfg = load_config(CONFIG, node_name="bias_estimator")
+    started, adds = [], []
+    init, add = estimate_jobs._Workers.__init__, partition.BackEstimator.add_share
+
+    def my_init(self, *a, **k):
+        init(self, *a, **k)
+        started.append(self)
+
+    def my_add(self, *a, **k):
+        adds.append(1)
+        if len(adds) == 20:
+            os.kill(started[0].procs[0].pid, signal.SIGKILL)
+        return add(self, *a, **k)
+
+    monkeypatch.setattr(estimate_jobs._Workers, "__init__", my_init)
+    monkeypatch.setattr(partition.BackEstimator, "add_share", my_add)
+    with pytest.raises(ChildProcessError, match="killed by SIGKILL"):
+        estimate_jobs.estimate_bag_jobs(bag, cfg.network, estimator_settings(cfg.parameters), jobs)
+    assert [t for t in threading.enumerate() if t.name == "estimate-jobs-sender"] == []
+    assert not any(p.is_alive() for p in started[0].procs)

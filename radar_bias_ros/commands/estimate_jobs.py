@@ -208,10 +208,16 @@ class _Workers:
     def __enter__(self) -> "_Workers":
         return self
 
+    def terminate(self) -> None:
+        """End the workers now (their pipes then fail at once) and wait until they have."""
+        for p in self.procs:
+            p.terminate()
+        for p in self.procs:
+            p.join()
+
     def __exit__(self, *exc) -> None:
         if exc[0] is not None:  # an error or Ctrl-C: do not wait for the workers' current pass
-            for p in self.procs:
-                p.terminate()
+            self.terminate()
         self.close()
 
 
@@ -235,7 +241,10 @@ class _Sender:
                 try:
                     self.conn.send(obj)
                 except BaseException as exc:  # noqa: BLE001 - handed to the reading thread
-                    self.error = exc
+                    # without its traceback: its frames hold the pickle's memoryview of a BytesIO, and
+                    # a collected cycle holding one crashes CPython ("deallocated BytesIO object has
+                    # exported buffers", then SIGSEGV at exit)
+                    self.error = exc.with_traceback(None)
 
     def _check(self) -> None:
         if self.error is not None:
@@ -247,9 +256,13 @@ class _Sender:
 
     def finish(self) -> None:
         """Everything queued sent (the thread ends); raises a failed send."""
+        self.stop()
+        self._check()
+
+    def stop(self) -> None:
+        """The thread ended, once its pending sends are done or have failed."""
         self.queue.put(self._STOP)
         self.thread.join()
-        self._check()
 
 
 def _read(bag: Path, front, network, span: float) -> dict:
@@ -328,38 +341,46 @@ def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, wor
 
     back = BackEstimator(network, settings, fixed)
     senders = [_Sender(c, p) for c, p in zip(workers.conns, workers.procs)] if workers is not None else []
-    # on an error the senders are left alone: the workers are terminated on the way out, which ends them
-    for s in senders:
-        s.put((fixed, flush, last))
-    queued: list[list] = [[] for _ in senders]  # each worker's items, sent SEND_BATCH at a time
+    try:
+        for s in senders:
+            s.put((fixed, flush, last))
+        queued: list[list] = [[] for _ in senders]  # each worker's items, sent SEND_BATCH at a time
 
-    def send(j: int, plots, clock) -> None:
-        if j == 0:
-            back.add_share(plots, clock)
-            return
-        q = queued[j - 1]
-        q.append((plots, clock))
-        if len(q) >= SEND_BATCH:
-            senders[j - 1].put(q)
-            queued[j - 1] = []
+        def send(j: int, plots, clock) -> None:
+            if j == 0:
+                back.add_share(plots, clock)
+                return
+            q = queued[j - 1]
+            q.append((plots, clock))
+            if len(q) >= SEND_BATCH:
+                senders[j - 1].put(q)
+                queued[j - 1] = []
 
-    front = FrontEstimator(network, settings, jobs, send, READER_LOAD if jobs > 1 else 0.0)
-    counts = _read(bag, front, network, span)
-    for s, q in zip(senders, queued):
-        if q:
-            s.put(q)
-        s.put(None)
-    for s in senders:
-        s.finish()
-    if flush:
-        back.flush()
-    results = [back.back_result()]
-    del back
-    if workers is not None:
-        _trim_heap()
-        results += [_receive_result(c, p) for c, p in zip(workers.conns, workers.procs)]
-        if last:
-            workers.join()
+        front = FrontEstimator(network, settings, jobs, send, READER_LOAD if jobs > 1 else 0.0)
+        counts = _read(bag, front, network, span)
+        for s, q in zip(senders, queued):
+            if q:
+                s.put(q)
+            s.put(None)
+        for s in senders:
+            s.finish()
+        if flush:
+            back.flush()
+        results = [back.back_result()]
+        del back
+        if workers is not None:
+            _trim_heap()
+            results += [_receive_result(c, p) for c, p in zip(workers.conns, workers.procs)]
+            if last:
+                workers.join()
+    except BaseException:
+        # no sender thread outlives the pass: one still in its send at interpreter exit can crash it
+        # (a daemon thread's pickle buffer freed under it); with the workers ended, its sends fail at once
+        if workers is not None:
+            workers.terminate()
+        for s in senders:
+            s.stop()
+        raise
     head = {**front.front_result(), **counts}
     return [{**r, **head} for r in results]
 
