@@ -182,3 +182,13 @@ def test_no_sender_thread_outlives_a_failed_run(bag, monkeypatch, jobs):
         estimate_jobs.estimate_bag_jobs(bag, cfg.network, estimator_settings(cfg.parameters), jobs)
     assert [t for t in threading.enumerate() if t.name == "estimate-jobs-sender"] == []
     assert not any(p.is_alive() for p in started[0].procs)
+
+
+@pytest.mark.parametrize("jobs", [2, 3])
+def test_workers_end_when_the_parent_is_killed(bag, tmp_path, jobs):
+    """The reading process killed (kill -9, the OOM killer: it is the largest): its workers see
+    their pipe close and end by themselves, quietly. A forked worker used to hold the parent's end
+    of its own pipe (and of the earlier workers'), so it waited for ever."""
+    code, out, err, left = _run(tmp_path, "parent:kill:2", _estimate(bag, jobs), wait_group=True)
+    assert (code, out, left) == (-signal.SIGKILL, "", [])
+    assert "Traceback" not in err

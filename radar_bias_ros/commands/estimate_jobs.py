@@ -62,27 +62,32 @@ READER_LOAD = 0.40  # the reader's CPU (read, decode, validate, split, pickle) p
 # of reader / worker 17.3–21.0 / 16.4–21.0 at 0.40, 17.9–21.9 / 14.7–17.6 at 0.27)
 
 
-def _serve_shares(conn, network, settings) -> None:
+def _serve_shares(conn, network, settings, inherited=()) -> None:
     """A worker: for each pass, (fixed, flush, last) then lists of (plots, clock) items for one
     share's BackEstimator until None, then its result sent back (_send_result); after the last
     pass (or a None header) the worker ends: its memory is gone before the parent combines."""
     from ..core.partition import BackEstimator
 
     _worker_signals()
-    while (head := conn.recv()) is not None:
-        fixed, flush, last = head
-        back = BackEstimator(network, settings, fixed)
-        while (items := conn.recv()) is not None:
-            for item in items:
-                back.add_share(*item)
-        if flush:
-            back.flush()
-        result = back.back_result()
-        del back  # its segmenter and window, before the result crosses the pipe (memory)
-        _trim_heap()
-        _send_result(conn, result)
-        if last:
-            break
+    for c in inherited:  # a fork's copies of the parent's pipe ends: the parent's death must close the pipe
+        c.close()
+    try:
+        while (head := conn.recv()) is not None:
+            fixed, flush, last = head
+            back = BackEstimator(network, settings, fixed)
+            while (items := conn.recv()) is not None:
+                for item in items:
+                    back.add_share(*item)
+            if flush:
+                back.flush()
+            result = back.back_result()
+            del back  # its segmenter and window, before the result crosses the pipe (memory)
+            _trim_heap()
+            _send_result(conn, result)
+            if last:
+                break
+    except (EOFError, BrokenPipeError, ConnectionResetError):  # the parent is gone: nothing to do
+        pass
     conn.close()
 
 
@@ -180,7 +185,10 @@ class _Workers:
                 warnings.simplefilter("ignore", DeprecationWarning)
                 for _ in range(jobs - 1):
                     mine, theirs = ctx.Pipe()
-                    p = ctx.Process(target=_serve_shares, args=(theirs, network, settings), daemon=True)
+                    # a forked worker closes its copies of the parent's ends (its own and the earlier
+                    # workers'), else the parent's death never closes its pipe and it waits for ever
+                    inherited = (*self.conns, mine) if ctx.get_start_method() == "fork" else ()
+                    p = ctx.Process(target=_serve_shares, args=(theirs, network, settings, inherited), daemon=True)
                     p.start()
                     theirs.close()
                     self.conns.append(mine)
