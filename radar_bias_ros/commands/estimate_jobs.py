@@ -212,6 +212,8 @@ class _Workers:
             p.join(timeout=5)
             if p.is_alive():
                 p.terminate()
+        for c in self.conns:  # this process's ends: no descriptor left per call (in-process use)
+            c.close()
 
     def __enter__(self) -> "_Workers":
         return self

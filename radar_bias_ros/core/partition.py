@@ -48,7 +48,9 @@ def share_cuts(jobs: int, reader_load: float = 0.0) -> np.ndarray:
 
     reader_load: the reader's CPU per plot relative to a share's segmenting of all plots, when
     share 0 is segmented by the process that also reads (commands.estimate_jobs): share 0 then
-    gets that much less of the aircraft, so every process carries the same load; 0: equal shares."""
+    gets that much less of the aircraft, so every process carries the same load (from N = 4 on, at
+    the measured 0.40, the reader's own load exceeds a share's: share 0 is then empty and the reader
+    the busiest process); 0: equal shares."""
     if jobs <= 1:
         return np.empty(0)
     first = max(0.0, (1.0 - (jobs - 1) * reader_load) / jobs)
