@@ -160,3 +160,23 @@ def test_keep_of_a_healthy_writer_keeps_everything_and_of_an_empty_one_nothing(t
     assert _assert_valid_prefix(old, 57) == 57
     with pytest.raises(ValueError, match="closed"):
         w.keep()
+
+
+def test_keep_empty_never_replaces_an_old_bag_by_an_empty_one(tmp_path):
+    """keep(keep_empty=True) with no message over an existing bag (overwrite): the old bag holds
+    messages and the new one none, so the old one stays as it was (it used to be replaced by an
+    empty bag: a clean stop of `record --overwrite` that received nothing lost the old recording)."""
+    old = tmp_path / "old"
+    with BagWriter(old) as w:
+        w.write(TOPICS[0], T0, _message(0), "radar_bias_msgs/msg/RadarPlotArray")
+    before = {p.name: p.read_bytes() for p in old.iterdir()}
+    w = BagWriter(old, overwrite=True)
+    w.add_topic(TOPICS[0], "radar_bias_msgs/msg/RadarPlotArray")
+    assert w.keep(keep_empty=True) == 0
+    assert {p.name: p.read_bytes() for p in old.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old"]
+    new = tmp_path / "new"  # with nothing there, a clean empty recording still makes an empty bag
+    w = BagWriter(new)
+    w.add_topic(TOPICS[0], "radar_bias_msgs/msg/RadarPlotArray")
+    assert w.keep(keep_empty=True) == 0
+    assert sorted(p.name for p in new.iterdir()) == ["metadata.yaml", "new_0.mcap"]

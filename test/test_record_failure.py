@@ -190,6 +190,19 @@ def test_a_failure_before_any_message_leaves_the_old_bag_as_it_was(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rec"]
 
 
+def test_a_clean_stop_with_no_message_leaves_the_old_bag_as_it_was(tmp_path):
+    """record --overwrite over an old bag, stopped cleanly (--duration) before any message came:
+    the old bag must stay (it was replaced by an empty bag: the old recording lost)."""
+    out = tmp_path / "rec"
+    before = _old_bag(out)
+    recorder = _recorder(out, "--overwrite", "--duration", "0.5")
+    out_text, err = recorder.communicate(timeout=60)
+    assert recorder.returncode == 0, err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rec"]
+    assert "Traceback" not in err and f"{out} is left as it was" in out_text + err, (out_text, err)
+
+
 def test_a_write_error_before_the_first_chunk_is_whole_keeps_the_old_bag(tmp_path):
     """The first chunk write fails (40 kB limit): no message reached the file whole, so nothing
     replaces the old bag (--overwrite); the error, and that none of them reached the file, are said."""

@@ -141,6 +141,7 @@ def _finish(args: argparse.Namespace, writer, failure: BaseException | None, sto
 
     clean = failure is None and not stop.failed
     existed = args.out.exists()
+    old_bag = args.out.is_dir() and not args.out.is_symlink() and any(args.out.iterdir())
     try:
         kept = writer.keep(keep_empty=clean)  # a clean stop with nothing received: an empty bag
     except BagError as exc:  # it could not be finished: the message names where the data is
@@ -148,6 +149,9 @@ def _finish(args: argparse.Namespace, writer, failure: BaseException | None, sto
         failure = failure or writer.error or exc
     failure = failure or writer.error  # a clean stop whose last write (close) failed failed too
     if failure is None and not stop.failed:
+        if kept == 0 and old_bag:  # an old bag is replaced only by one that holds messages
+            print(f"recorded nothing: {args.out} is left as it was (no message received)", file=sys.stdout)
+            return 0
         print(f"recorded to {args.out}: {_summary(writer)} messages", file=sys.stdout)
         return 0
     if kept:

@@ -170,8 +170,8 @@ class BagWriter:
     def keep(self, keep_empty: bool = False) -> int:
         """Close, keeping what was recorded whatever failed: returns the messages the bag at `path`
         now holds (a valid bag, metadata.yaml counting exactly those). With none (unless
-        keep_empty and nothing failed), as abort(): nothing appears at `path`, an existing bag
-        there is left alone.
+        keep_empty, nothing failed and no old bag is at `path`), as abort(): nothing appears at
+        `path`, an existing bag there is left alone.
 
         A healthy writer is closed as close() does (every message received is kept). One broken
         by a write error (error: that error; close() itself may be what fails, the disk full
@@ -193,7 +193,9 @@ class BagWriter:
         try:
             if self._broken:
                 self._recount()
-            if not (keep_empty and self.error is None) and not sum(t.count for t in self._topics.values()):
+            # an empty bag only where there is no old one: an old bag is replaced only by messages
+            empty_ok = keep_empty and self.error is None and not self._stage.replaces
+            if not empty_ok and not sum(t.count for t in self._topics.values()):
                 self._stage.abort()
                 return 0
             (self._stage.path / "metadata.yaml").write_text(metadata_yaml(self.metadata()), encoding="utf-8")

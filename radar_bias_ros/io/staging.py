@@ -65,6 +65,12 @@ class StagedDirectory:
         if foreign:
             raise OutputError(f"{t}: not a {self.what} directory (holds {foreign[0]}); not overwriting")
 
+    @property
+    def replaces(self) -> bool:
+        """Whether commit() would replace an existing directory that holds something (an old bag)."""
+        t = self.target
+        return t.is_dir() and not t.is_symlink() and any(t.iterdir())
+
     def commit(self) -> Path:
         """Move the finished directory to `target` (replacing the old one as allowed); returns target."""
         if self.done:
