@@ -160,6 +160,18 @@ def test_staged_directory_commit_and_abort(tmp_path):
     assert snapshot(tmp_path) == {"t": None, "t/b.mcap": b"2"}
 
 
+def test_a_committed_directory_has_the_umask_mode_not_mkdtemps_0700(tmp_path):
+    """Other users read a bag as they read any file the user writes (a mkdtemp directory is 0700)."""
+    mask = os.umask(0o027)
+    try:
+        with StagedDirectory(tmp_path / "t", what="bag") as stage:
+            (stage.path / "a.mcap").write_bytes(b"1")
+            assert stage.path.stat().st_mode & 0o777 == 0o700  # private while it is partial
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "t").stat().st_mode & 0o777 == 0o750
+
+
 # --------------------------------------------------------------------------- real processes
 
 

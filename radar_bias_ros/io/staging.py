@@ -27,6 +27,18 @@ def _ours(path: Path, owned: Callable[[str], bool]) -> list[str]:
     return sorted(p.name for p in path.iterdir() if not (p.is_file() and not p.is_symlink() and owned(p.name)))
 
 
+def _umask() -> int:
+    """The process's umask (read from /proc: setting it to read it back would race other threads)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    return 0o022
+
+
 class StagedDirectory:
     """A directory built at `path` (a temporary sibling) and moved to `target` by commit().
 
@@ -76,6 +88,7 @@ class StagedDirectory:
         if self.done:
             return self.target
         self._check_target()  # again: the target may have changed while we wrote
+        os.chmod(self.path, 0o777 & ~_umask())  # mkdtemp's 0700 was for the partial only
         old = None
         if self.target.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.old-", dir=self.target.parent))
