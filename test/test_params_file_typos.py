@@ -79,6 +79,13 @@ def _extra_args(exe: str) -> list[str]:
             radars: {EAST_225: {sigma_azimth: 0.001}}
      """, "section /**: no node of radar_bias_ros has parameter radars.EAST_225.sigma_azimth "
           "(nearest valid name: radars.EAST_225.sigma_azimuth)"),
+    # its last component compared, not the whole name (the long prefix made 'sic' the nearest)
+    ("bias_estimator", """
+        /**:
+          ros__parameters:
+            radars: {TOLMACHEVO_1: {rnage_sigma: 70.0}}
+     """, "section /**: no node of radar_bias_ros has parameter radars.TOLMACHEVO_1.rnage_sigma "
+          "(nearest valid name: radars.TOLMACHEVO_1.sigma_range)"),
     ("synthetic_radars", """
         /**:
           ros__parameters:

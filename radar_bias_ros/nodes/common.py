@@ -164,8 +164,15 @@ def params_files(argv: list[str]) -> list[str]:
 
 def nearest_name(name: str, candidates: set[str]) -> str | None:
     """The valid name a misspelt one most likely meant: the closest (difflib ratio) in its own
-    group (same prefix: top level, `segment.`, …) if one is fairly close, else the closest."""
-    group = name.rpartition(".")[0]
+    group (same prefix: top level, `segment.`, …) if one is fairly close, else the closest. In a
+    nested group its last components are compared: a long shared prefix (`radars.TOLMACHEVO_1.`)
+    made `rnage_sigma` nearer to `sic` than to `sigma_range`."""
+    group, _, leaf = name.rpartition(".")
+    if group:
+        leaves = {c.rpartition(".")[2]: c for c in candidates if c.rpartition(".")[0] == group}
+        near = difflib.get_close_matches(leaf, sorted(leaves), 1, 0.3)
+        if near:
+            return leaves[near[0]]
     same = sorted(c for c in candidates if c.rpartition(".")[0] == group)
     near = difflib.get_close_matches(name, same, 1, 0.5) or difflib.get_close_matches(name, sorted(candidates), 1, 0.0)
     return near[0] if near else None
