@@ -5,6 +5,7 @@ a real rclpy publisher in this process; the bag must hold exactly the first mess
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import resource
@@ -68,9 +69,30 @@ class _Feed:
 
         return Duration(seconds=s)
 
+    def publish_until_exit(self, recorder: subprocess.Popen, most: int) -> None:
+        """Publish messages 0, 1, … until the recorder ends (its write failed) or `most` are sent."""
+        k = 0
+        while recorder.poll() is None and k < most:
+            self.publish(k)
+            k += 1
+            time.sleep(0.002)
+
     def close(self) -> None:
         self.node.destroy_node()
         self.context.try_shutdown()
+
+
+@contextlib.contextmanager
+def _fed(recorder: subprocess.Popen):
+    """A _Feed the recorder has subscribed to; closed, and the recorder killed if still running, after."""
+    feed = _Feed()
+    try:
+        feed.wait_for_recorder(recorder)
+        yield feed
+    finally:
+        feed.close()
+        if recorder.poll() is None:
+            recorder.kill()
 
 
 def _recorder(out: Path, *options: str, file_size_limit: int | None = None, nohup: bool = False) -> subprocess.Popen:
@@ -111,19 +133,9 @@ def test_a_write_error_part_way_keeps_the_messages_before_it(tmp_path):
     out = tmp_path / "rec"
     limit = 2 << 20
     recorder = _recorder(out, file_size_limit=limit)
-    feed = _Feed()
-    try:
-        feed.wait_for_recorder(recorder)
-        k = 0
-        while recorder.poll() is None and k < 4000:  # ≈ 420 messages fill 2 MiB
-            feed.publish(k)
-            k += 1
-            time.sleep(0.002)
+    with _fed(recorder) as feed:
+        feed.publish_until_exit(recorder, 4000)  # ≈ 420 messages fill 2 MiB
         _, err = recorder.communicate(timeout=60)
-    finally:
-        feed.close()
-        if recorder.poll() is None:
-            recorder.kill()
     assert recorder.returncode == 2, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in err, err
@@ -148,19 +160,13 @@ def test_sighup_keeps_the_recording_and_replaces_the_old_bag_with_it(tmp_path):
     out = tmp_path / "rec"
     _old_bag(out)
     recorder = _recorder(out, "--overwrite")
-    feed = _Feed()
-    try:
-        feed.wait_for_recorder(recorder)
+    with _fed(recorder) as feed:
         for k in range(60):
             feed.publish(k)
         assert feed.pub.wait_for_all_acked(timeout=feed.seconds(30))
         time.sleep(2.0)  # acknowledged by the recorder's reader; its callback then writes them
         recorder.send_signal(signal.SIGHUP)
         _, err = recorder.communicate(timeout=60)
-    finally:
-        feed.close()
-        if recorder.poll() is None:
-            recorder.kill()
     assert recorder.returncode == 128 + signal.SIGHUP, err
     assert err.strip() == (f"radar-bias record: error: stopped by SIGHUP (the terminal went away); {out} holds the "
                            f"60 messages recorded up to the failure ({TOPIC} 60)")
@@ -174,15 +180,9 @@ def test_a_failure_before_any_message_leaves_the_old_bag_as_it_was(tmp_path):
     out = tmp_path / "rec"
     before = _old_bag(out)
     recorder = _recorder(out, "--overwrite")
-    feed = _Feed()
-    try:
-        feed.wait_for_recorder(recorder)  # subscribed: its handlers are in place
+    with _fed(recorder) as feed:  # subscribed: its handlers are in place
         recorder.send_signal(signal.SIGHUP)
         _, err = recorder.communicate(timeout=60)
-    finally:
-        feed.close()
-        if recorder.poll() is None:
-            recorder.kill()
     assert recorder.returncode == 128 + signal.SIGHUP, err
     assert err.strip() == (f"radar-bias record: error: stopped by SIGHUP (the terminal went away); nothing was "
                            f"recorded, no bag written ({out} is left as it was)")
@@ -209,19 +209,9 @@ def test_a_write_error_before_the_first_chunk_is_whole_keeps_the_old_bag(tmp_pat
     out = tmp_path / "rec"
     before = _old_bag(out)
     recorder = _recorder(out, "--overwrite", file_size_limit=40_000)
-    feed = _Feed()
-    try:
-        feed.wait_for_recorder(recorder)
-        k = 0
-        while recorder.poll() is None and k < 2000:
-            feed.publish(k)
-            k += 1
-            time.sleep(0.002)
+    with _fed(recorder) as feed:
+        feed.publish_until_exit(recorder, 2000)
         _, err = recorder.communicate(timeout=60)
-    finally:
-        feed.close()
-        if recorder.poll() is None:
-            recorder.kill()
     assert recorder.returncode == 2, err
     said = re.fullmatch(r"radar-bias record: error: \[Errno 27\] File too large; none of the (\d+) messages "
                         r"received reached the file, no bag written \((\S+) is left as it was\)", err.strip())
@@ -233,9 +223,7 @@ def test_a_write_error_before_the_first_chunk_is_whole_keeps_the_old_bag(tmp_pat
 def test_under_nohup_sighup_is_ignored_and_the_recording_goes_on(tmp_path):
     out = tmp_path / "rec"
     recorder = _recorder(out, nohup=True)
-    feed = _Feed()
-    try:
-        feed.wait_for_recorder(recorder)
+    with _fed(recorder) as feed:
         for k in range(10):
             feed.publish(k)
         assert feed.pub.wait_for_all_acked(timeout=feed.seconds(30))
@@ -246,10 +234,6 @@ def test_under_nohup_sighup_is_ignored_and_the_recording_goes_on(tmp_path):
         time.sleep(2.0)
         recorder.send_signal(signal.SIGINT)
         got_out, err = recorder.communicate(timeout=60)
-    finally:
-        feed.close()
-        if recorder.poll() is None:
-            recorder.kill()
     assert recorder.returncode == 0 and "error" not in err, err
     assert got_out.strip() == f"recorded to {out}: {TOPIC} 20 messages"
     assert _recorded(out) == feed.sent
