@@ -141,7 +141,7 @@ def _finish(args: argparse.Namespace, writer, failure: BaseException | None, sto
 
     clean = failure is None and not stop.failed
     existed = args.out.exists()
-    old_bag = args.out.is_dir() and not args.out.is_symlink() and any(args.out.iterdir())
+    old_bag = writer.replaces  # before keep(), which may replace it
     try:
         kept = writer.keep(keep_empty=clean)  # a clean stop with nothing received: an empty bag
     except BagError as exc:  # it could not be finished: the message names where the data is

@@ -84,6 +84,11 @@ class BagWriter:
         """Where the bag's files are now: the temporary sibling until close(), then `path`."""
         return self.path if self._stage.done else self._stage.path
 
+    @property
+    def replaces(self) -> bool:
+        """Whether an old bag (a directory holding something) is at `path`, for close()/keep() to replace."""
+        return self._stage.replaces
+
     def add_topic(self, topic: str, type_name: str, qos: Qos | None = None) -> int:
         """Register a channel (once per topic); returns its MCAP channel id."""
         if topic in self._topics:
@@ -194,7 +199,7 @@ class BagWriter:
             if self._broken:
                 self._recount()
             # an empty bag only where there is no old one: an old bag is replaced only by messages
-            empty_ok = keep_empty and self.error is None and not self._stage.replaces
+            empty_ok = keep_empty and self.error is None and not self.replaces
             if not empty_ok and not sum(t.count for t in self._topics.values()):
                 self._stage.abort()
                 return 0
