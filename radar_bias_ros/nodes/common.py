@@ -195,11 +195,12 @@ def _unknown_in_file(node: Node, path: str, key: str, name: str, candidates: set
     if is_shared_section(key):
         who, hint = "no node of radar_bias_ros has", nearest_name(name, candidates | all_names())
     else:
-        who, owners = f"{node.get_name()} has no", [n for n, names in NODE_PARAMETERS.items() if name in names]
-        hint = None if owners else nearest_name(name, candidates)
+        who = f"{node.get_name()} has no"
+        owners = [n for n, names in NODE_PARAMETERS.items() if name in names]
         if owners:
             return ValueError(f"{path}: section {key}: {who} parameter {name[:60]} "
                               f"(a parameter of {' and '.join(owners)})")
+        hint = nearest_name(name, candidates)
     return ValueError(f"{path}: section {key}: {who} parameter {name[:60]}"
                       + (f" (nearest valid name: {hint})" if hint else ""))
 
