@@ -366,7 +366,7 @@ def _pass(bag: Path, network, settings, fixed: dict, jobs: int, flush: bool, wor
                 senders[j - 1].put(q)
                 queued[j - 1] = []
 
-        front = FrontEstimator(network, settings, jobs, send, READER_LOAD if jobs > 1 else 0.0)
+        front = FrontEstimator(network, settings, jobs, send, READER_LOAD)  # share_cuts: none for one share
         counts = _read(bag, front, network, span)
         for s, q in zip(senders, queued):
             if q:
