@@ -72,6 +72,25 @@ def _difference(cum, e, z, row):
 
 
 @_inner
+def _prefixes(cum, c, off, s, lo, top, window_start, wtable, chi, dof, ok, row,
+              d, m, lam_col, mode, min_plots, ridge, table, on, a_w, x_w, b_w):
+    """The fits of prefixes [s, lo + 1) .. [s, top + 1) of a run stored in the buffers (as
+    split_batch._SplitBatch._window_failures of one request); returns the run-local buffer index
+    (from s) of the first whose window test fails, -1 when all pass."""
+    limit = -1
+    for e in range(lo + 1, top + 1):
+        _difference(cum, c + e, c + s, row)
+        at = off + e - s - 1
+        chi[at], dof[at], ok[at] = _fit(row, d, m, lam_col, mode, min_plots, ridge, table, on, a_w, x_w, b_w)
+        w = window_start[off + e - 1]
+        at_w = off + max(w - s - 1, 0)  # the fit of [s, w)
+        if limit < 0 and w > s and dof[at_w] > 0 and \
+                not _window_ok(chi[at] - chi[at_w], dof[at] - dof[at_w], wtable):
+            limit = e - s - 1
+    return limit
+
+
+@_inner
 def _acceptable(cum, c, keep, time, off, a, b, m, min_duration, min_plots, min_radars):
     """_RunSplitter._acceptable of [a, b) (run-local) and its span: (ok, t_min, t_max)."""
     i, j = a, b - 1
@@ -110,17 +129,8 @@ def _split_runs(cum, parts, offset, base, length, time, window_start, reason, fp
             hi, blk, limit = (f_hi, f_block, f_limit) if have_first else (a, block0, -1)
             while hi < n and limit < 0:
                 top = min(n, hi + blk)
-                limit = -1
-                for e in range(hi + 1, top + 1):  # kernels._window_failures of one request
-                    _difference(cum, c + e, c + a, row)
-                    at = off + e - a - 1
-                    chi[at], dof[at], ok[at] = _fit(row, d, m, lam_col, mode, min_plots, ridge, table,
-                                                    on, a_w, x_w, b_w)
-                    w = window_start[off + e - 1]
-                    at_w = off + max(w - a - 1, 0)  # the fit of [a, w)
-                    if limit < 0 and w > a and dof[at_w] > 0 and \
-                            not _window_ok(chi[at] - chi[at_w], dof[at] - dof[at_w], wtable):
-                        limit = e - a - 1
+                limit = _prefixes(cum, c, off, a, hi, top, window_start, wtable, chi, dof, ok, row,
+                                  d, m, lam_col, mode, min_plots, ridge, table, on, a_w, x_w, b_w)
                 hi, blk = top, blk * growth
             size = hi - a
             suspect = not (limit < 0 and ok[off + size - 1])
@@ -173,17 +183,8 @@ def _split_runs(cum, parts, offset, base, length, time, window_start, reason, fp
                 trim = 1 if w_end >= end - 1 else 2
             if end < n:  # the next search's first block
                 top = min(n, end + block0)
-                f_limit = -1
-                for e in range(end + 1, top + 1):
-                    _difference(cum, c + e, c + end, row)
-                    at = off + e - end - 1
-                    chi[at], dof[at], ok[at] = _fit(row, d, m, lam_col, mode, min_plots, ridge, table,
-                                                    on, a_w, x_w, b_w)
-                    w = window_start[off + e - 1]
-                    at_w = off + max(w - end - 1, 0)
-                    if f_limit < 0 and w > end and dof[at_w] > 0 and \
-                            not _window_ok(chi[at] - chi[at_w], dof[at] - dof[at_w], wtable):
-                        f_limit = e - end - 1
+                f_limit = _prefixes(cum, c, off, end, end, top, window_start, wtable, chi, dof, ok, row,
+                                    d, m, lam_col, mode, min_plots, ridge, table, on, a_w, x_w, b_w)
                 have_first, f_hi, f_block = True, top, block0 * growth
             else:
                 have_first = False
