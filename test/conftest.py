@@ -57,9 +57,9 @@ requires_ros = pytest.mark.skipif(not ros_available() and os.environ.get("CI") !
                                   reason="rclpy / radar_bias_msgs not installed (run `make test`)")
 
 
-# Tests whose exact counts depend on a node keeping pace with a paced publisher (the recorder's
-# too: test_record_failure.py): under
-# `make test` they run after the parallel part, alone (4 workers on 2 cores starve them; the
+# Tests whose exact counts depend on a node (or the recorder: test_record_failure.py) keeping
+# pace with a paced publisher: under `make test` they run after the parallel part, alone (4
+# workers on 2 cores starve them; the
 # ASTERIX bridge's UDP test feeds a real socket at 1 kHz). A file name takes all its tests,
 # FILE::TEST one test (with all its parameters): the bridge's refusals and its file replay
 # (reliable, 63 plots, no pace) run in the parallel part, as test_asterix_bridge_cat021.py's do.
