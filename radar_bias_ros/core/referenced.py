@@ -307,10 +307,24 @@ def referenced_segment(network: Network, model: BiasModel, leg: ReferenceLeg, re
         counts["plot_gate"] += int(np.count_nonzero(~keep))
     plots = plots[keep]
     sd = np.sqrt(np.abs(np.diagonal(own.covariance)))[MOTION:MOTION + m]
-    better = own.estimable[MOTION:MOTION + m] & (sd < ref_sd)
+    better = own.estimable[MOTION:MOTION + m] & (sd < np.minimum(ref_sd, linear_sigma(network, plots)))
     ref = np.where(better, ref + np.nan_to_num(own.solution[MOTION:MOTION + m]), ref)
     info, vec, wsq, count = segment_equations(network, model, leg, refs, plots, ref)
     return eliminate_referenced(model, info, vec, wsq, count, leg.t_first, leg.t_last, ref, len(leg.index))
+
+
+LINEAR_TOLERANCE = 0.1  # linearisation error allowed at 1σ of a segment's own λ̂ [σ_r]
+
+
+def linear_sigma(network: Network, plots: PlotBatch) -> np.ndarray:
+    """(M,) [rad]: the σ of a segment's own λ̂ below which de-rotating about it is safe, where
+    at 1σ its linearisation error r δλ²/2 at the radar's farthest plot is LINEAR_TOLERANCE σ_r
+    (inf for a radar without plots). A worse own λ̂ (3 plots: σ 0.08 rad) would move every range
+    row by kilometres; the reference (the window's λ̂, or 0) is then the better point."""
+    far = np.zeros(len(network))
+    np.maximum.at(far, plots.radar, plots.range)
+    with np.errstate(divide="ignore"):
+        return np.sqrt(2.0 * LINEAR_TOLERANCE * network.sigma_range / far)
 
 
 def _gate_plots(network: Network, model: BiasModel, leg: ReferenceLeg, refs: ReferenceBatch, plots: PlotBatch,
