@@ -160,6 +160,44 @@ def test_staged_directory_commit_and_abort(tmp_path):
     assert snapshot(tmp_path) == {"t": None, "t/b.mcap": b"2"}
 
 
+@pytest.mark.parametrize("out", [".", "sub/..", "./"])
+@pytest.mark.parametrize("command", ["simulate", "estimate"])
+def test_the_working_directory_as_out_is_refused_before_any_work(tmp_path, bag, monkeypatch, capsys, command, out):
+    """`--out .` in an empty working directory: the bag would be built inside the directory it
+    is to replace (`..partial-*` in it, then "already exists" at the end), or replace the shell's
+    working directory by another inode. Refused at once, one line, nothing written; ./bag works."""
+    work = tmp_path / "work"
+    (work / "sub").mkdir(parents=True)
+    (work / "sub").rmdir()
+    monkeypatch.chdir(work)
+    # simulate refuses any existing --out without --overwrite ("already exists"): with it
+    args = {"simulate": ["simulate", "--config", str(CONFIG), "--duration", "120", "--targets", "3", "--overwrite",
+                         "--out"],
+            "estimate": ["estimate", str(bag), "--config", str(CONFIG), "--quiet", "--out"]}[command]
+    assert radar_bias.main(args + [out]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is the working directory" in err[0], err
+    assert snapshot(tmp_path) == {"work": None}
+    assert radar_bias.main(args + ["./bag"]) == 0
+    assert open_bag(work / "bag").metadata["message_count"] > 0 if command == "simulate" else (work / "bag").is_dir()
+
+
+def test_staged_directory_names_its_target_absolutely(tmp_path, monkeypatch):
+    """A relative target with . or .. in it stages beside the directory it names, not inside it."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "a").mkdir()
+    with StagedDirectory("a/../t/./", what="bag") as stage:
+        assert stage.path.parent == tmp_path and stage.path.name.startswith(".t.partial-")
+        (stage.path / "x.mcap").write_bytes(b"1")
+    assert snapshot(tmp_path) == {"a": None, "t": None, "t/x.mcap": b"1"}
+    with pytest.raises(OutputError, match="working directory"):
+        StagedDirectory(".", what="bag")
+    monkeypatch.chdir(tmp_path / "a")
+    with pytest.raises(OutputError, match="working directory"):
+        StagedDirectory(tmp_path / "a", overwrite=True, what="bag")
+    assert snapshot(tmp_path) == {"a": None, "t": None, "t/x.mcap": b"1"}
+
+
 def test_a_committed_directory_has_the_umask_mode_not_mkdtemps_0700(tmp_path):
     """Other users read a bag as they read any file the user writes (a mkdtemp directory is 0700)."""
     mask = os.umask(0o027)
@@ -181,6 +219,16 @@ def test_record_with_nothing_to_record_leaves_no_bag(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "nothing to record" in r.stderr, r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@requires_ros
+def test_record_into_the_working_directory_is_refused_at_once(tmp_path):
+    """`record .` in an empty directory recorded, then failed at the end ("already exists") and
+    left the messages in `./..partial-*`: now refused before it subscribes."""
+    r = subprocess.run([EXE, "record", ".", "--duration", "30"], capture_output=True, text=True, timeout=60,
+                       cwd=tmp_path)
+    assert r.returncode == 2 and "is the working directory" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and list(tmp_path.iterdir()) == []
 
 
 def test_simulate_stopped_by_sigterm_leaves_nothing(tmp_path):

@@ -20,7 +20,7 @@ from radar_bias_ros.core.plots import PlotBatch
 from radar_bias_ros.io import cdr
 from radar_bias_ros.io.bag_errors import BagError
 from radar_bias_ros.io.bag_metadata import ESTIMATE_QOS, PLOT_QOS, Qos, bag_information, metadata_yaml
-from radar_bias_ros.io.staging import OutputError, StagedDirectory
+from radar_bias_ros.io.staging import OutputError, StagedDirectory, absolute
 
 
 @dataclass
@@ -52,12 +52,12 @@ class BagWriter:
 
         from radar_bias_ros import __version__ as version
 
-        self.path = Path(path)
+        self.path = absolute(path)
         kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         if compression not in kinds:
             raise ValueError(f"compression must be one of {', '.join(kinds)}, got {compression!r}")
         try:
-            self._stage = StagedDirectory(self.path, overwrite=overwrite, what="bag", owned=lambda name: (
+            self._stage = StagedDirectory(path, overwrite=overwrite, what="bag", owned=lambda name: (
                 name == "metadata.yaml" or name.endswith(".mcap") or name in also_owned))
         except OutputError as exc:
             raise BagError(str(exc)) from None

@@ -39,6 +39,12 @@ def _umask() -> int:
     return 0o022
 
 
+def absolute(path: str | Path) -> Path:
+    """path made absolute and normalised as written (`.`, `..`, a trailing `/`), symbolic links
+    kept: `.` has no name and its parent is itself, so a sibling of it could not be made."""
+    return Path(os.path.abspath(path))
+
+
 class StagedDirectory:
     """A directory built at `path` (a temporary sibling) and moved to `target` by commit().
 
@@ -49,7 +55,8 @@ class StagedDirectory:
 
     def __init__(self, target: str | Path, *, overwrite: bool = False,
                  owned: Callable[[str], bool] = lambda name: False, what: str = "output") -> None:
-        self.target = Path(target)
+        self.named = Path(target)  # as the user wrote it, for messages
+        self.target = absolute(target)
         self.overwrite = overwrite
         self.owned = owned
         self.what = what
@@ -61,21 +68,24 @@ class StagedDirectory:
         self.done = False
 
     def _check_target(self) -> None:
-        t = self.target
+        t, named = self.target, self.named
         if t.is_symlink():
-            raise OutputError(f"{t}: is a symbolic link; not writing the {self.what} through it")
+            raise OutputError(f"{named}: is a symbolic link; not writing the {self.what} through it")
         if not t.exists():
             return
+        if t.is_dir() and os.path.samefile(t, os.getcwd()):  # replacing it would orphan the shell's directory
+            raise OutputError(f"{named}: is the working directory; name a new directory for the {self.what} "
+                              f"(e.g. {os.path.join(str(named), self.what)})")
         if not t.is_dir():
-            raise OutputError(f"{t}: exists and is not a directory; choose another output")
+            raise OutputError(f"{named}: exists and is not a directory; choose another output")
         contents = list(t.iterdir())
         if not contents:
             return
         if not self.overwrite:
-            raise OutputError(f"{t}: already exists (choose another output or overwrite)")
+            raise OutputError(f"{named}: already exists (choose another output or overwrite)")
         foreign = _ours(t, self.owned)
         if foreign:
-            raise OutputError(f"{t}: not a {self.what} directory (holds {foreign[0]}); not overwriting")
+            raise OutputError(f"{named}: not a {self.what} directory (holds {foreign[0]}); not overwriting")
 
     @property
     def replaces(self) -> bool:
