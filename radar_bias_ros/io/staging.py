@@ -45,6 +45,13 @@ def absolute(path: str | Path) -> Path:
     return Path(os.path.abspath(path))
 
 
+def _is_cwd(path: Path) -> bool:
+    try:
+        return os.path.samefile(path, os.getcwd())
+    except OSError:  # no working directory any more (removed under us)
+        return False
+
+
 class StagedDirectory:
     """A directory built at `path` (a temporary sibling) and moved to `target` by commit().
 
@@ -73,7 +80,7 @@ class StagedDirectory:
             raise OutputError(f"{named}: is a symbolic link; not writing the {self.what} through it")
         if not t.exists():
             return
-        if t.is_dir() and os.path.samefile(t, os.getcwd()):  # replacing it would orphan the shell's directory
+        if t.is_dir() and _is_cwd(t):  # replacing it would orphan the shell's directory
             raise OutputError(f"{named}: is the working directory; name a new directory for the {self.what} "
                               f"(e.g. {os.path.join(str(named), self.what)})")
         if not t.is_dir():
