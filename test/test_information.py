@@ -118,6 +118,31 @@ def test_window_add_then_remove_returns_to_previous_totals():
     assert np.allclose(w.information, before_i, rtol=1e-15, atol=1e-15 * np.abs(before_i).max())
 
 
+def test_add_many_gives_the_bits_of_add_one_by_one():
+    """add_many (the estimator's per-call add) = add() of each in order, bit for bit, across
+    expiries and the store's compaction (60 segments, a short window); a bad segment in a batch
+    leaves the window as it was."""
+    base = segments()
+    stream = [SegmentInformation(s.information * (1 + 0.1 * i), s.vector * (1 + 0.1 * i), s.plot_count,
+                                 s.t_start + 200.0 * i, s.t_end + 200.0 * i, s.chi2, s.dof)
+              for i in range(15) for s in base]
+    one, many = InformationWindow(IDS, 900.0), InformationWindow(IDS, 900.0)
+    for k in range(0, len(stream), 7):
+        batch_ = stream[k:k + 7]
+        for s in batch_:
+            one.add(s)
+        many.add_many(batch_)
+        now = max(s.t_end for s in batch_)
+        assert one.expire(now) == many.expire(now)
+        assert np.array_equal(one.information, many.information) and np.array_equal(one.vector, many.vector)
+    assert one.segment_count == many.segment_count and one.plot_count == many.plot_count
+    bad = SegmentInformation(base[0].information * np.nan, base[0].vector, base[0].plot_count, 0.0, 1e9, 0.0, 1)
+    before = (many.information, many.segment_count)
+    with pytest.raises(ValueError, match="NaN"):
+        many.add_many([stream[-1], bad])
+    assert np.array_equal(many.information, before[0]) and many.segment_count == before[1]
+
+
 def test_window_expiry_and_length():
     segs = segments()  # t_end ≈ 120, 320, 520, 720
     w = InformationWindow(IDS, 1000.0)

@@ -219,8 +219,8 @@ class OnlineEstimator:
         return self._take(self.segmenter.flush())
 
     def _take(self, closed: list[ClosedSegment]) -> list[ClosedSegment]:
+        self.window.add_many([c.information for c in closed])
         for c in closed:
-            self.window.add(c.information)
             self.closed[c.reason] += 1
         expired = self.expire()
         if closed or expired:

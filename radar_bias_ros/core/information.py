@@ -293,6 +293,18 @@ class InformationWindow:
         self._oldest_end = min(self._oldest_end, segment.t_end)
         self._accumulate(np.array([i]), 1.0)
 
+    def add_many(self, segments: list[SegmentInformation]) -> None:
+        """add() of each segment, in order, with the same sums to the bit (the compensated sums
+        run over the rows in the same order), in one pass; all are checked before any is added."""
+        for segment in segments:
+            self._check(segment)
+        for segment in segments:
+            self._store.add(segment)
+        if segments:
+            self._oldest_end = min(self._oldest_end, min(s.t_end for s in segments))
+            used = self._store.used  # a compaction keeps the order: the new ones are the last slots
+            self._accumulate(np.arange(used - len(segments), used), 1.0)
+
     def extend(self, segments: list[SegmentInformation]) -> None:
         """Add many segments, the totals then re-summed exactly (as add() each, then resum())."""
         for segment in segments:
