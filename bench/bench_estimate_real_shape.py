@@ -7,7 +7,8 @@ time in turns, gross errors) written three ways from the same plots:
 The bags are generated once into build/bench_cache/ (ignored by git; delete it to regenerate).
 Each run is a fresh `radar-bias estimate BAG --config F --json --quiet [--jobs N]` process:
 wall time from start to exit (interpreter start-up included), peak RSS of the process tree
-(sampled from /proc every 20 ms: with --jobs the workers' memory adds up), plots/s of wall
+(sampled from /proc every 20 ms: with --jobs the workers' memory adds up; beside it the peak
+summed PSS, which counts the pages a fork shares once), plots/s of wall
 time and plots per CPU-second (user + sys of the tree: the fair figure when the machine is
 shared; wall-time speed-ups of --jobs need idle cores).
 --profile prints where the time goes (cProfile of estimate_bag in this process, by own time),
@@ -97,10 +98,12 @@ def make_bags(targets: int, duration: float, variants: list[str]) -> dict[str, P
     return bags
 
 
-def _tree(pid: int, cpu: dict) -> int:
+def _tree(pid: int, cpu: dict, pss: list | None = None) -> int:
     """Resident set size [bytes] of pid and all its descendants (from /proc); records each
-    process's CPU time so far [s] (utime + stime) in cpu[pid]."""
-    total, stack = 0, [pid]
+    process's CPU time so far [s] (utime + stime) in cpu[pid]; pss: appends their summed
+    proportional set size [bytes] (a page shared by n processes, e.g. a fork's, counted 1/n in
+    each: what the tree holds; the RSS sum counts it n times)."""
+    total, stack, shared = 0, [pid], 0
     tick = os.sysconf("SC_CLK_TCK")
     while stack:
         p = stack.pop()
@@ -110,11 +113,16 @@ def _tree(pid: int, cpu: dict) -> int:
             with open(f"/proc/{p}/stat") as f:
                 fields = f.read().rsplit(")", 1)[1].split()
             cpu[p] = (int(fields[11]) + int(fields[12])) / tick
+            if pss is not None:
+                with open(f"/proc/{p}/smaps_rollup") as f:
+                    shared += next((int(line.split()[1]) * 1024 for line in f if line.startswith("Pss:")), 0)
             for task in os.listdir(f"/proc/{p}/task"):
                 with open(f"/proc/{p}/task/{task}/children") as f:
                     stack += [int(c) for c in f.read().split()]
         except (OSError, ValueError, IndexError):
             pass
+    if pss is not None:
+        pss.append(shared)
     return total
 
 
@@ -131,12 +139,12 @@ def run_process(exe: list[str], bag: Path, jobs: int | None, config: Path = CONF
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=out, stderr=err)
-        peak, cpu = 0, {}
+        peak, cpu, pss = 0, {}, []
         while True:
             pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
             if pid:
                 break
-            peak = max(peak, _tree(proc.pid, cpu))
+            peak = max(peak, _tree(proc.pid, cpu, pss))
             time.sleep(0.02)
         wall = time.perf_counter() - t0
         proc.returncode = os.waitstatus_to_exitcode(status)
@@ -148,6 +156,7 @@ def run_process(exe: list[str], bag: Path, jobs: int | None, config: Path = CONF
             v for k, v in cpu.items() if k != proc.pid))  # the parent alone (its workers subtracted)
         idle = max(max(cpu.values(), default=total), total / (os.cpu_count() or 1))
         run_process.per_process = [cpu[proc.pid]] + [v for k, v in cpu.items() if k != proc.pid]
+        run_process.peak_pss = max(pss, default=0)
         return wall, total, peak, json.loads(out.read()), idle
 
 
@@ -212,7 +221,7 @@ def main() -> None:
             verdict = "meets" if rate >= TARGET_RATE else "misses"
             print(f"  --jobs {j or '-'}: {wall:6.2f} s wall = {rate:9,.0f} plots/s ({verdict} {TARGET_RATE:,.0f}); "
                   f"CPU {cpu:6.2f} s = {meta['plots'] / cpu:9,.0f} plots per CPU-s; peak RSS {peak / 2**20:4.0f} MB"
-                  f"{note}; CPU s per process (the first: the command's) "
+                  f" (PSS {run_process.peak_pss / 2**20:4.0f} MB){note}; CPU s per process (the first: the command's) "
                   f"{', '.join(f'{c:.1f}' for c in run_process.per_process)}; λ̂ [mrad] {', '.join(f'{x * 1e3:+.4f}' for x in doc['azimuth_bias'])}, "
                   f"{doc.get('segment_count')} segments", flush=True)
     if args.profile:
