@@ -53,7 +53,10 @@ def check_outputs(args: argparse.Namespace) -> None:
         inp = getattr(args, name, None)
         if not isinstance(inp, Path):
             continue
-        o, i = out.resolve(), inp.resolve()
+        try:
+            o, i = out.resolve(), inp.resolve()
+        except FileNotFoundError:  # os.getcwd(): the working directory was removed under the shell
+            raise UserError("the working directory no longer exists; give absolute paths") from None
         nested = args.command in BAG_OUTPUTS and (o in i.parents or i in o.parents)
         if _same(out, inp) or nested:
             raise UserError(f"the output {out} {'is' if _same(out, inp) else 'overlaps'} the input {inp}; "

@@ -198,6 +198,38 @@ def test_staged_directory_names_its_target_absolutely(tmp_path, monkeypatch):
     assert snapshot(tmp_path) == {"a": None, "t": None, "t/x.mcap": b"1"}
 
 
+def test_a_link_then_dotdot_is_where_the_system_takes_it(tmp_path, monkeypatch, capsys):
+    """`L/../rec` with L -> deep/a names deep/rec (the kernel follows L, then ..), as the input
+    check resolves it. Read as text it was ./rec: estimate --overwrite replaced its own input."""
+    (tmp_path / "deep" / "a").mkdir(parents=True)
+    (tmp_path / "L").symlink_to("deep/a")
+    monkeypatch.chdir(tmp_path)
+    simulate(tmp_path / "rec")
+    before = snapshot(tmp_path / "rec")
+    assert radar_bias.main(["estimate", "rec", "--config", str(CONFIG), "--quiet", "--out", "L/../rec",
+                            "--overwrite"]) == 0
+    assert snapshot(tmp_path / "rec") == before
+    assert open_bag(tmp_path / "deep" / "rec").metadata["message_count"] > 0
+    simulate(Path("L/../sim"))
+    assert (tmp_path / "deep" / "sim" / "metadata.yaml").is_file() and not (tmp_path / "sim").exists()
+    assert not list(tmp_path.glob("**/.*partial*"))
+
+
+def test_a_removed_working_directory_gives_one_line(tmp_path, monkeypatch, capsys):
+    gone = tmp_path / "gone"
+    gone.mkdir()
+    monkeypatch.chdir(gone)
+    gone.rmdir()
+    for out in ("x", "."):
+        assert radar_bias.main(["simulate", "--config", str(CONFIG), "--duration", "60", "--targets", "1",
+                                "--out", out]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "working directory no longer exists" in err[0], err
+    with pytest.raises(OutputError, match="no longer exists"):
+        StagedDirectory("x", what="bag")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_committed_directory_has_the_umask_mode_not_mkdtemps_0700(tmp_path):
     """Other users read a bag as they read any file the user writes (a mkdtemp directory is 0700)."""
     mask = os.umask(0o027)

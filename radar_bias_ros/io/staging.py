@@ -40,9 +40,18 @@ def _umask() -> int:
 
 
 def absolute(path: str | Path) -> Path:
-    """path made absolute and normalised as written (`.`, `..`, a trailing `/`), symbolic links
-    kept: `.` has no name and its parent is itself, so a sibling of it could not be made."""
-    return Path(os.path.abspath(path))
+    """path as the system will find it, made absolute: its parent resolved (symbolic links
+    followed, then `..` as the kernel takes it: `link/../x` is beside the link's target, as
+    cli.check_outputs resolves it), its last component kept as written (a link there is refused,
+    never followed). `.`, `..` and `x/..` name a directory itself: resolved whole (`.` has no
+    name, and its parent is itself: a sibling of it could not be made)."""
+    p = Path(path)  # "x/./", "x/" -> "x"; "." -> ""
+    try:
+        if p.name in ("", "..") or p.name == ".":
+            return Path(os.path.realpath(p))
+        return Path(os.path.realpath(p.parent)) / p.name
+    except FileNotFoundError:  # os.getcwd(): the working directory was removed
+        raise OutputError(f"{path}: the working directory no longer exists; give an absolute path") from None
 
 
 def _is_cwd(path: Path) -> bool:
