@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections import Counter
 
 import numpy as np
+import pytest
 
 from radar_bias_ros.core.model import BiasModel
 from radar_bias_ros.core.network import Network, Radar
@@ -114,33 +115,39 @@ def test_adsb_gross_errors_and_one_wrong_aircraft_are_caught():
     assert set(res.set_aside) == wrong and res.counts["reference_inconsistent"] == int(rtruth.offset.sum())
 
 
-def test_a_leg_with_three_plots_keeps_an_honest_information():
+@pytest.mark.parametrize("degrees, plots", [(0.3, 3), (3.0, 10)])
+def test_a_leg_with_few_plots_keeps_an_honest_information(degrees, plots):
     """A leg whose first plots went elsewhere (the live node routes an aircraft's plots to the plot
-    segmenter until its reports arrive) has 3 plots: its own λ̂ has σ ≈ 0.08 rad, far too poor to
-    linearise the rotation about (the window knows nothing yet). Its information must still fit
-    the truth as χ²: d² = (v − Iθ)ᵀI⁺(v − Iθ) over 80 legs sums to about their ranks (2–3), none
-    beyond χ²₃ at 1 − 1e-4. De-rotated about that λ̂ the range rows moved by km: d² up to 7·10⁴."""
+    segmenter until its reports arrive) has few plots, and the window knows nothing yet. Its
+    information must still fit the truth as χ²: d² = (v − Iθ)ᵀI⁺(v − Iθ) over 80 legs sums to
+    about their ranks (2–3). The plots are de-rotated about the inverse-variance mean of the
+    leg's own λ̂ and the prior (referenced.linearisation_point):
+      - 0.3°, 3 plots (own σ ≈ 0.08 rad): about the own λ̂ alone the range rows moved by km, d² up
+        to 7·10⁴; none may exceed χ²₃ at 1 − 1e-4;
+      - 3°, 10 plots: about 0 alone (the own λ̂ too poor to be trusted by a fixed bound) 3° of
+        bias stayed in the rows, Σd²/Σrank 6.8 and 30 % of the legs beyond χ²₃ at 1 − 1e-4."""
     net = Network((Radar("R1", 0.0, 0.0, 70.0, 0.0014, 5.0, 20),))
-    model, lam = BiasModel(1, ("azimuth_bias", "range_bias", "range_gain", "time_bias")), np.radians(0.3)
+    model, lam = BiasModel(1, ("azimuth_bias", "range_bias", "range_gain", "time_bias")), np.radians(degrees)
     sc = Scenario(net, [lam], n_targets=15, duration=900.0, area=(-150e3, 150e3, -150e3, 150e3), seed=1,
                   turn_fraction=0.0)
     sim = Simulator(sc)
-    plots, _ = next(sim.chunks(900.0, until=900.0))
+    all_plots, _ = next(sim.chunks(900.0, until=900.0))
     refs, _ = AdsbSimulator(sim, AdsbSettings(sigma=30.0, rate=1.0, seed=1)).reports(0.0, 900.0)
     theta, d2 = np.array([lam, 0.0, 0.0, 0.0]), []
     for tid in np.unique(refs.target):
         r = refs[np.flatnonzero(refs.target == tid)]
-        p = plots[np.flatnonzero(plots.target == tid)]
+        p = all_plots[np.flatnonzero(all_plots.target == tid)]
         for leg in reference_legs(r, ReferenceLegSettings(), Counter()):
-            last3 = np.flatnonzero((p.time >= leg.t_first) & (p.time <= leg.t_last))[-3:]
-            s = referenced_segment(net, model, leg, r, p[last3])
+            last = np.flatnonzero((p.time >= leg.t_first) & (p.time <= leg.t_last))[-plots:]
+            s = referenced_segment(net, model, leg, r, p[last])
             w, q = np.linalg.eigh(s.information)
             keep = w > 1e-9 * w.max()
             proj = q[:, keep].T @ (s.vector - s.information @ theta)
             d2.append((float(np.sum(proj ** 2 / w[keep])), int(keep.sum())))
     values, ranks = np.array(d2).T
+    beyond = int(np.sum(values > 21.1))  # χ²₃ at 1 − 1e-4
     assert len(values) == 80 and set(ranks) <= {2.0, 3.0}
-    assert 0.8 < values.sum() / ranks.sum() < 1.2 and values.max() < 21.1, np.sort(values)[-5:]
+    assert 0.8 < values.sum() / ranks.sum() < 1.2 and beyond <= (0 if degrees < 1 else 1), np.sort(values)[-5:]
 
 
 def test_reference_legs_cut_at_heading_changes():

@@ -290,9 +290,10 @@ def referenced_segment(network: Network, model: BiasModel, leg: ReferenceLeg, re
 
     First pass: the plots' and reports' fit; plots whose χ² at it exceeds the χ²₂ gate at
     1 − plot_gate are gross errors, dropped worst first with a refit each time (counted
-    ``plot_gate``). Second pass: the plots de-rotated about the better of λ_ref (σ
-    reference_sigma (M,), inf = unknown) and the segment's OWN λ̂ (with the motion pinned by the
-    references every radar seen has its λ from this segment alone). The rotation r λ e2 is linear
+    ``plot_gate``). Second pass: the plots de-rotated about linearisation_point: λ_ref (σ
+    reference_sigma (M,), inf = unknown, 0 = exact) and the segment's OWN λ̂ (with the motion
+    pinned by the references every radar seen has its λ from this segment alone) weighted by
+    their inverse variances, with a prior. The rotation r λ e2 is linear
     in λ to first order only: linearised at λ₀ the range row is off by r (λ − λ₀)²/2, always the
     same sign, which b absorbs (at λ = 0.3° about 0 and 100 km: 1.4 m, about 1σ of b per segment).
     """
@@ -307,24 +308,30 @@ def referenced_segment(network: Network, model: BiasModel, leg: ReferenceLeg, re
         counts["plot_gate"] += int(np.count_nonzero(~keep))
     plots = plots[keep]
     sd = np.sqrt(np.abs(np.diagonal(own.covariance)))[MOTION:MOTION + m]
-    better = own.estimable[MOTION:MOTION + m] & (sd < np.minimum(ref_sd, linear_sigma(network, plots)))
-    ref = np.where(better, ref + np.nan_to_num(own.solution[MOTION:MOTION + m]), ref)
+    mine = np.where(own.estimable[MOTION:MOTION + m], ref + np.nan_to_num(own.solution[MOTION:MOTION + m]), np.nan)
+    ref = linearisation_point(ref, ref_sd, mine, sd)
     info, vec, wsq, count = segment_equations(network, model, leg, refs, plots, ref)
     return eliminate_referenced(model, info, vec, wsq, count, leg.t_first, leg.t_last, ref, len(leg.index))
 
 
-LINEAR_TOLERANCE = 0.1  # linearisation error allowed at 1σ of a segment's own λ̂ [σ_r]
+BIAS_PRIOR_SIGMA = np.radians(2.0)  # [rad] how far from the reference an azimuth bias may be a priori
 
 
-def linear_sigma(network: Network, plots: PlotBatch) -> np.ndarray:
-    """(M,) [rad]: the σ of a segment's own λ̂ below which de-rotating about it is safe, where
-    at 1σ its linearisation error r δλ²/2 at the radar's farthest plot is LINEAR_TOLERANCE σ_r
-    (inf for a radar without plots). A worse own λ̂ (3 plots: σ 0.08 rad) would move every range
-    row by kilometres; the reference (the window's λ̂, or 0) is then the better point."""
-    far = np.zeros(len(network))
-    np.maximum.at(far, plots.radar, plots.range)
-    with np.errstate(divide="ignore"):
-        return np.sqrt(2.0 * LINEAR_TOLERANCE * network.sigma_range / far)
+def linearisation_point(reference, reference_sigma, own, own_sigma) -> np.ndarray:
+    """(M,) [rad] the λ a leg's plots are de-rotated about: the inverse-variance mean of what is
+    known of each radar's λ: the reference (the window's λ̂ and its σ; where that is unknown, inf,
+    the reference it was given with BIAS_PRIOR_SIGMA), a prior of 0 ± BIAS_PRIOR_SIGMA otherwise,
+    and the leg's own λ̂ (σ own_sigma; NaN where it has none). The linearisation error is
+    r (λ − λ₀)²/2: a 3-plot leg's own λ̂ (σ 0.08 rad) alone moved its range rows by km, the
+    reference alone (0) left 3° of bias in them; the mean is nearer the truth than either."""
+    ref, ref_sd = np.asarray(reference, float), np.asarray(reference_sigma, float)
+    known = np.isfinite(ref_sd) & (ref_sd > 0)
+    has = np.isfinite(own) & (own_sigma > 0)
+    w0 = BIAS_PRIOR_SIGMA ** -2.0
+    w1 = np.where(known, 1.0 / np.where(known, ref_sd, 1.0) ** 2, 0.0)
+    w2 = np.where(has, 1.0 / np.where(has, own_sigma, 1.0) ** 2, 0.0)
+    mean = (w0 * np.where(known, 0.0, ref) + w1 * ref + w2 * np.where(has, own, 0.0)) / (w0 + w1 + w2)
+    return np.where(ref_sd == 0, ref, mean)  # σ 0: a reference given as exact (the truth, in tests)
 
 
 def _gate_plots(network: Network, model: BiasModel, leg: ReferenceLeg, refs: ReferenceBatch, plots: PlotBatch,
