@@ -182,16 +182,18 @@ def test_an_estimator_dropping_every_second_segment_fails_the_sigma_check(straig
     from radar_bias_ros.core import information
 
     net, plots, truth, batches = straight
-    add = information.InformationWindow.add
+    add_many = information.InformationWindow.add_many  # how the estimator adds what a call closed
     calls = []
 
-    def every_second(self, segment, *args, **kwargs):
-        calls.append(None)
-        if len(calls) % 2:
-            return add(self, segment, *args, **kwargs)
-        return None
+    def every_second(self, segments):
+        kept = []
+        for segment in segments:
+            calls.append(None)
+            if len(calls) % 2:
+                kept.append(segment)
+        return add_many(self, kept)
 
-    monkeypatch.setattr(information.InformationWindow, "add", every_second)
+    monkeypatch.setattr(information.InformationWindow, "add_many", every_second)
     solution, _ = estimate(net, batches)
     assert len(calls) >= 16 and solution.segment_count == (len(calls) + 1) // 2
     with pytest.raises(AssertionError):
