@@ -126,8 +126,11 @@ def test_udp_feed_reaches_the_estimator(probe):
             assert g[:2] == w[:2] and g[2] == pytest.approx(w[2], abs=1e-6)
             assert g[3] == pytest.approx(w[3], abs=1e-6) and g[4] == pytest.approx(w[4], abs=1e-12)
         # corrupt datagrams are counted, and a stopped feed leaves the bridge waiting
-        wait_for(lambda: probe.value("asterix_bridge: feed", "skipped.malformed_datagram", 0) >= sent_corrupt - 1,
-                 10.0, probe.spin, "malformed datagrams counted", procs)
+        # the plots are all in before the bridge has read the burst's last datagrams (duplicates):
+        # under load it is still draining them, so the counts are awaited, then checked exactly
+        wait_for(lambda: probe.value("asterix_bridge: feed", "skipped.malformed_datagram", 0) >= sent_corrupt - 1
+                 and probe.value("asterix_bridge: feed", "datagrams", 0) >= len(datagrams) + sent_corrupt,
+                 10.0, probe.spin, "every datagram counted", procs)
         status = probe.status["asterix_bridge: feed"]
         n_empty = sum(1 for i in range(0, len(datagrams), 20) if CORRUPT[(i // 20) % len(CORRUPT)] == b"")
         assert int(status["skipped.malformed_datagram"]) == sent_corrupt  # the empty datagram counts too
