@@ -167,8 +167,7 @@ def test_the_working_directory_as_out_is_refused_before_any_work(tmp_path, bag, 
     is to replace (`..partial-*` in it, then "already exists" at the end), or replace the shell's
     working directory by another inode. Refused at once, one line, nothing written; ./bag works."""
     work = tmp_path / "work"
-    (work / "sub").mkdir(parents=True)
-    (work / "sub").rmdir()
+    work.mkdir()
     monkeypatch.chdir(work)
     # simulate refuses any existing --out without --overwrite ("already exists"): with it
     args = {"simulate": ["simulate", "--config", str(CONFIG), "--duration", "120", "--targets", "3", "--overwrite",

@@ -288,10 +288,7 @@ class InformationWindow:
 
     def add(self, segment: SegmentInformation) -> None:
         """Add one segment's information (ValueError if its radar count differs or it holds NaN)."""
-        self._check(segment)
-        i = self._store.add(segment)
-        self._oldest_end = min(self._oldest_end, segment.t_end)
-        self._accumulate(np.array([i]), 1.0)
+        self.add_many([segment])
 
     def add_many(self, segments: list[SegmentInformation]) -> None:
         """add() of each segment, in order, with the same sums to the bit (the compensated sums

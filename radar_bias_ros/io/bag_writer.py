@@ -20,7 +20,7 @@ from radar_bias_ros.core.plots import PlotBatch
 from radar_bias_ros.io import cdr
 from radar_bias_ros.io.bag_errors import BagError
 from radar_bias_ros.io.bag_metadata import ESTIMATE_QOS, PLOT_QOS, Qos, bag_information, metadata_yaml
-from radar_bias_ros.io.staging import OutputError, StagedDirectory, absolute
+from radar_bias_ros.io.staging import OutputError, StagedDirectory
 
 
 @dataclass
@@ -52,7 +52,6 @@ class BagWriter:
 
         from radar_bias_ros import __version__ as version
 
-        self.path = absolute(path)
         kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         if compression not in kinds:
             raise ValueError(f"compression must be one of {', '.join(kinds)}, got {compression!r}")
@@ -61,6 +60,7 @@ class BagWriter:
                 name == "metadata.yaml" or name.endswith(".mcap") or name in also_owned))
         except OutputError as exc:
             raise BagError(str(exc)) from None
+        self.path = self._stage.target  # absolute, as the system resolves it (staging.absolute)
         self.file_name = f"{self.path.name}_0.mcap"
         try:
             self._stream: BinaryIO = open(self._stage.path / self.file_name, "wb")

@@ -47,7 +47,7 @@ def absolute(path: str | Path) -> Path:
     name, and its parent is itself: a sibling of it could not be made)."""
     p = Path(path)  # "x/./", "x/" -> "x"; "." -> ""
     try:
-        if p.name in ("", "..") or p.name == ".":
+        if p.name in ("", ".."):
             return Path(os.path.realpath(p))
         return Path(os.path.realpath(p.parent)) / p.name
     except FileNotFoundError:  # os.getcwd(): the working directory was removed
