@@ -120,3 +120,15 @@ def pytest_collection_modifyitems(config, items):
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", 1))
     if workers > 1:
         items[:] = _slow_files_first(items, workers)
+
+
+@pytest.fixture(autouse=True)
+def _kernel_calls_all_compiled_ahead():
+    """Every kernel call of an in-process test is taken by the ahead-of-time module when it is
+    built: a call its argument checks refuse goes to numba's JIT (correct, but ≈ 100 MB and a
+    compile stall more), so a wrapper passing another dtype or layout is a bug caught here."""
+    from radar_bias_ros.core import kernel_aot
+
+    kernel_aot.FALLBACKS.clear()
+    yield
+    assert not kernel_aot.FALLBACKS, f"kernel calls refused by the ahead-of-time checks: {dict(kernel_aot.FALLBACKS)}"

@@ -85,11 +85,19 @@ if ! fresh pkg "$pkg"; then
   stamp pkg "$pkg"
 fi
 
-# 4. the compiled kernels (numba, cached beside radar_bias_ros/core/kernels.py): paid here once,
-#    not by the first command after an install
-kern=$(digest radar_bias_ros/core/kernels.py requirements.txt)
+# 4. the compiled kernels, ahead of time (core/kernel_aot.py: one C extension beside the sources,
+#    no numba at run time); where that fails (no C compiler), numba's JIT cache is filled instead.
+#    Paid here once, not by the first command after an install.
+kern=$(digest radar_bias_ros/core/kernels.py radar_bias_ros/core/split_kernel.py radar_bias_ros/core/kernel_aot.py requirements.txt)
 if ! fresh kernels "$kern"; then
   say "compiling the kernels"
-  "$venv/bin/python" -m radar_bias_ros.core.kernels >&2
+  mkdir -p "$root/build"
+  if ! "$venv/bin/python" -m radar_bias_ros.core.kernel_aot 2> "$root/build/kernel_aot.log"; then
+    tail -5 "$root/build/kernel_aot.log" >&2
+    say "the ahead-of-time build failed (log: build/kernel_aot.log): numba's JIT will compile them"
+    "$venv/bin/python" -m radar_bias_ros.core.kernels >&2
+  else
+    grep -v -i warn "$root/build/kernel_aot.log" | tail -1 >&2
+  fi
   stamp kernels "$kern"
 fi

@@ -8,10 +8,13 @@ fit) the arithmetic that numpy spreads over dozens of whole-array passes and tem
 few hundred flops per plot, numpy's per-call and memory traffic costs dominated (profile in
 README, *Offline throughput*).
 
-Compiled once per install: `cache=True` keeps the machine code in __pycache__ beside this file
-(or numba's user cache when that is read-only); tools/bootstrap.sh compiles them (warm_up).
-Without numba, or with RADAR_BIAS_KERNELS=0 in the environment, the numpy reference runs: the
-results are the same bits, only slower (so a ROS install without python3-numba works).
+Compiled once per install, ahead of time: tools/bootstrap.sh builds them into one C extension
+(kernel_aot: numba.pycc), which runs without numba. Where that module is not built for these
+sources (an edit since the bootstrap, RADAR_BIAS_KERNELS=jit), numba's JIT compiles each on its
+first call, `cache=True` keeping the machine code in __pycache__ beside this file (or numba's
+user cache when that is read-only). Without numba, or with RADAR_BIAS_KERNELS=0 in the
+environment, the numpy reference runs: the results are the same bits, only slower (so a ROS
+install without python3-numba works).
 """
 
 from __future__ import annotations
@@ -22,14 +25,22 @@ import time
 
 import numpy as np
 
-AVAILABLE = importlib.util.find_spec("numba") is not None
-ENABLED = AVAILABLE and os.environ.get("RADAR_BIAS_KERNELS", "1") != "0"
+from . import kernel_aot
+
+_MODE = os.environ.get("RADAR_BIAS_KERNELS", "1")
+AOT = kernel_aot.LOADED and _MODE != "jit"
+AVAILABLE = AOT or importlib.util.find_spec("numba") is not None
+ENABLED = AVAILABLE and _MODE != "0"
+BACKEND = "numpy" if not ENABLED else "aot" if AOT else "jit"  # what runs the kernels
 _COMPILED: dict = {}
+_PY: dict = {}
 
 
 def _jit(fn):
-    """fn compiled on its first call (numba is imported only then: ≈ 0.4 s, not paid by the
-    commands that never reach a kernel); the plain function where numba is missing."""
+    """fn compiled ahead of time (kernel_aot, behind its argument checks), else compiled by numba
+    on its first call (numba is imported only then: ≈ 0.4 s, not paid by the commands that never
+    reach a kernel); the plain function where numba is missing."""
+    _PY[fn.__name__] = fn
     if not AVAILABLE:
         return fn
 
@@ -42,7 +53,12 @@ def _jit(fn):
             compiled = _COMPILED[fn.__name__] = numba.njit(cache=True, nogil=True)(fn)
         return compiled(*args)
     call.__name__ = fn.__name__
-    return call
+    return (kernel_aot.checked(fn.__name__, call) if AOT else None) or call
+
+
+def py_function(name: str):
+    """The Python source function of kernel `name` (what numba compiles)."""
+    return _PY[name]
 
 
 _INNER: list = []
