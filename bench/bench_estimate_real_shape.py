@@ -13,8 +13,9 @@ time and plots per CPU-second (user + sys of the tree: the fair figure when the 
 shared; wall-time speed-ups of --jobs need idle cores).
 --profile prints where the time goes (cProfile of estimate_bag in this process, by own time),
 --venv runs another checkout's radar-bias (e.g. a branch's .venv) on the same bags.
-The compiled kernels' cost is printed first: compiling them into an empty numba cache (a fresh
-install's first call) against loading them from the cache (every later process).
+The compiled kernels' cost is printed first: their ahead-of-time build (a fresh install's
+bootstrap; numba compiling into an empty cache for a checkout without it) against loading them
+(every later process).
 
 Run: .venv/bin/python bench/bench_estimate_real_shape.py [--targets 600] [--duration 7200]
      [--jobs 1,2] [--variants real,77,100] [--profile] [--venv PATH/.venv] [--src CHECKOUT]
@@ -161,26 +162,39 @@ def run_process(exe: list[str], bag: Path, jobs: int | None, config: Path = CONF
 
 
 def kernel_cost(python: Path, src: Path | None) -> None:
-    """Print the kernels' (core/kernels.py) compile cost of a fresh install (an empty numba cache)
-    against their load from the cache, as every later process pays it (wall and CPU s)."""
-    code = ("import sys, time; sys.path.insert(0, sys.argv[1]) if sys.argv[1] else None; "
+    """Print what the kernels cost a fresh install (the bootstrap's ahead-of-time build, timed
+    again here into a temporary directory; or, for a checkout without it, numba compiling into
+    an empty cache) and what every later process pays to load them (wall and CPU s)."""
+    load = ("import sys, time; sys.path.insert(0, sys.argv[1]) if sys.argv[1] else None; "
             "c = time.process_time(); from radar_bias_ros.core import kernels; w = kernels.warm_up(); "
-            "print(kernels.AVAILABLE, w, time.process_time() - c)")
-    out = []
-    with tempfile.TemporaryDirectory() as empty:
-        for env in ({**os.environ, "NUMBA_CACHE_DIR": empty}, dict(os.environ)):
-            res = subprocess.run([str(python), "-c", code, str(src or "")], env=env, capture_output=True, text=True)
-            if res.returncode:
-                print(f"kernels: none in {src or 'this checkout'} ({res.stderr.strip().splitlines()[-1]})")
-                return
-            out.append(res.stdout.split())
-    if out[0][0] != "True":
+            "print(getattr(kernels, 'BACKEND', 'jit' if kernels.AVAILABLE else 'numpy'), w, "
+            "time.process_time() - c, 'numba' in sys.modules)")
+    build = ("import sys, time; sys.path.insert(0, sys.argv[1]) if sys.argv[1] else None; "
+             "c, t = time.process_time(), time.perf_counter(); from radar_bias_ros.core import kernel_aot; "
+             "kernel_aot.build(sys.argv[2]); print('aot', time.perf_counter() - t, time.process_time() - c, False)")
+
+    def run(code, env=None, *extra):
+        res = subprocess.run([str(python), "-c", code, str(src or ""), *extra], env=env, capture_output=True,
+                             text=True)
+        if res.returncode:
+            print(f"kernels: none in {src or 'this checkout'} ({res.stderr.strip().splitlines()[-1]})")
+            return None
+        backend, wall, cpu, numba = res.stdout.split()
+        return backend, float(wall), float(cpu), numba
+    warm = run(load)
+    if warm is None:
+        return
+    if warm[0] == "numpy":
         print("kernels: numba is not installed, the numpy reference runs")
         return
-    (_, cold, cold_cpu), (_, warm, warm_cpu) = ((a, float(b), float(c)) for a, b, c in out)
-    print(f"kernels: first call after a fresh install (compile) {cold:.1f} s wall, {cold_cpu:.1f} CPU s; "
-          f"from the cache in every later process {warm:.2f} s wall, {warm_cpu:.2f} CPU s "
-          f"(tools/bootstrap.sh compiles them once)")
+    with tempfile.TemporaryDirectory() as empty:
+        cold = run(build, None, empty) if warm[0] == "aot" else run(load, {**os.environ, "NUMBA_CACHE_DIR": empty})
+    if cold is None:
+        return
+    how = "built ahead of time (numba.pycc)" if warm[0] == "aot" else "compiled by numba's JIT into its cache"
+    print(f"kernels: {how} once per install (tools/bootstrap.sh) in {cold[1]:.1f} s wall, {cold[2]:.1f} CPU s; "
+          f"loaded by every later process in {warm[1]:.2f} s wall, {warm[2]:.2f} CPU s "
+          f"({'numba loaded' if warm[3] == 'True' else 'no numba in the process'})")
 
 
 def main() -> None:

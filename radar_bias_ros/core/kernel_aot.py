@@ -119,9 +119,10 @@ def checked(name: str, fallback):
     return call
 
 
-def build() -> pathlib.Path:
+def build(out_dir: pathlib.Path | None = None) -> pathlib.Path:
     """Compile every kernel of SIGNATURES into core/_aot_<digest>.so (numba.pycc, this machine's
-    compiler); remove the modules of older sources. Returns the module's path."""
+    compiler) and remove the modules of older sources there; or into out_dir (a benchmark's
+    timing, nothing removed). Returns the module's path."""
     import tempfile
 
     import numba
@@ -132,7 +133,8 @@ def build() -> pathlib.Path:
 
     kernels._define_inner(numba)
     name = module_name()
-    with tempfile.TemporaryDirectory(dir=HERE) as tmp:
+    out = HERE if out_dir is None else pathlib.Path(out_dir)
+    with tempfile.TemporaryDirectory(dir=out) as tmp:
         cc = CC(name)
         cc.output_dir = tmp
         cc.verbose = False
@@ -144,9 +146,9 @@ def build() -> pathlib.Path:
             cc.export(kernel, jit.overloads[args].signature.return_type(*args))(fn)
         cc.compile()
         built = next(pathlib.Path(tmp).glob(f"{name}.*"))
-        target = HERE / built.name
+        target = out / built.name
         built.replace(target)
-    for old in HERE.glob("_aot_*"):
+    for old in HERE.glob("_aot_*") if out_dir is None else ():
         if old.name != target.name and old.name.startswith("_aot_") and old.suffix in (".so", ".pyd"):
             old.unlink()
     return target
