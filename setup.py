@@ -1,10 +1,35 @@
 """ament_python package radar_bias_ros (installed into the venv by tools/bootstrap.sh, or by colcon)."""
 
+import sys
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
+from setuptools.command.build_py import build_py
 
 package_name = "radar_bias_ros"
+
+
+class BuildPyWithKernels(build_py):
+    """build_py, then the kernels compiled ahead of time into the built package (core/kernel_aot:
+    colcon build, pip install .), where numba is importable; an editable install leaves them to
+    tools/bootstrap.sh (step 4), beside the sources. Without numba the JIT or the numpy
+    reference runs, as before."""
+
+    def run(self):
+        super().run()
+        if getattr(self, "editable_mode", False):
+            return
+        try:
+            import numba  # noqa: F401
+        except ImportError:
+            print("radar_bias_ros: numba not importable, kernels not compiled ahead of time", file=sys.stderr)
+            return
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from radar_bias_ros.core import kernel_aot
+
+        print(f"radar_bias_ros: kernels compiled ahead of time: {kernel_aot.build(Path(self.build_lib) / package_name / 'core').name}",
+              file=sys.stderr)
 
 setup(
     name=package_name,
@@ -17,7 +42,8 @@ setup(
     ],
     install_requires=["setuptools"],
     extras_require={"kernels": ["numba>=0.68"]},  # the compiled hot path (core/kernels.py)
-    zip_safe=True,
+    cmdclass={"build_py": BuildPyWithKernels},
+    zip_safe=False,  # the kernels' extension module is loaded from a directory
     maintainer="radar_bias_ros developers",
     maintainer_email="radar-bias@example.com",
     description="Online estimation of radar azimuth biases from tracked aircraft, and its geometric accuracy.",
