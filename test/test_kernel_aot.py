@@ -92,3 +92,38 @@ def test_every_kernel_has_a_signature():
     """Each kernel kernels._jit wraps is compiled ahead of time (none left to the JIT)."""
     from radar_bias_ros.core import split_kernel  # noqa: F401  (its kernel registered)
     assert set(kernels._PY) == set(kernel_aot.SIGNATURES)
+
+
+def test_the_digest_covers_every_module_the_kernels_import_from():
+    """A constant a kernel imports (gls.MOTION) is frozen into the machine code: the module it
+    comes from is one of the digest's sources, or an edit of it would leave a stale module."""
+    import re
+    imported = set()
+    for name in ("kernels.py", "split_kernel.py"):
+        text = (kernel_aot.HERE / name).read_text()
+        imported |= {m + ".py" for m in re.findall(r"^from \.(\w+) import", text, re.M)}
+        imported |= {m + ".py" for m in re.findall(r"^from \. import (\w+)", text, re.M)}
+    assert imported and imported <= set(kernel_aot.SOURCES), imported - set(kernel_aot.SOURCES)
+
+
+def test_without_its_sources_no_module_is_loaded(tmp_path, monkeypatch):
+    """A .pyc-only install cannot tell whether a module is stale: it loads none (and imports)."""
+    monkeypatch.setattr(kernel_aot, "HERE", tmp_path)
+    assert kernel_aot._load() is None
+
+
+@requires_module
+def test_without_numba_a_refused_call_runs_the_plain_function():
+    """The module built, numba gone since: a call the checks refuse runs the Python function
+    (slow, the same result), as every kernel did without numba before."""
+    code = ("import importlib.util, sys; real = importlib.util.find_spec; "
+            "importlib.util.find_spec = lambda n, *a: None if n == 'numba' else real(n, *a); "
+            "import numpy as np; from radar_bias_ros.core import kernels, kernel_aot; "
+            "parts = np.arange(12).reshape(4, 3); bounds = np.array([0, 1, 4]); "
+            "got = kernels.run_cumsums(parts, bounds); "
+            "want = kernels.run_cumsums(parts.astype(float), bounds); "
+            "print(kernels.BACKEND, dict(kernel_aot.FALLBACKS), np.array_equal(got, want), 'numba' in sys.modules)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         env={**os.environ, "_ROS_WHEELS_BOOTSTRAP_COMPLETE": "1"})
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == ["aot", "{'_run_cumsums':", "1}", "True", "False"]

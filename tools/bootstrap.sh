@@ -88,16 +88,19 @@ fi
 # 4. the compiled kernels, ahead of time (core/kernel_aot.py: one C extension beside the sources,
 #    no numba at run time); where that fails (no C compiler), numba's JIT cache is filled instead.
 #    Paid here once, not by the first command after an install.
-kern=$(digest radar_bias_ros/core/kernels.py radar_bias_ros/core/split_kernel.py radar_bias_ros/core/kernel_aot.py requirements.txt)
-if ! fresh kernels "$kern"; then
+kern=$(digest radar_bias_ros/core/kernels.py radar_bias_ros/core/split_kernel.py radar_bias_ros/core/kernel_aot.py radar_bias_ros/core/gls.py requirements.txt)
+built=$(cat "$venv/.stamp-kernels" 2>/dev/null || true)  # "<digest> <module file>", or "<digest> jit"
+if [ "${built%% *}" != "$kern" ] || { [ "${built#* }" != jit ] && [ ! -f "$root/radar_bias_ros/core/${built#* }" ]; }; then
   say "compiling the kernels"
   mkdir -p "$root/build"
-  if ! "$venv/bin/python" -m radar_bias_ros.core.kernel_aot 2> "$root/build/kernel_aot.log"; then
-    tail -5 "$root/build/kernel_aot.log" >&2
-    say "the ahead-of-time build failed (log: build/kernel_aot.log): numba's JIT will compile them"
-    "$venv/bin/python" -m radar_bias_ros.core.kernels >&2
+  if mod=$("$venv/bin/python" -m radar_bias_ros.core.kernel_aot 2> "$root/build/kernel_aot.log" | tail -n1) && [ -n "$mod" ]; then
+    grep -v -i warn "$root/build/kernel_aot.log" | tail -n1 >&2
+    stamp kernels "$kern $mod"
   else
-    grep -v -i warn "$root/build/kernel_aot.log" | tail -1 >&2
+    tail -n5 "$root/build/kernel_aot.log" >&2
+    say "the ahead-of-time build failed (log: build/kernel_aot.log): numba's JIT compiles them instead"
+    say "(remove .venv/.stamp-kernels to try the build again)"
+    "$venv/bin/python" -m radar_bias_ros.core.kernels >&2
+    stamp kernels "$kern jit"
   fi
-  stamp kernels "$kern"
 fi

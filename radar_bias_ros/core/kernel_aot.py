@@ -23,11 +23,12 @@ import hashlib
 import importlib
 import pathlib
 import sys
+import time
 
 import numpy as np
 
 HERE = pathlib.Path(__file__).resolve().parent
-SOURCES = ("kernels.py", "split_kernel.py", "kernel_aot.py")
+SOURCES = ("kernels.py", "split_kernel.py", "kernel_aot.py", "gls.py")  # gls: MOTION, frozen into _fit
 
 # Each kernel's arguments: dtype and rank as numba spells them, "::1" = C order (otherwise any
 # strides), "!" = written in place; scalars "i8" / "f8".
@@ -76,10 +77,11 @@ def module_name() -> str:
 
 
 def _load():
-    """The compiled module for these sources, or None (not built, or built from other sources)."""
+    """The compiled module for these sources, or None (not built, built from other sources, or
+    the sources themselves absent: a .pyc-only install cannot tell, so it does not load one)."""
     try:
         return importlib.import_module(f"{__package__}.{module_name()}")
-    except ImportError:
+    except (ImportError, OSError):
         return None
 
 
@@ -121,7 +123,8 @@ def checked(name: str, fallback):
 
 def build(out_dir: pathlib.Path | None = None) -> pathlib.Path:
     """Compile every kernel of SIGNATURES into core/_aot_<digest>.so (numba.pycc, this machine's
-    compiler) and remove the modules of older sources there; or into out_dir (a benchmark's
+    compiler) and remove the modules this interpreter's ABI built there before this build began
+    (older sources; not a newer build that finished first); or into out_dir (a benchmark's
     timing, nothing removed). Returns the module's path."""
     import tempfile
 
@@ -133,8 +136,11 @@ def build(out_dir: pathlib.Path | None = None) -> pathlib.Path:
 
     kernels._define_inner(numba)
     name = module_name()
+    import sysconfig
+
     out = HERE if out_dir is None else pathlib.Path(out_dir)
-    with tempfile.TemporaryDirectory(dir=out) as tmp:
+    began = time.time()
+    with tempfile.TemporaryDirectory(prefix="_aot_build_", dir=out) as tmp:  # _aot_*: ignored by git
         cc = CC(name)
         cc.output_dir = tmp
         cc.verbose = False
@@ -148,9 +154,10 @@ def build(out_dir: pathlib.Path | None = None) -> pathlib.Path:
         built = next(pathlib.Path(tmp).glob(f"{name}.*"))
         target = out / built.name
         built.replace(target)
-    for old in HERE.glob("_aot_*") if out_dir is None else ():
-        if old.name != target.name and old.name.startswith("_aot_") and old.suffix in (".so", ".pyd"):
-            old.unlink()
+    suffix = sysconfig.get_config_var("EXT_SUFFIX")
+    for old in HERE.glob(f"_aot_*{suffix}") if out_dir is None else ():
+        if old.name != target.name and old.stat().st_mtime < began:
+            old.unlink(missing_ok=True)
     return target
 
 
@@ -161,9 +168,8 @@ def _numba_type(types, spec: str):
 
 
 if __name__ == "__main__":  # tools/bootstrap.sh: once per change of the kernels' sources
-    import time
-
     t0 = time.perf_counter()
     path = build()
     print(f"radar_bias_ros kernels compiled ahead of time in {time.perf_counter() - t0:.1f} s: {path.name}",
           file=sys.stderr)
+    print(path.name)  # for the bootstrap's stamp

@@ -29,7 +29,8 @@ from . import kernel_aot
 
 _MODE = os.environ.get("RADAR_BIAS_KERNELS", "1")
 AOT = kernel_aot.LOADED and _MODE != "jit"
-AVAILABLE = AOT or importlib.util.find_spec("numba") is not None
+NUMBA = importlib.util.find_spec("numba") is not None
+AVAILABLE = AOT or NUMBA
 ENABLED = AVAILABLE and _MODE != "0"
 BACKEND = "numpy" if not ENABLED else "aot" if AOT else "jit"  # what runs the kernels
 _COMPILED: dict = {}
@@ -39,10 +40,11 @@ _PY: dict = {}
 def _jit(fn):
     """fn compiled ahead of time (kernel_aot, behind its argument checks), else compiled by numba
     on its first call (numba is imported only then: ≈ 0.4 s, not paid by the commands that never
-    reach a kernel); the plain function where numba is missing."""
+    reach a kernel); the plain function where numba is missing (also for the calls the checks
+    refuse)."""
     _PY[fn.__name__] = fn
-    if not AVAILABLE:
-        return fn
+    if not NUMBA:
+        return (kernel_aot.checked(fn.__name__, fn) if AOT else None) or fn
 
     def call(*args):
         compiled = _COMPILED.get(fn.__name__)
