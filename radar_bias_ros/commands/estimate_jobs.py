@@ -2,14 +2,14 @@
 
 This process reads the log once (streamed), validates and guards every plot and keeps the
 stream's clock (core.partition.FrontEstimator), and segments share 0 of the aircraft itself
-(BackEstimator); N − 1 worker processes (forked before the kernels load numba, so they start at
-once) segment one share each, fed through pipes by sender threads with bounded queues (the
-reader never waits for a busy worker, unless it falls QUEUE_BATCHES behind: memory stays
-bounded whatever the log's length). Share 0 is smaller by the reader's own load (READER_LOAD),
-so the processes finish together. The shares' segments are then added with correctly rounded
-sums. The partition is exact, so the result is the same for every N (tests: within
-1e-9 relative of --jobs 1; what differs is the rounding of segments closed in different
-batches, ~1e-13 relative).
+(BackEstimator); N − 1 worker processes (forked: the kernels compiled ahead of time load no
+numba, the JIT route loads it only later, so they start at once) segment one share each, fed
+through pipes by sender threads with bounded queues (the reader never waits for a busy worker,
+unless it falls QUEUE_BATCHES behind: memory stays bounded whatever the log's length). Share 0
+is smaller by the reader's own load (READER_LOAD), so the processes finish together. The shares'
+segments are then added with correctly rounded sums. The partition is exact, so the result is
+the same for every N (tests: within 1e-9 relative of --jobs 1; what differs is the rounding of
+segments closed in different batches, ~1e-13 relative).
 
 Linearisation point (decided here): the live estimator corrects each new run by the running
 θ̂ (λ̂, and b̂, ĝ, τ̂ when estimated) and re-linearises recent segments when it moves, which
@@ -52,7 +52,8 @@ from ..io.stamps import INVALID_STAMP
 from .estimate import OfflineResult, _unknown_ids
 
 FIRST_PASS_SPAN = 1800.0  # plot time [s] of the first pass that fixes the linearisation point
-MAX_JOBS = 64  # processes at most (each worker holds an interpreter, ~190 MB RSS with the kernels)
+MAX_JOBS = 64  # processes at most (each worker an interpreter: ≈ 100 MB RSS on the 2.46 M-plot bench bag
+# with the kernels compiled ahead of time, ≈ 200 MB with numba's JIT)
 GROUP_SPAN = 5.0  # consecutive messages within this much plot time [s] go to the estimator together
 SEND_BATCH = 32  # groups sent to a worker in one pipe message (fewer pickles, writes and wake-ups)
 QUEUE_BATCHES = 2  # batches waiting for a worker's pipe at most (≈ 2 MB each)
