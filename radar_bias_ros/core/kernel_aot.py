@@ -11,8 +11,8 @@ the JIT: the bits are the same (test_kernels runs through it).
 An extension compiled ahead of time has one signature per kernel and checks nothing: an array
 of another dtype, rank or layout is read as raw memory. So every call is checked here against
 SIGNATURES (dtype, rank, C order, alignment, writable where the kernel writes) and anything
-else goes to the JIT route (counted in FALLBACKS; test_kernels asserts the estimator makes
-none). The module's name carries a digest of its sources and of numpy's version: after any
+else goes to the JIT route (counted in FALLBACKS; test/conftest.py fails any test that makes
+one). The module's name carries a digest of its sources and of numpy's version: after any
 edit the stale module is simply not found, and the JIT runs until the next bootstrap.
 """
 
@@ -126,6 +126,7 @@ def build(out_dir: pathlib.Path | None = None) -> pathlib.Path:
     compiler) and remove the modules this interpreter's ABI built there before this build began
     (older sources; not a newer build that finished first); or into out_dir (a benchmark's
     timing, nothing removed). Returns the module's path."""
+    import sysconfig
     import tempfile
 
     import numba
@@ -136,8 +137,6 @@ def build(out_dir: pathlib.Path | None = None) -> pathlib.Path:
 
     kernels._define_inner(numba)
     name = module_name()
-    import sysconfig
-
     out = HERE if out_dir is None else pathlib.Path(out_dir)
     began = time.time()
     with tempfile.TemporaryDirectory(prefix="_aot_build_", dir=out) as tmp:  # _aot_*: ignored by git
