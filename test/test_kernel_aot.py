@@ -8,6 +8,7 @@ import os
 import shutil
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -74,16 +75,21 @@ def test_a_call_the_signatures_do_not_describe_goes_to_the_jit():
     want = np.array([math.fsum(c) for c in a.T])
     assert np.array_equal(kernels._column_fsums(np.ascontiguousarray(a.T)), want)
     assert not kernel_aot.FALLBACKS
+    with pytest.warns(RuntimeWarning, match="_column_fsums called outside its compiled signature"):
+        kernels._column_fsums(a.T)
     for odd in (a.T, np.asfortranarray(a.T), a.T.astype(np.float32)):  # strided, Fortran, float32
-        got = kernels._column_fsums(odd)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # said once per kernel, not per call
+            got = kernels._column_fsums(odd)
         assert np.allclose(got, want, rtol=1e-6) and (odd.dtype != np.float64 or np.array_equal(got, want))
-    assert kernel_aot.FALLBACKS["_column_fsums"] == 3
+    assert kernel_aot.FALLBACKS["_column_fsums"] == 4
     total = np.zeros(3)
     total.flags.writeable = False
-    with pytest.raises(Exception):  # numba refuses to write a read-only array: nothing is written
+    with pytest.raises(Exception), pytest.warns(RuntimeWarning):  # numba refuses to write a read-only array
         kernels._two_sum_rows(total, np.zeros(3), a, 1.0)
     assert not total.any() and kernel_aot.FALLBACKS["_two_sum_rows"] == 1
-    kernels._group_sums(a, np.zeros(50, np.int32), 1)  # an int32 key
+    with pytest.warns(RuntimeWarning):
+        kernels._group_sums(a, np.zeros(50, np.int32), 1)  # an int32 key
     assert kernel_aot.FALLBACKS["_group_sums"] == 1
     kernel_aot.FALLBACKS.clear()
 

@@ -24,6 +24,7 @@ import importlib
 import pathlib
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -116,6 +117,9 @@ def checked(name: str, fallback):
             else:
                 return fn(*args)
         FALLBACKS[name] += 1
+        if FALLBACKS[name] == 1:  # once per kernel: the JIT costs numba's ≈ 100 MB and a compile stall
+            warnings.warn(f"kernel {name} called outside its compiled signature (kernel_aot.SIGNATURES): "
+                          "run by numba's JIT instead (plain Python without numba)", RuntimeWarning, stacklevel=2)
         return fallback(*args)
     call.__name__ = name
     return call
