@@ -18,7 +18,8 @@
   <depend>sensor_msgs</depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-numba</exec_depend>
+  <build_depend>python3-numba</build_depend>  <!-- setup.py compiles the kernels ahead of time with it -->
+  <exec_depend>python3-numba</exec_depend>  <!-- the JIT, for a build without the compiled kernels -->
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 
