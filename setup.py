@@ -4,7 +4,7 @@ import sys
 from glob import glob
 from pathlib import Path
 
-from setuptools import find_packages, setup
+from setuptools import Distribution, find_packages, setup
 from setuptools.command.build_py import build_py
 
 package_name = "radar_bias_ros"
@@ -12,9 +12,10 @@ package_name = "radar_bias_ros"
 
 class BuildPyWithKernels(build_py):
     """build_py, then the kernels compiled ahead of time into the built package (core/kernel_aot:
-    colcon build, pip install .), where numba is importable; an editable install leaves them to
-    tools/bootstrap.sh (step 4), beside the sources. Without numba the JIT or the numpy
-    reference runs, as before."""
+    colcon build, `pip install --no-build-isolation .`), where numba is importable; skipped when
+    the module of these sources is built already, and by an editable install (tools/bootstrap.sh
+    step 4 builds it beside the sources). Without numba, or when the build fails (no C
+    compiler), the install goes on: the JIT or the numpy reference runs, as before."""
 
     def run(self):
         super().run()
@@ -28,8 +29,24 @@ class BuildPyWithKernels(build_py):
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from radar_bias_ros.core import kernel_aot
 
-        print(f"radar_bias_ros: kernels compiled ahead of time: {kernel_aot.build(Path(self.build_lib) / package_name / 'core').name}",
-              file=sys.stderr)
+        core = Path(self.build_lib) / package_name / "core"
+        if kernel_aot.module_path(core).exists():
+            return
+        try:
+            built = kernel_aot.build(core)
+        except Exception as exc:  # noqa: BLE001 - an install without them still works
+            print(f"radar_bias_ros: kernels not compiled ahead of time ({exc!r}); numba's JIT will run them",
+                  file=sys.stderr)
+            return
+        print(f"radar_bias_ros: kernels compiled ahead of time: {built.name}", file=sys.stderr)
+
+
+class BinaryDistribution(Distribution):
+    """Tagged for this interpreter and platform (the kernels' extension module), not pure Python."""
+
+    def has_ext_modules(self):
+        return True
+
 
 setup(
     name=package_name,
@@ -43,6 +60,7 @@ setup(
     install_requires=["setuptools"],
     extras_require={"kernels": ["numba>=0.68"]},  # the compiled hot path (core/kernels.py)
     cmdclass={"build_py": BuildPyWithKernels},
+    distclass=BinaryDistribution,
     zip_safe=False,  # the kernels' extension module is loaded from a directory
     maintainer="radar_bias_ros developers",
     maintainer_email="radar-bias@example.com",

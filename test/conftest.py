@@ -129,6 +129,12 @@ def _kernel_calls_all_compiled_ahead():
     compile stall more), so a wrapper passing another dtype or layout is a bug caught here."""
     from radar_bias_ros.core import kernel_aot
 
-    kernel_aot.FALLBACKS.clear()
+    def refused() -> dict:
+        seen = dict(kernel_aot.FALLBACKS)
+        kernel_aot.FALLBACKS.clear()  # blamed once
+        return seen
+
+    # module- and session-scoped fixtures are set up before this one: their calls count here
+    assert not (seen := refused()), f"kernel calls refused by the ahead-of-time checks in a fixture: {seen}"
     yield
-    assert not kernel_aot.FALLBACKS, f"kernel calls refused by the ahead-of-time checks: {dict(kernel_aot.FALLBACKS)}"
+    assert not (seen := refused()), f"kernel calls refused by the ahead-of-time checks: {seen}"

@@ -77,6 +77,13 @@ def module_name() -> str:
     return f"_aot_{digest()}"
 
 
+def module_path(directory: pathlib.Path) -> pathlib.Path:
+    """Where the module of these sources is, or would be, in directory."""
+    import sysconfig
+
+    return pathlib.Path(directory) / (module_name() + sysconfig.get_config_var("EXT_SUFFIX"))
+
+
 def _load():
     """The compiled module for these sources, or None (not built, built from other sources, or
     the sources themselves absent: a .pyc-only install cannot tell, so it does not load one)."""
@@ -127,9 +134,9 @@ def checked(name: str, fallback):
 
 def build(out_dir: pathlib.Path | None = None) -> pathlib.Path:
     """Compile every kernel of SIGNATURES into core/_aot_<digest>.so (numba.pycc, this machine's
-    compiler) and remove the modules this interpreter's ABI built there before this build began
-    (older sources; not a newer build that finished first); or into out_dir (a benchmark's
-    timing, nothing removed). Returns the module's path."""
+    compiler), or into out_dir (setup.py's build, a benchmark's timing), and remove the modules
+    this interpreter's ABI built in that directory before this build began (older sources; not
+    a newer build that finished first). Returns the module's path."""
     import sysconfig
     import tempfile
 
@@ -158,7 +165,7 @@ def build(out_dir: pathlib.Path | None = None) -> pathlib.Path:
         target = out / built.name
         built.replace(target)
     suffix = sysconfig.get_config_var("EXT_SUFFIX")
-    for old in HERE.glob(f"_aot_*{suffix}") if out_dir is None else ():
+    for old in out.glob(f"_aot_*{suffix}"):
         if old.name != target.name and old.stat().st_mtime < began:
             old.unlink(missing_ok=True)
     return target
