@@ -19,11 +19,10 @@ from radar_bias_ros.core import kernel_aot, kernels
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "novosibirsk.yaml"
-NUMBA = kernels.importlib.util.find_spec("numba") is not None
 requires_module = pytest.mark.skipif(not kernels.AOT, reason="the ahead-of-time module is not built (or RADAR_BIAS_KERNELS)")
 
 
-@pytest.mark.skipif(not NUMBA or shutil.which("cc") is None or "RADAR_BIAS_KERNELS" in os.environ,
+@pytest.mark.skipif(not kernels.NUMBA or shutil.which("cc") is None or "RADAR_BIAS_KERNELS" in os.environ,
                     reason="numba or a C compiler missing, or the route chosen by RADAR_BIAS_KERNELS")
 def test_the_bootstrap_built_the_module_of_these_sources():
     assert kernel_aot.LOADED and kernels.BACKEND == "aot", \

@@ -23,12 +23,14 @@ import hashlib
 import importlib
 import pathlib
 import sys
+import sysconfig
 import time
 import warnings
 
 import numpy as np
 
 HERE = pathlib.Path(__file__).resolve().parent
+EXT_SUFFIX = sysconfig.get_config_var("EXT_SUFFIX")  # this interpreter's ABI: ".cpython-312-x86_64-linux-gnu.so"
 SOURCES = ("kernels.py", "split_kernel.py", "kernel_aot.py", "gls.py")  # gls: MOTION, frozen into _fit
 
 # Each kernel's arguments: dtype and rank as numba spells them, "::1" = C order (otherwise any
@@ -79,9 +81,7 @@ def module_name() -> str:
 
 def module_path(directory: pathlib.Path) -> pathlib.Path:
     """Where the module of these sources is, or would be, in directory."""
-    import sysconfig
-
-    return pathlib.Path(directory) / (module_name() + sysconfig.get_config_var("EXT_SUFFIX"))
+    return pathlib.Path(directory) / (module_name() + EXT_SUFFIX)
 
 
 def _load():
@@ -111,13 +111,13 @@ def checked(name: str, fallback):
     if fn is None:
         return None
     specs = [_parse(s) for s in SIGNATURES[name]]
-    scalar = {0: (int, np.integer), 1: (float, np.floating)}
+    scalar = {"i": (int, np.integer), "f": (float, np.floating)}
 
     def call(*args):
         if len(args) == len(specs):
             for a, (dtype, rank, c_order, written) in zip(args, specs):
                 if rank == 0:
-                    if not isinstance(a, scalar[dtype.kind == "f"]) or isinstance(a, (bool, np.bool_)):
+                    if not isinstance(a, scalar[dtype.kind]) or isinstance(a, (bool, np.bool_)):
                         break
                 elif not _array_ok(a, dtype, rank, c_order, written):
                     break
@@ -137,7 +137,6 @@ def build(out_dir: pathlib.Path | None = None) -> pathlib.Path:
     compiler), or into out_dir (setup.py's build, a benchmark's timing), and remove the modules
     this interpreter's ABI built in that directory before this build began (older sources; not
     a newer build that finished first). Returns the module's path."""
-    import sysconfig
     import tempfile
 
     import numba
@@ -161,11 +160,9 @@ def build(out_dir: pathlib.Path | None = None) -> pathlib.Path:
             jit.compile(args)  # its return type, as the JIT infers it
             cc.export(kernel, jit.overloads[args].signature.return_type(*args))(fn)
         cc.compile()
-        built = next(pathlib.Path(tmp).glob(f"{name}.*"))
-        target = out / built.name
-        built.replace(target)
-    suffix = sysconfig.get_config_var("EXT_SUFFIX")
-    for old in out.glob(f"_aot_*{suffix}"):
+        target = out / (name + EXT_SUFFIX)
+        (pathlib.Path(tmp) / target.name).replace(target)
+    for old in out.glob(f"_aot_*{EXT_SUFFIX}"):
         if old.name != target.name and old.stat().st_mtime < began:
             old.unlink(missing_ok=True)
     return target

@@ -43,10 +43,8 @@ def _jit(fn):
     reach a kernel); the plain function where numba is missing (also for the calls the checks
     refuse)."""
     _PY[fn.__name__] = fn
-    if not NUMBA:
-        return (kernel_aot.checked(fn.__name__, fn) if AOT else None) or fn
 
-    def call(*args):
+    def jit(*args):
         compiled = _COMPILED.get(fn.__name__)
         if compiled is None:
             import numba
@@ -54,8 +52,9 @@ def _jit(fn):
             _define_inner(numba)
             compiled = _COMPILED[fn.__name__] = numba.njit(cache=True, nogil=True)(fn)
         return compiled(*args)
-    call.__name__ = fn.__name__
-    return (kernel_aot.checked(fn.__name__, call) if AOT else None) or call
+    jit.__name__ = fn.__name__
+    route = jit if NUMBA else fn
+    return (kernel_aot.checked(fn.__name__, route) if AOT else None) or route
 
 
 def py_function(name: str):
